@@ -1,0 +1,110 @@
+"""What every command shares: error rendering, JSON output, progress bars, config merging."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import click
+
+from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError
+
+
+@dataclass
+class AppState:
+    """Global flags, stored on the click context."""
+
+    debug: bool = False
+    quiet: bool = False
+
+
+def state() -> AppState:
+    ctx = click.get_current_context()
+    obj = ctx.find_object(AppState)
+    return obj if obj is not None else AppState()
+
+
+def echo_json(value: Any) -> None:
+    """Machine-readable output on stdout (one JSON document)."""
+    click.echo(json.dumps(value, indent=2, default=str))
+
+
+def info(message: str) -> None:
+    """A human-facing line on stderr, unless ``--quiet``."""
+    if not state().quiet:
+        click.echo(message, err=True)
+
+
+def error_line(message: str) -> None:
+    click.echo(f"ERROR: {message}", err=True)
+
+
+def fail(err: ForgevlaError) -> None:
+    """Print one line (a traceback with ``--debug``) and exit with the error's code."""
+    if state().debug:
+        import traceback
+
+        traceback.print_exception(err)
+    error_line(str(err))
+    sys.exit(getattr(err, "exit_code", EXIT_FAILURE))
+
+
+def progress_enabled() -> bool:
+    return not state().quiet and sys.stderr.isatty()
+
+
+class Progress:
+    """A rich progress bar on stderr, or nothing when stderr is not a TTY or with ``--quiet``."""
+
+    def __init__(self, description: str, unit: str) -> None:
+        self._bar: Any = None
+        self._task: Any = None
+        self.description = description
+        self.unit = unit
+        self.extra = ""
+
+    def start(self, total: int | None) -> None:
+        if not progress_enabled():
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as RichProgress
+
+        self._bar = RichProgress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn(self.unit),
+            TextColumn("{task.fields[extra]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self._bar.start()
+        self._task = self._bar.add_task(self.description, total=total, extra="")
+
+    def advance(self, n: int = 1, extra: str | None = None) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, advance=n, extra=extra if extra is not None else self.extra)
+
+    def stop(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None
+
+
+@contextmanager
+def progress(description: str, unit: str) -> Iterator[Progress]:
+    bar = Progress(description, unit)
+    try:
+        yield bar
+    finally:
+        bar.stop()
+
+
+json_option = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")

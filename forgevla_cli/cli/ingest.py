@@ -1,0 +1,184 @@
+"""``forgevla ingest``."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import click
+
+from forgevla_cli.cli.common import echo_json, error_line, info, json_option, progress
+from forgevla_cli.config import load_config
+from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, UsageError
+from forgevla_cli.jobs.ingest import FileOutcome, ingest
+from forgevla_cli.logs.episode import ExtractOptions
+
+EXAMPLE = """\b
+Examples:
+  forgevla ingest logs/ --out episodes/
+  forgevla ingest run1.bag run2/ --out episodes/ --camera /cam/front/image_raw/compressed \\
+      --action /cmd_vel --state /joint_states:position,velocity --image-size 128
+  forgevla ingest libero_goal/ --out libero/ --camera agentview_rgb --state joint_states --rotate-180
+
+Topic mapping can also live in ./forgevla.toml (flags win):
+\b
+  [ingest]
+  cameras = ["/cam/front/image_raw/compressed"]
+  actions = ["/action"]
+  states = ["/joint_states:position", "/ee_pose"]
+  image_size = 128
+
+Exit codes: 0 every file ingested (or already there), 1 a file failed, 2 usage error.
+"""
+
+
+def parse_image_size(text: str | None) -> tuple[int, int] | None:
+    """``128`` -> (128, 128); ``160x120`` -> (width 160, height 120)."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+))?\s*", str(text))
+    if not m or int(m.group(1)) <= 0 or (m.group(2) and int(m.group(2)) <= 0):
+        raise UsageError(f"bad --image-size {text!r}: expected N or WIDTHxHEIGHT")
+    w = int(m.group(1))
+    return (w, int(m.group(2)) if m.group(2) else w)
+
+
+def _pick(flag: Any, conf: Any) -> Any:
+    return conf if flag is None or flag == () else flag
+
+
+@click.command("ingest", epilog=EXAMPLE)
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Dataset folder to create or extend.")
+@click.option(
+    "--camera",
+    "cameras",
+    multiple=True,
+    metavar="TOPIC[:NAME]",
+    help="Camera topic (repeatable); the first is the time reference.",
+)
+@click.option(
+    "--action",
+    "actions",
+    multiple=True,
+    metavar="TOPIC[:FIELD]",
+    help="Action topic and fields (repeatable, concatenated), e.g. /cmd_vel or /arm:position.",
+)
+@click.option(
+    "--state",
+    "states",
+    multiple=True,
+    metavar="TOPIC[:FIELD]",
+    help="State topic and fields (repeatable, concatenated).",
+)
+@click.option("--no-state", is_flag=True, default=None, help="Store no state even if a state topic exists.")
+@click.option(
+    "--rate",
+    type=click.FloatRange(min=0, min_open=True),
+    metavar="HZ",
+    help="Sample at this fixed rate instead of at the first camera's frames.",
+)
+@click.option(
+    "--max-age",
+    type=click.FloatRange(min=0),
+    metavar="SECONDS",
+    help="Oldest message a sample may use from each stream [default: 0.2].",
+)
+@click.option(
+    "--time",
+    "time_source",
+    type=click.Choice(["header", "log"]),
+    help="Header stamps where present, else log time (header); or always log time [default: header].",
+)
+@click.option(
+    "--split-gap",
+    type=click.FloatRange(min=0, min_open=True),
+    metavar="SECONDS",
+    help="Start a new episode where the reference stream pauses longer than this.",
+)
+@click.option("--image-size", metavar="N|WxH", help="Resize frames (e.g. 128 or 160x120).")
+@click.option("--rotate-180", is_flag=True, default=None, help="Rotate frames by 180 degrees (LIBERO's HDF5 files).")
+@click.option(
+    "--hdf5-fps",
+    type=click.FloatRange(min=0, min_open=True),
+    help="Frame rate of HDF5 demos without an fps attribute [default: 20].",
+)
+@click.option(
+    "--workers",
+    "-j",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Files ingested in parallel [default: number of cores].",
+)
+@click.option("--keep-going", "-k", is_flag=True, help="Ingest the other files when one fails (exit 1).")
+@json_option
+def ingest_command(
+    paths: tuple[Path, ...],
+    out: Path,
+    cameras: tuple[str, ...],
+    actions: tuple[str, ...],
+    states: tuple[str, ...],
+    no_state: bool | None,
+    rate: float | None,
+    max_age: float | None,
+    time_source: str | None,
+    split_gap: float | None,
+    image_size: str | None,
+    rotate_180: bool | None,
+    hdf5_fps: float | None,
+    workers: int | None,
+    keep_going: bool,
+    as_json: bool,
+) -> None:
+    """Turn robot logs into time-aligned vision-action episodes.
+
+    PATHS are log files or folders, searched recursively: ROS1 .bag, ROS2 bags (folders, .db3, .mcap),
+    plain MCAP, and robomimic/LIBERO .hdf5 demo files. Re-running skips logs already in OUT.
+    """
+    conf = load_config().ingest
+    options = ExtractOptions(
+        cameras=_pick(cameras, conf.cameras),
+        actions=_pick(actions, conf.actions),
+        states=_pick(states, conf.states),
+        no_state=bool(_pick(no_state, conf.no_state)),
+        rate=_pick(rate, conf.rate),
+        max_age=float(_pick(max_age, conf.max_age)),
+        time=_pick(time_source, conf.time),
+        split_gap=_pick(split_gap, conf.split_gap),
+        image_size=parse_image_size(_pick(image_size, conf.image_size)),
+        rotate_180=bool(_pick(rotate_180, conf.rotate_180)),
+        hdf5_fps=float(_pick(hdf5_fps, conf.hdf5_fps)),
+    )
+    workers = workers or os.cpu_count() or 1
+    codes: list[int] = []
+    with progress("ingest", "files") as bar:
+        samples = 0
+
+        def on_file(outcome: FileOutcome) -> None:
+            nonlocal samples
+            samples += outcome.samples
+            if outcome.status == "failed":
+                bar.stop()
+                error_line(outcome.error or outcome.path)
+                codes.append(EXIT_USAGE if outcome.error_code == EXIT_USAGE else EXIT_FAILURE)
+            bar.advance(1, f"{samples:,} samples")
+
+        report = ingest(
+            list(paths), out, options, workers=workers, keep_going=keep_going, on_file=on_file, on_start=bar.start
+        )
+    summary = report.to_dict()
+    if as_json:
+        echo_json(summary)
+    else:
+        for note in report.notes:
+            info(f"note: {note}")
+        info(
+            f"{summary['files_ok']} files ingested, {summary['files_skipped']} already there, "
+            f"{summary['files_failed']} failed; {summary['episodes']} episodes, {summary['samples']} samples, "
+            f"{summary['samples_dropped']} dropped -> {out}"
+        )
+        for reason, count in summary["dropped_by_reason"].items():
+            info(f"  dropped {count}: {reason}")
+    raise SystemExit(max(codes) if codes else EXIT_OK)

@@ -1,0 +1,70 @@
+"""``forgevla inspect``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from forgevla_cli.cli.common import echo_json, error_line, json_option
+from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
+from forgevla_cli.jobs.inspect import inspect_paths
+
+EXAMPLE = """\b
+Examples:
+  forgevla inspect logs/
+  forgevla inspect run1.bag episodes/ --json | jq '.[].topics[].name'
+"""
+
+
+def _render(report: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False, width=None if sys.stdout.isatty() else 200)
+    if report["kind"] == "dataset":
+        console.print(
+            f"[bold]{report['path']}[/]  {report['storage']}  {report['episodes']} episodes, "
+            f"{report['samples']} samples, {report['fps']} Hz, {report['duration_s']} s "
+            f"from {report['sources']} logs"
+        )
+        for cam, c in report["cameras"].items():
+            console.print(f"  camera {cam}: {c['width']}x{c['height']} {c['codec']}")
+        console.print(f"  action dim {report['action_dim']}, state dim {report['state_dim']}")
+        for task, n in report["tasks"].items():
+            console.print(f"  task {task!r}: {n} episodes")
+        return
+    extra = f", {report['demos']} demos" if "demos" in report else ""
+    console.print(
+        f"[bold]{report['path']}[/]  {report['storage']}  {report['duration_s']} s, "
+        f"{report['message_count']} messages{extra}"
+    )
+    table = Table(box=None, pad_edge=False)
+    for col in ("topic", "type", "count", "rate Hz", "image"):
+        table.add_column(col, justify="right" if col in ("count", "rate Hz") else "left")
+    for t in report["topics"]:
+        image = f"{t['encoding']} {t['width']}x{t['height']}" if "encoding" in t else ""
+        table.add_row(t["name"], t["type"], str(t["count"]), "" if t["rate_hz"] is None else f"{t['rate_hz']:g}", image)
+    console.print(table)
+
+
+@click.command("inspect", epilog=EXAMPLE)
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@json_option
+def inspect_command(paths: tuple[Path, ...], as_json: bool) -> None:
+    """Show what is in robot logs and datasets.
+
+    Per log: storage format, duration, message count, and per topic its type, count, rate and, for
+    image topics, the encoding and size. Per dataset: episodes, samples, cameras, dimensions, tasks.
+    """
+    reports, errors = inspect_paths(list(paths))
+    if as_json:
+        echo_json(reports)
+    else:
+        for report in reports:
+            _render(report)
+    for err in errors:
+        error_line(err)
+    raise SystemExit(EXIT_FAILURE if errors else EXIT_OK)

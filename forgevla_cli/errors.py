@@ -1,0 +1,49 @@
+"""Exceptions of forgevla, one per subsystem, and the exit codes the CLI maps them to.
+
+Every error carries a one-line message that names the file and the problem; the CLI prints
+``ERROR: <message>`` and exits with :data:`EXIT_FAILURE` (or :data:`EXIT_USAGE`), never a traceback
+unless ``--debug`` is given.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+
+
+class ForgevlaError(Exception):
+    """Base class: a problem the user can act on, described in one line."""
+
+    exit_code = EXIT_FAILURE
+
+
+class UsageError(ForgevlaError):
+    """Bad flags, bad config or an impossible request (exit 2)."""
+
+    exit_code = EXIT_USAGE
+
+
+class ConfigError(UsageError):
+    """A ``forgevla.toml`` that cannot be read or holds bad values."""
+
+
+class LogError(ForgevlaError):
+    """A robot log that cannot be read, decoded or aligned."""
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        super().__init__(f"{path}: {problem}")
+        self.path = str(path)
+        self.problem = problem
+
+
+class MappingError(LogError):
+    """The topics for cameras, actions or states cannot be chosen in a log."""
+
+    exit_code = EXIT_USAGE
+
+
+class DatasetError(ForgevlaError):
+    """An episodes/triplets dataset that is missing, malformed or incompatible."""
