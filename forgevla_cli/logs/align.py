@@ -59,4 +59,4 @@ def rate_grid(start_ns: int, end_ns: int, rate_hz: float) -> Int64Array:
         return np.zeros(0, dtype=np.int64)
     period = 1e9 / rate_hz
     count = int(np.floor((end_ns - start_ns) / period)) + 1
-    return (start_ns + np.round(np.arange(count) * period)).astype(np.int64)
+    return np.int64(start_ns) + np.round(np.arange(count) * period).astype(np.int64)

@@ -30,6 +30,11 @@ from forgevla_cli.logs.readers import HDF5, LogFile, open_message_log
 NS = 1_000_000_000
 
 
+def fmt_stamp(ns: int) -> str:
+    """Nanoseconds as exact seconds (floats lose the last digits at epoch scale)."""
+    return f"{int(ns) // NS}.{int(ns) % NS:09d}"
+
+
 @dataclass
 class _Stream:
     spec: StreamSpec
@@ -55,8 +60,8 @@ def _check_order(path: Path, stream: _Stream) -> npt.NDArray[np.int64]:
         source = "header" if stream.header else "log"
         raise LogError(
             path,
-            f"{stream.spec.topic}: {kind} {source} timestamp {stamps[bad] / NS:.9f} s "
-            f"at message {bad} (previous {stamps[bad - 1] / NS:.9f} s)",
+            f"{stream.spec.topic}: {kind} {source} timestamp {fmt_stamp(stamps[bad])} s "
+            f"at message {bad} (previous {fmt_stamp(stamps[bad - 1])} s)",
         )
     return stamps
 
@@ -152,7 +157,7 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
                         enc = preparers[c](stream.values[i])
                     except DecodeError as err:
                         raise LogError(
-                            path, f"{stream.spec.topic}: message {i} at {stream.stamps[i] / NS:.9f} s: {err}"
+                            path, f"{stream.spec.topic}: message {i} at {fmt_stamp(stream.stamps[i])} s: {err}"
                         ) from err
                     image_cache[c][i] = enc
                 if shape is None:

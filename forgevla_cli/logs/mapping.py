@@ -7,7 +7,7 @@ from collections.abc import Mapping as MappingType
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from forgevla_cli.errors import MappingError
+from forgevla_cli.errors import LogError, MappingError
 from forgevla_cli.logs.messages import IMAGE_TYPES, VECTOR_TYPES, normalize_msgtype
 
 ACTION_NAME = re.compile(r"action|cmd|command", re.IGNORECASE)
@@ -87,7 +87,7 @@ def resolve_mapping(
                     path, f"{role} topic {spec.topic} is not in this log (topics: {', '.join(sorted(kinds)) or 'none'})"
                 )
             if allowed is not None and kinds[spec.topic] not in allowed:
-                raise MappingError(path, f"{role} topic {spec.topic} has unsupported message type {kinds[spec.topic]}")
+                raise LogError(path, f"{role} topic {spec.topic} has unsupported message type {kinds[spec.topic]}")
             out.append(spec)
         return out
 
@@ -104,11 +104,14 @@ def resolve_mapping(
 
     acts = check(actions, VECTOR_TYPES, "action")
     if not acts:
-        action_candidates = [n for n in vector_topics if ACTION_NAME.search(n)]
+        action_candidates = sorted(n for n, t in kinds.items() if ACTION_NAME.search(n) and t not in IMAGE_TYPES)
         if len(action_candidates) != 1:
             pool = action_candidates or vector_topics
             what = "no action topic" if not action_candidates else "several action topics"
             raise MappingError(path, f"{what}; choose with --action (candidates: {', '.join(pool) or 'none'})")
+        if kinds[action_candidates[0]] not in VECTOR_TYPES:
+            topic = action_candidates[0]
+            raise LogError(path, f"action topic {topic} has unsupported message type {kinds[topic]}")
         acts = [StreamSpec(action_candidates[0])]
         notes.append(f"action: {action_candidates[0]} (the only action topic)")
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
-from forgevla_cli.errors import LogError
+from forgevla_cli.errors import LogError, UsageError
 
 ROS1 = "ros1"
 ROS2_SQLITE3 = "ros2-sqlite3"
@@ -69,12 +69,12 @@ def discover(paths: Iterable[Path]) -> list[LogFile]:
 
     for path in paths:
         if not path.exists():
-            raise LogError(path, "no such file or folder")
+            raise UsageError(f"{path}: no such file or folder")
         storage = classify(path)
         if storage is not None:
             add(path, storage)
         elif path.is_file():
-            raise LogError(path, "not a supported log (.bag, .db3, .mcap, ROS2 bag folder, .hdf5/.h5)")
+            raise UsageError(f"{path}: not a supported log (.bag, .db3, .mcap, ROS2 bag folder, .hdf5/.h5)")
         else:
             for root, dirs, names in os.walk(path):
                 folder = Path(root)
