@@ -25,6 +25,7 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 INFO = "meta/info.json"
 EPISODES = "meta/episodes.parquet"
 LOCK = "meta/.lock"
+STAGING = ".staging"
 IMAGE_PREFIX = "observation.images."
 STATE = "observation.state"
 ACTION = "action"
@@ -53,9 +54,8 @@ def data_file(index: int) -> str:
 
 
 def sample_schema(cameras: list[str], action_dim: int, state_dim: int | None) -> pa.Schema:
-    """Columns of a data file: indices, stamp, one encoded-image column per camera, state, action."""
+    """Columns of a data file: frame index, stamp, one encoded-image column per camera, state, action."""
     fields = [
-        pa.field("episode_index", pa.int64()),
         pa.field("frame_index", pa.int64()),
         pa.field("timestamp", pa.int64()),
     ]

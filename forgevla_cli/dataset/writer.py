@@ -10,10 +10,12 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -24,7 +26,7 @@ from forgevla_cli.dataset import format as fmt
 from forgevla_cli.errors import DatasetError
 
 
-class EpisodeLike:
+class EpisodeLike(Protocol):
     """What the writer needs of an episode (``forgevla_cli.logs.episode.Episode`` has it)."""
 
     images: dict[str, list[bytes]]
@@ -37,9 +39,74 @@ class EpisodeLike:
     task: str | None
 
 
+@dataclass(frozen=True)
+class StagedEpisode:
+    """An episode's data file written under a staging name, with what the manifest and checks need."""
+
+    path: Path
+    length: int
+    segment: str
+    start_ns: int
+    end_ns: int
+    task: str | None
+    cameras: dict[str, dict[str, Any]]
+    action_dim: int
+    state_dim: int | None
+    fps: float
+
+
+def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
+    """Write one episode's data file into ``staging`` (any process may do this; the writer commits it).
+
+    Data files hold no episode index: the manifest row that points at a file says which episode it is.
+    """
+    n = int(ep.timestamps.size)
+    cameras = list(ep.images)
+    state_dim = None if ep.states is None else int(ep.states.shape[1])
+    schema = fmt.sample_schema(cameras, int(ep.actions.shape[1]), state_dim)
+    columns: list[Any] = [pa.array(np.arange(n, dtype=np.int64)), pa.array(ep.timestamps.astype(np.int64))]
+    columns += [pa.array(ep.images[cam], type=pa.binary()) for cam in cameras]
+    if ep.states is not None:
+        columns.append(_fixed_list(ep.states))
+    columns.append(_fixed_list(ep.actions))
+    staging.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=staging)
+    os.close(fd)
+    path = Path(tmp)
+    try:
+        write_parquet(path, pa.Table.from_arrays(columns, schema=schema))
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+    stamps = ep.timestamps
+    fps = float(1e9 / np.median(np.diff(stamps))) if stamps.size > 1 else 0.0
+    return StagedEpisode(
+        path=path,
+        length=n,
+        segment=ep.segment,
+        start_ns=int(stamps[0]),
+        end_ns=int(stamps[-1]),
+        task=ep.task,
+        cameras={
+            c: {"height": ep.image_shapes[c][0], "width": ep.image_shapes[c][1], "codec": ep.codecs[c]} for c in cameras
+        },
+        action_dim=int(ep.actions.shape[1]),
+        state_dim=state_dim,
+        fps=round(fps, 3),
+    )
+
+
 def _fixed_list(values: npt.NDArray[np.float32]) -> pa.FixedSizeListArray:
     flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).ravel(), type=pa.float32())
     return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+
+
+def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
+    """Write ``table`` to ``path`` and fsync it (images uncompressed: they are JPEG/PNG already)."""
+    codecs = {n: "none" if n.startswith(fmt.IMAGE_PREFIX) else "zstd" for n in table.column_names}
+    pq.write_table(table, path, row_group_size=row_group, compression=codecs, use_dictionary=False)
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
 
 
 def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
@@ -48,10 +115,7 @@ def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_G
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        codecs = {n: "none" if n.startswith(fmt.IMAGE_PREFIX) else "zstd" for n in table.column_names}
-        pq.write_table(table, tmp, row_group_size=row_group, compression=codecs, use_dictionary=False)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
+        write_parquet(Path(tmp), table, row_group)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -96,10 +160,15 @@ def read_manifest(root: Path) -> pa.Table:
 
 
 class DatasetWriter:
-    """Adds episodes to ``root`` (created when missing); holds an exclusive lock while open."""
+    """Adds episodes to ``root`` (created when missing); holds an exclusive lock while open.
+
+    Episodes are staged (:func:`stage_episode`, in any process) under :attr:`staging`, then committed
+    per source with :meth:`commit`: files are renamed into place and the manifest is rewritten last.
+    """
 
     def __init__(self, root: Path, options: dict[str, Any], fps: float | None = None) -> None:
         self.root = root
+        self.staging = root / fmt.STAGING
         if root.exists() and not root.is_dir():
             raise DatasetError(f"{root}: exists and is not a folder")
         (root / "meta").mkdir(parents=True, exist_ok=True)
@@ -118,8 +187,9 @@ class DatasetWriter:
             )
         self.options = options
         self.fps = fps
+        shutil.rmtree(self.staging, ignore_errors=True)  # leftovers of an interrupted run
         self._rows: list[dict[str, Any]] = read_manifest(root).to_pylist()
-        self._sources = {(r["source_sha256"]) for r in self._rows}
+        self._sources = {r["source_sha256"] for r in self._rows}
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -129,6 +199,7 @@ class DatasetWriter:
 
     def close(self) -> None:
         if not self._lock.closed:
+            shutil.rmtree(self.staging, ignore_errors=True)
             fcntl.flock(self._lock, fcntl.LOCK_UN)
             self._lock.close()
 
@@ -145,32 +216,25 @@ class DatasetWriter:
         """Whether a source with this checksum is already committed (so a re-run skips it)."""
         return sha256 in self._sources
 
-    def _features(self, ep: EpisodeLike, fps: float) -> dict[str, Any]:
-        cameras = {
-            cam: {"height": ep.image_shapes[cam][0], "width": ep.image_shapes[cam][1], "codec": ep.codecs[cam]}
-            for cam in ep.images
-        }
-        state_dim = None if ep.states is None else int(ep.states.shape[1])
-        features: dict[str, Any] = {
-            "timestamp": {"dtype": "int64", "shape": [1], "unit": "ns"},
-        }
-        for cam, c in cameras.items():
+    def _new_info(self, ep: StagedEpisode) -> dict[str, Any]:
+        features: dict[str, Any] = {"timestamp": {"dtype": "int64", "shape": [1], "unit": "ns"}}
+        for cam, c in ep.cameras.items():
             features[fmt.IMAGE_PREFIX + cam] = {
                 "dtype": "image",
                 "shape": [c["height"], c["width"], 3],
                 "codec": c["codec"],
             }
-        if state_dim is not None:
-            features[fmt.STATE] = {"dtype": "float32", "shape": [state_dim]}
-        features[fmt.ACTION] = {"dtype": "float32", "shape": [int(ep.actions.shape[1])]}
+        if ep.state_dim is not None:
+            features[fmt.STATE] = {"dtype": "float32", "shape": [ep.state_dim]}
+        features[fmt.ACTION] = {"dtype": "float32", "shape": [ep.action_dim]}
         return {
             "format": fmt.FORMAT_NAME,
             "format_version": fmt.FORMAT_VERSION,
             "codebase_version": "v3.0",
-            "fps": fps,
-            "cameras": cameras,
-            "action_dim": int(ep.actions.shape[1]),
-            "state_dim": state_dim,
+            "fps": self.fps or ep.fps,
+            "cameras": ep.cameras,
+            "action_dim": ep.action_dim,
+            "state_dim": ep.state_dim,
             "features": features,
             "chunks_size": fmt.CHUNK_SIZE,
             "data_path": fmt.DATA_PATH,
@@ -178,90 +242,109 @@ class DatasetWriter:
             "ingest": self.options,
         }
 
-    def _check(self, source: str, ep: EpisodeLike) -> None:
-        assert self.info is not None
-        cams = self.info["cameras"]
-        if sorted(ep.images) != sorted(cams):
-            raise DatasetError(f"{source}: cameras {sorted(ep.images)} differ from the dataset's {sorted(cams)}")
+    @staticmethod
+    def _check(info: dict[str, Any], source: str, ep: StagedEpisode) -> None:
+        cams = info["cameras"]
+        if sorted(ep.cameras) != sorted(cams):
+            raise DatasetError(f"{source}: cameras {sorted(ep.cameras)} differ from the dataset's {sorted(cams)}")
         for cam, c in cams.items():
-            h, w = ep.image_shapes[cam]
-            if (h, w) != (c["height"], c["width"]):
+            mine = ep.cameras[cam]
+            if (mine["height"], mine["width"]) != (c["height"], c["width"]):
                 raise DatasetError(
-                    f"{source}: camera {cam} is {w}x{h}, the dataset's is {c['width']}x{c['height']} (use --image-size)"
+                    f"{source}: camera {cam} is {mine['width']}x{mine['height']}, the dataset's is "
+                    f"{c['width']}x{c['height']} (use --image-size)"
                 )
-        if ep.actions.shape[1] != self.info["action_dim"]:
+        if ep.action_dim != info["action_dim"]:
             raise DatasetError(
-                f"{source}: action dimension {ep.actions.shape[1]} differs from the dataset's {self.info['action_dim']}"
+                f"{source}: action dimension {ep.action_dim} differs from the dataset's {info['action_dim']}"
             )
-        state_dim = None if ep.states is None else ep.states.shape[1]
-        if state_dim != self.info["state_dim"]:
+        if ep.state_dim != info["state_dim"]:
             raise DatasetError(
-                f"{source}: state dimension {state_dim} differs from the dataset's {self.info['state_dim']}"
+                f"{source}: state dimension {ep.state_dim} differs from the dataset's {info['state_dim']}"
             )
 
     def add_source(self, source: str, sha256: str, episodes: Sequence[EpisodeLike]) -> list[int]:
-        """Commit every episode of one source (all or none); returns their indices."""
-        if not episodes:
-            return []
-        info_changed = False
-        if self.info is None:
-            stamps = episodes[0].timestamps
-            fps = self.fps or (float(1e9 / np.median(np.diff(stamps))) if stamps.size > 1 else 0.0)
-            self.info = self._features(episodes[0], round(fps, 3))
-            info_changed = True
-        for ep in episodes:
-            self._check(source, ep)
-        instructions: list[str] = list(self.info.get("instructions") or [])
-        new_rows = []
-        for k, ep in enumerate(episodes):
-            index = len(self._rows) + k
-            rel = fmt.data_file(index)
-            write_parquet_atomic(self.root / rel, self._table(index, ep))
-            task_index = -1
-            if ep.task is not None:
-                if ep.task not in instructions:
-                    instructions.append(ep.task)
-                    info_changed = True
-                task_index = instructions.index(ep.task)
-            new_rows.append(
-                {
-                    "episode_index": index,
-                    "length": int(ep.timestamps.size),
-                    "data_file": rel,
-                    "source": source,
-                    "source_sha256": sha256,
-                    "segment": ep.segment,
-                    "start_ns": int(ep.timestamps[0]),
-                    "end_ns": int(ep.timestamps[-1]),
-                    "task": ep.task,
-                    "task_index": task_index,
-                    "task_confidence": 1.0 if ep.task is not None else None,
-                }
-            )
-        if info_changed:
-            self.info["instructions"] = instructions or None
-            fmt.atomic_write_json(self.root / fmt.INFO, self.info)
-        rows = self._rows + new_rows
-        write_parquet_atomic(self.root / fmt.EPISODES, pa.Table.from_pylist(rows, schema=fmt.EPISODES_SCHEMA))
-        self._rows = rows
-        self._sources.add(sha256)
-        return [r["episode_index"] for r in new_rows]
+        """Stage and commit every episode of one source (all or none); returns their indices."""
+        return self.commit(source, sha256, [stage_episode(self.staging, ep) for ep in episodes])
 
-    def _table(self, index: int, ep: EpisodeLike) -> pa.Table:
-        assert self.info is not None
-        n = int(ep.timestamps.size)
-        cameras = list(self.info["cameras"])
-        schema = fmt.sample_schema(cameras, self.info["action_dim"], self.info["state_dim"])
-        columns: list[Any] = [
-            pa.array(np.full(n, index, dtype=np.int64)),
-            pa.array(np.arange(n, dtype=np.int64)),
-            pa.array(ep.timestamps.astype(np.int64)),
-        ]
-        columns += [pa.array(ep.images[cam], type=pa.binary()) for cam in cameras]
-        if ep.states is not None:
-            columns.append(_fixed_list(ep.states))
-        columns.append(_fixed_list(ep.actions))
-        return pa.Table.from_arrays(columns, schema=schema)
+    def commit(self, source: str, sha256: str, staged: Sequence[StagedEpisode]) -> list[int]:
+        """Move one source's staged episodes into place and record them in the manifest (all or none)."""
+        (result,) = self.commit_many([(source, sha256, staged)])
+        if isinstance(result, DatasetError):
+            raise result
+        return result
+
+    def commit_many(self, batch: Sequence[tuple[str, str, Sequence[StagedEpisode]]]) -> list[list[int] | DatasetError]:
+        """Commit several sources with one manifest write; each source is all or none.
+
+        Returns, per source, its episode indices or the :class:`DatasetError` that kept it out (its
+        staged files are removed).
+        """
+        info = self.info
+        info_changed = False
+        instructions: list[str] = list((info or {}).get("instructions") or [])
+        rows = list(self._rows)
+        shas: list[str] = []
+        folders: set[Path] = set()
+        results: list[list[int] | DatasetError] = []
+        for source, sha256, staged in batch:
+            candidate = info if info is not None or not staged else self._new_info(staged[0])
+            try:
+                for ep in staged:
+                    assert candidate is not None
+                    self._check(candidate, source, ep)
+            except DatasetError as err:
+                for ep in staged:
+                    ep.path.unlink(missing_ok=True)
+                results.append(err)
+                continue
+            if candidate is not info:
+                info, info_changed = candidate, True
+            indices = []
+            for ep in staged:
+                index = len(rows)
+                rel = fmt.data_file(index)
+                target = self.root / rel
+                target.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(ep.path, target)
+                folders.add(target.parent)
+                task_index = -1
+                if ep.task is not None:
+                    if ep.task not in instructions:
+                        instructions.append(ep.task)
+                        info_changed = True
+                    task_index = instructions.index(ep.task)
+                rows.append(
+                    {
+                        "episode_index": index,
+                        "length": ep.length,
+                        "data_file": rel,
+                        "source": source,
+                        "source_sha256": sha256,
+                        "segment": ep.segment,
+                        "start_ns": ep.start_ns,
+                        "end_ns": ep.end_ns,
+                        "task": ep.task,
+                        "task_index": task_index,
+                        "task_confidence": 1.0 if ep.task is not None else None,
+                    }
+                )
+                indices.append(index)
+            results.append(indices)
+            shas.append(sha256)
+        if len(rows) == len(self._rows):
+            return results
+        for folder in folders:
+            fmt.fsync_dir(folder)
+        assert info is not None
+        if info_changed:
+            info["instructions"] = instructions or None
+            fmt.atomic_write_json(self.root / fmt.INFO, info)
+        write_parquet_atomic(self.root / fmt.EPISODES, pa.Table.from_pylist(rows, schema=fmt.EPISODES_SCHEMA))
+        self.info = info
+        self._rows = rows
+        self._sources.update(shas)
+        return results
 
 
 def _diff(old: dict[str, Any], new: dict[str, Any]) -> str:

@@ -4,21 +4,24 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing
+import time
 import traceback
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from forgevla_cli.dataset.writer import DatasetWriter
+from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode
 from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError
 from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
 from forgevla_cli.logs.extract import extract
 from forgevla_cli.logs.readers import LogFile, discover
 
 HASH_BLOCK = 1 << 20
+GROUP_COMMIT_S = 0.5
+"""Small logs finished within this many seconds are committed with one manifest write."""
 
 
 @dataclass
@@ -83,15 +86,29 @@ def _init_worker(known: frozenset[str]) -> None:
     _KNOWN = known
 
 
-def _work(log: LogFile, options: ExtractOptions) -> ExtractResult | str | tuple[str, int]:
-    """Run in a worker: the extraction result, ``sha`` when already ingested, or ``(error, exit code)``."""
+@dataclass
+class _Extracted:
+    """A worker's answer: episodes staged on disk (not sent through the pipe) and what to report."""
+
+    result: ExtractResult
+    staged: list[StagedEpisode]
+
+
+Answer = _Extracted | str | tuple[str, int]
+"""A worker's answer: staged episodes, the checksum of a source already ingested, or (error, exit code)."""
+
+
+def _work(log: LogFile, options: ExtractOptions, staging: Path) -> Answer:
+    """Run in a worker: staged episodes, ``sha`` when already ingested, or ``(error, exit code)``."""
     try:
         sha = source_sha256(log)
         if sha in _KNOWN:
             return sha
         result = extract(log, options)
         result.sha256 = sha
-        return result
+        staged = [stage_episode(staging, ep) for ep in result.episodes]
+        result.episodes = []
+        return _Extracted(result, staged)
     except ForgevlaError as err:
         return (str(err), err.exit_code)
     except OSError as err:
@@ -134,25 +151,41 @@ def ingest(
     with DatasetWriter(out, options.fingerprint(), fps=options.rate) as writer:
         known = writer.sources
 
-        def commit(log: LogFile, result: ExtractResult | str | tuple[str, int]) -> FileOutcome:
-            if isinstance(result, str):
-                return FileOutcome(str(log.path), "skipped")
-            if isinstance(result, tuple):
-                return FileOutcome(str(log.path), "failed", error=result[0], error_code=result[1])
-            try:
-                writer.add_source(str(log.path), result.sha256, result.episodes)
-            except ForgevlaError as err:
-                return FileOutcome(str(log.path), "failed", error=str(err), error_code=err.exit_code)
-            for note in result.mapping.notes:
-                if note not in report.notes:
-                    report.notes.append(note)
-            return FileOutcome(str(log.path), "ok", len(result.episodes), result.samples, dict(result.dropped))
+        def commit(batch: list[tuple[LogFile, Answer]]) -> list[FileOutcome]:
+            """Commit a batch of answers (in input order) with one manifest write."""
+            if not keep_going:
+                first_bad = next((i for i, (_, a) in enumerate(batch) if isinstance(a, tuple)), None)
+                if first_bad is not None:
+                    batch = batch[: first_bad + 1]
+            ready = [(log, a) for log, a in batch if isinstance(a, _Extracted)]
+            results = writer.commit_many([(str(log.path), a.result.sha256, a.staged) for log, a in ready])
+            by_log = {id(log): r for (log, _), r in zip(ready, results, strict=True)}
+            outcomes = []
+            for log, answer in batch:
+                path = str(log.path)
+                if isinstance(answer, str):
+                    outcomes.append(FileOutcome(path, "skipped"))
+                elif isinstance(answer, tuple):
+                    outcomes.append(FileOutcome(path, "failed", error=answer[0], error_code=answer[1]))
+                elif isinstance(err := by_log[id(log)], ForgevlaError):
+                    outcomes.append(FileOutcome(path, "failed", error=str(err), error_code=err.exit_code))
+                else:
+                    result = answer.result
+                    for note in result.mapping.notes:
+                        if note not in report.notes:
+                            report.notes.append(note)
+                    samples = sum(s.length for s in answer.staged)
+                    outcomes.append(FileOutcome(path, "ok", len(answer.staged), samples, dict(result.dropped)))
+            return outcomes
 
-        for outcome in _run(logs, options, workers, known, commit):
-            report.files.append(outcome)
-            if on_file:
-                on_file(outcome)
-            if outcome.status == "failed" and not keep_going:
+        for batch in _run(logs, options, workers, known, writer.staging):
+            stop = False
+            for outcome in commit(batch):
+                report.files.append(outcome)
+                if on_file:
+                    on_file(outcome)
+                stop = stop or (outcome.status == "failed" and not keep_going)
+            if stop:
                 break
     return report
 
@@ -162,30 +195,43 @@ def _run(
     options: ExtractOptions,
     workers: int,
     known: frozenset[str],
-    commit: Callable[[LogFile, Any], FileOutcome],
-) -> Iterable[FileOutcome]:
-    """Extract logs (inline for one worker, else in a process pool) and commit them in input order."""
+    staging: Path,
+) -> Iterator[list[tuple[LogFile, Answer]]]:
+    """Extract logs (inline for one worker, else in a process pool) and yield them in input order,
+    in batches of those already finished, so that the parent commits them with one manifest write."""
     if workers <= 1 or len(logs) == 1:
         _init_worker(known)
+        batch: list[tuple[LogFile, Answer]] = []
+        started = time.monotonic()
         for log in logs:
-            yield commit(log, _work(log, options))
+            answer = _work(log, options, staging)
+            batch.append((log, answer))
+            if isinstance(answer, tuple) or time.monotonic() - started >= GROUP_COMMIT_S:
+                yield batch
+                batch, started = [], time.monotonic()
+        if batch:
+            yield batch
         return
     ctx = multiprocessing.get_context("fork")
     window = 2 * workers
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(known,)) as pool:
-        pending: list[tuple[LogFile, Future[Any]]] = []
         queue = iter(logs)
+        pending: list[tuple[LogFile, Future[Answer]]] = []
+
+        def refill() -> None:
+            while len(pending) < window and (log := next(queue, None)) is not None:
+                pending.append((log, pool.submit(_work, log, options, staging)))
+
         try:
-            for log in queue:
-                pending.append((log, pool.submit(_work, log, options)))
-                if len(pending) >= window:
-                    break
+            refill()
             while pending:
-                log, fut = pending.pop(0)
-                yield commit(log, fut.result())
-                nxt = next(queue, None)
-                if nxt is not None:
-                    pending.append((nxt, pool.submit(_work, nxt, options)))
+                batch = [(pending[0][0], pending[0][1].result())]
+                del pending[0]
+                while pending and pending[0][1].done():
+                    batch.append((pending[0][0], pending[0][1].result()))
+                    del pending[0]
+                refill()
+                yield batch
         finally:
             for _, fut in pending:
                 fut.cancel()

@@ -52,8 +52,8 @@ def inspect_log(log: LogFile) -> dict[str, Any]:
             for topic, log_ns in reader.log_times():
                 times[topic].append(log_ns)
             topics = []
-            for name, topic in sorted(reader.topics.items()):
-                msgtype = normalize_msgtype(topic.msgtype)
+            for name, info in sorted(reader.topics.items()):
+                msgtype = normalize_msgtype(info.msgtype)
                 entry: dict[str, Any] = {
                     "name": name,
                     "type": msgtype,

@@ -21,7 +21,6 @@ from forgevla_cli.logs.messages import (
     IMAGE_TYPES,
     EncodedImage,
     ImagePreparer,
-    header_stamp_ns,
     normalize_msgtype,
     vector_getter,
 )
@@ -39,17 +38,7 @@ def fmt_stamp(ns: int) -> str:
 class _Stream:
     spec: StreamSpec
     stamps: list[int] = field(default_factory=list)
-    values: list[Any] = field(default_factory=list)
-    header: bool | None = None
-
-
-def _stamp(stream: _Stream, msg: Any, log_ns: int, use_header: bool) -> int:
-    if stream.header is None:
-        stream.header = use_header and header_stamp_ns(msg) is not None
-    if stream.header:
-        value = header_stamp_ns(msg)
-        return log_ns if value is None else value
-    return log_ns
+    header: bool = False
 
 
 def _check_order(path: Path, stream: _Stream) -> npt.NDArray[np.int64]:
@@ -66,8 +55,7 @@ def _check_order(path: Path, stream: _Stream) -> npt.NDArray[np.int64]:
     return stamps
 
 
-def _stack_vectors(path: Path, stream: _Stream, index: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]:
-    rows = [stream.values[i] for i in index.tolist()]
+def _stack_vectors(path: Path, stream: _Stream, rows: list[npt.NDArray[np.float32]]) -> npt.NDArray[np.float32]:
     sizes = {r.size for r in rows}
     if len(sizes) > 1:
         raise LogError(path, f"{stream.spec.label()}: vector length changes within the log ({sorted(sizes)})")
@@ -86,39 +74,95 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
             raise LogError(path, "log holds no messages")
         mapping = resolve_mapping(str(path), topics, options.cameras, options.actions, options.states, options.no_state)
         streams: dict[str, list[_Stream]] = {}
-        converters: dict[int, Callable[[Any], Any]] = {}
         all_streams: list[_Stream] = []
+        getters: list[Callable[[Any], Any] | None] = []
         for spec in (*mapping.cameras, *mapping.actions, *mapping.states):
             stream = _Stream(spec)
             streams.setdefault(spec.topic, []).append(stream)
             all_streams.append(stream)
             msgtype = topics[spec.topic]
             try:
-                if msgtype in IMAGE_TYPES:
-                    converters[id(stream)] = lambda msg: msg  # decoded later, only for frames used
-                else:
-                    converters[id(stream)] = vector_getter(msgtype, spec.field)
+                getters.append(None if msgtype in IMAGE_TYPES else vector_getter(msgtype, spec.field))
             except DecodeError as err:
                 raise LogError(path, f"{spec.topic}: {err}") from err
-        use_header = options.time == "header"
+        # Pass 1: raw bytes and stamps only (header stamps read without a full deserialisation).
+        raws: dict[str, list[bytes]] = {topic: [] for topic in streams}
+        stamps_by_topic: dict[str, list[int]] = {topic: [] for topic in streams}
         try:
-            for topic, log_ns, msg in reader.messages(streams):
-                for stream in streams[topic]:
-                    stream.stamps.append(_stamp(stream, msg, log_ns, use_header))
-                    stream.values.append(converters[id(stream)](msg))
+            decoders = {t: reader.header_decoder(t) if options.time == "header" else None for t in streams}
+            header_topics: set[str] = set()
+            for topic, log_ns, raw in reader.raw_messages(streams):
+                stamp = log_ns
+                decoder = decoders[topic]
+                if decoder is not None:
+                    value = decoder(raw)
+                    if not raws[topic]:  # a zero stamp on the first message: the driver sets none
+                        if value:
+                            header_topics.add(topic)
+                        else:
+                            decoders[topic] = None
+                    if topic in header_topics:
+                        stamp = value
+                raws[topic].append(raw)
+                stamps_by_topic[topic].append(stamp)
+            for topic, group in streams.items():
+                for stream in group:
+                    stream.stamps = stamps_by_topic[topic]
+                    stream.header = topic in header_topics
+            deserialize = reader.deserialize
+            # Pass 2 (below) deserialises only the messages that samples use.
+            n_cam = len(mapping.cameras)
+            cam_streams, vec_streams = all_streams[:n_cam], all_streams[n_cam:]
+            stamps = [_check_order(path, st) for st in all_streams]
+            for stream, st in zip(all_streams, stamps, strict=True):
+                if st.size == 0:
+                    raise LogError(path, f"{stream.spec.topic}: no messages")
+            episodes, dropped = _episodes(
+                path,
+                options,
+                topics,
+                all_streams,
+                cam_streams,
+                vec_streams,
+                stamps,
+                getters,
+                raws,
+                deserialize,
+                len(mapping.actions),
+            )
         except (LogError, DecodeError) as err:
-            raise LogError(path, str(err)) from err
+            raise LogError(path, str(err).removeprefix(f"{path}: ")) from err
         except Exception as err:
             from forgevla_cli.logs.readers import describe
 
             raise LogError(path, f"cannot read {log.storage} log: {describe(err)}") from err
+    return ExtractResult(log, episodes, mapping, dropped)
 
-    n_cam = len(mapping.cameras)
-    cam_streams, vec_streams = all_streams[:n_cam], all_streams[n_cam:]
-    stamps = [_check_order(path, s) for s in all_streams]
-    for stream, st in zip(all_streams, stamps, strict=True):
-        if st.size == 0:
-            raise LogError(path, f"{stream.spec.topic}: no messages")
+
+def _episodes(
+    path: Path,
+    options: ExtractOptions,
+    topics: dict[str, str],
+    all_streams: list[_Stream],
+    cam_streams: list[_Stream],
+    vec_streams: list[_Stream],
+    stamps: list[npt.NDArray[np.int64]],
+    getters: list[Callable[[Any], Any] | None],
+    raws: dict[str, list[bytes]],
+    deserialize: Callable[[str, bytes], Any],
+    n_act: int,
+) -> tuple[list[Episode], Counter[str]]:
+    """Align, split and materialise episodes, deserialising each used message once."""
+    messages: dict[tuple[str, int], Any] = {}
+
+    def message(topic: str, i: int) -> Any:
+        key = (topic, i)
+        msg = messages.get(key)
+        if msg is None:
+            msg = messages[key] = deserialize(topic, raws[topic][i])
+        return msg
+
+    n_cam = len(cam_streams)
 
     max_age = round(options.max_age * NS)
     gap = round(options.split_gap * NS) if options.split_gap else None
@@ -154,7 +198,7 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
                 enc = image_cache[c].get(i)
                 if enc is None:
                     try:
-                        enc = preparers[c](stream.values[i])
+                        enc = preparers[c](message(stream.spec.topic, i))
                     except DecodeError as err:
                         raise LogError(
                             path, f"{stream.spec.topic}: message {i} at {fmt_stamp(stream.stamps[i])} s: {err}"
@@ -175,14 +219,16 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
             images[stream.spec.name] = frames
             assert shape is not None
             shapes[stream.spec.name] = shape
-        n_act = len(mapping.actions)
-        vecs = [_stack_vectors(path, s, k) for s, k in zip(vec_streams, kept[n_cam:], strict=True)]
+        vecs = [
+            _stack_vectors(path, st, [getter(message(st.spec.topic, i)) for i in k.tolist()])  # type: ignore[misc]
+            for st, getter, k in zip(vec_streams, getters[n_cam:], kept[n_cam:], strict=True)
+        ]
         actions = np.concatenate(vecs[:n_act], axis=1)
         states = np.concatenate(vecs[n_act:], axis=1) if len(vecs) > n_act else None
         episodes.append(
             Episode(images, codecs, shapes, actions, states, reference[keep].astype(np.int64), segment=str(seg_no))
         )
-    return ExtractResult(log, episodes, mapping, dropped)
+    return episodes, dropped
 
 
 def extract(log: LogFile, options: ExtractOptions) -> ExtractResult:

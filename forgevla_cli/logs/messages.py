@@ -99,13 +99,13 @@ def raw_image_to_bgr(
     pixels = np.asarray(data[: step * height], dtype=np.uint8).reshape(height, step)[:, :row]
     pixels = pixels.reshape(height, width, channels)
     if encoding == "rgb8":
-        return cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR)
+        return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR), dtype=np.uint8)
     if encoding == "rgba8":
-        return cv2.cvtColor(pixels, cv2.COLOR_RGBA2BGR)
+        return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_RGBA2BGR), dtype=np.uint8)
     if encoding == "bgra8":
-        return cv2.cvtColor(pixels, cv2.COLOR_BGRA2BGR)
+        return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_BGRA2BGR), dtype=np.uint8)
     if encoding == "mono8":
-        return cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR)
+        return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
     return np.ascontiguousarray(pixels)
 
 
@@ -114,7 +114,7 @@ def _resize(bgr: npt.NDArray[np.uint8], size: tuple[int, int] | None, rotate_180
         bgr = np.ascontiguousarray(bgr[::-1, ::-1])
     if size is not None and (bgr.shape[1], bgr.shape[0]) != size:
         interp = cv2.INTER_AREA if size[0] < bgr.shape[1] else cv2.INTER_LINEAR
-        bgr = cv2.resize(bgr, size, interpolation=interp)
+        bgr = np.asarray(cv2.resize(bgr, size, interpolation=interp), dtype=np.uint8)
     return bgr
 
 
@@ -153,14 +153,15 @@ class ImagePreparer:
         buf = np.frombuffer(data, dtype=np.uint8)
         passthrough = self.size is None and not self.rotate_180
         if passthrough and codec == "jpeg" and self._full is not None:
-            small = cv2.imdecode(buf, cv2.IMREAD_REDUCED_COLOR_8)
+            small = cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8)
             if small is None:
                 raise DecodeError("jpeg image does not decode")
             if small.shape[:2] == self._reduced:
                 return EncodedImage(data, codec, *self._full)
-        bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-        if bgr is None:
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        if decoded is None:
             raise DecodeError(f"{codec} image does not decode")
+        bgr = np.asarray(decoded, dtype=np.uint8)
         if passthrough:
             height, width = int(bgr.shape[0]), int(bgr.shape[1])
             if self._full is None:

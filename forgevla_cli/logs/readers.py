@@ -9,7 +9,7 @@ parsed here: this module only chooses the library and wraps its errors with the 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,6 +116,52 @@ class MessageLog(Protocol):
         """Yield ``(topic, log_time_ns)`` for every message, without deserialising it."""
         ...
 
+    def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
+        """Yield ``(topic, log_time_ns, serialised bytes)``; :meth:`deserialize` decodes one later."""
+        ...
+
+    def deserialize(self, topic: str, raw: bytes) -> Any: ...
+
+    def header_decoder(self, topic: str) -> Callable[[bytes], int] | None:
+        """A function reading only the leading ``std_msgs/Header`` stamp (ns) of a raw message, or None
+        when the topic's type does not start with a header. Ingest uses it to align on header stamps
+        while deserialising in full only the messages a sample uses."""
+        ...
+
+
+def _header_decoder(typestore: Any, msgtype: str, ros1: bool) -> Callable[[bytes], int] | None:
+    fields = typestore.fielddefs.get(msgtype)
+    if not fields or not fields[1] or fields[1][0][0] != "header":
+        return None
+    if fields[1][0][1][1] != "std_msgs/msg/Header":
+        return None
+    # Only the stamp is read, with rosbags' own deserialiser for builtin_interfaces/Time: it opens
+    # the CDR payload; in ROS1 it follows the header's uint32 seq.
+    msgdef = typestore.get_msgdef("builtin_interfaces/msg/Time")
+    cls = msgdef.cls
+    ros1_deserialize = msgdef.deserialize_ros1
+    le, be = msgdef.deserialize_cdr_le, msgdef.deserialize_cdr_be
+
+    def ros1_stamp(raw: bytes) -> int:
+        stamp, _ = ros1_deserialize(raw, 4, cls, typestore)
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+    def cdr_stamp(raw: bytes) -> int:
+        stamp, _ = (le if raw[1] else be)(memoryview(raw)[4:], 0, cls, typestore)
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+    return ros1_stamp if ros1 else cdr_stamp
+
+
+_TYPESTORES: dict[str, Any] = {}
+"""Typestores by their type definitions: rosbags generates (de)serialisers per typestore, which costs
+~15 ms per log; logs with the same definitions share one typestore in this process."""
+
+
+def _shared_typestore(typestore: Any) -> Any:
+    key = repr(sorted(typestore.fielddefs.items()))
+    return _TYPESTORES.setdefault(key, typestore)
+
 
 class RosbagsLog:
     """ROS1 and ROS2 logs through ``rosbags.highlevel.AnyReader``."""
@@ -128,13 +174,15 @@ class RosbagsLog:
         self.storage = storage
         self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         stack.enter_context(self._reader)
-        self.topics = {}
+        self.topics: dict[str, Topic] = {}
         for con in self._reader.connections:
             old = self.topics.get(con.topic)
             count = con.msgcount + (old.count if old else 0)
             self.topics[con.topic] = Topic(con.topic, con.msgtype, count)
         self.start_ns = self._reader.start_time if self._reader.message_count else 0
         self.end_ns = self._reader.end_time if self._reader.message_count else 0
+        self._typestore = _shared_typestore(self._reader.typestore)
+        self._ros1 = not self._reader.is2
 
     def messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, Any]]:
         wanted = set(topics)
@@ -146,6 +194,23 @@ class RosbagsLog:
     def log_times(self) -> Iterator[tuple[str, int]]:
         for con, log_ns, _raw in self._reader.messages():
             yield con.topic, log_ns
+
+    def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
+        wanted = set(topics)
+        cons = [c for c in self._reader.connections if c.topic in wanted]
+        # One log, one sub-reader: iterate it directly (AnyReader's merge across logs costs ~10%).
+        (sub,) = self._reader.readers
+        for con, log_ns, raw in sub.messages(connections=cons):
+            yield con.topic, log_ns, raw
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        msgtype = self.topics[topic].msgtype
+        if self._ros1:
+            return self._typestore.deserialize_ros1(raw, msgtype)
+        return self._typestore.deserialize_cdr(raw, msgtype)
+
+    def header_decoder(self, topic: str) -> Callable[[bytes], int] | None:
+        return _header_decoder(self._typestore, self.topics[topic].msgtype, self._ros1)
 
 
 class McapLog:
@@ -165,8 +230,9 @@ class McapLog:
         self._typestore = get_typestore(Stores.ROS1_NOETIC)
         self._msgtypes: dict[int, str] = {}
         self._encodings: dict[int, str] = {}
+        self._channel_topics: dict[int, str] = {}
         counts = summary.statistics.channel_message_counts
-        self.topics = {}
+        self.topics: dict[str, Topic] = {}
         for channel in summary.channels.values():
             schema = summary.schemas.get(channel.schema_id)
             name = schema.name if schema else "?"
@@ -176,6 +242,7 @@ class McapLog:
                 self._typestore.register(types)
             self._msgtypes[channel.id] = msgtype
             self._encodings[channel.id] = channel.message_encoding
+            self._channel_topics[channel.id] = channel.topic
             self.topics[channel.topic] = Topic(channel.topic, msgtype, counts.get(channel.id, 0))
         self.start_ns = summary.statistics.message_start_time
         self.end_ns = summary.statistics.message_end_time
@@ -194,6 +261,27 @@ class McapLog:
     def log_times(self) -> Iterator[tuple[str, int]]:
         for _schema, channel, message in self._reader.iter_messages(log_time_order=True):
             yield channel.topic, message.log_time
+
+    def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
+        for _schema, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
+            yield channel.topic, message.log_time, message.data
+
+    def _channel(self, topic: str) -> int:
+        return next(cid for cid, t in self._channel_topics.items() if t == topic)
+
+    def deserialize(self, topic: str, raw: bytes) -> Any:
+        cid = self._channel(topic)
+        if self._encodings[cid] == "ros1":
+            return self._typestore.deserialize_ros1(raw, self._msgtypes[cid])
+        if self._encodings[cid] == "cdr":
+            return self._typestore.deserialize_cdr(raw, self._msgtypes[cid])
+        raise LogError(self.path, f"{topic}: unsupported message encoding {self._encodings[cid]!r}")
+
+    def header_decoder(self, topic: str) -> Callable[[bytes], int] | None:
+        cid = self._channel(topic)
+        if self._encodings[cid] not in ("ros1", "cdr"):
+            return None
+        return _header_decoder(self._typestore, self._msgtypes[cid], self._encodings[cid] == "ros1")
 
 
 def open_message_log(log: LogFile, stack: ExitStack) -> MessageLog:

@@ -191,7 +191,7 @@ BAD = [
 def test_bad_input_gives_one_line_and_exit_1(tmp_path: Path, kind: str) -> None:
     bad, message = _bad(tmp_path, kind)
     out = tmp_path / "out"
-    code, stdout, err = run("-q", "ingest", bad, "--out", out, "-j", "1")
+    code, _stdout, err = run("-q", "ingest", bad, "--out", out, "-j", "1")
     assert code == 1
     assert err.splitlines() == [f"ERROR: {message}"]
     from forgevla_cli.dataset.reader import is_dataset

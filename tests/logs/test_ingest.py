@@ -43,7 +43,7 @@ def test_every_format_ingests_the_same_episode(tmp_path: Path, storage: str) -> 
     assert ep.source == str(log)
     frames = ep.images["camera_front"]
     assert frames.shape == (11, 32, 32, 3)
-    assert [int(round(f.mean())) for f in frames] == [k * 10 for k in range(1, 12)]
+    assert [round(f.mean()) for f in frames] == [k * 10 for k in range(1, 12)]
     assert report.files[0].dropped == {"/action: no message yet": 1}
 
 
@@ -64,7 +64,7 @@ def test_rate_grid_samples_latest_frames(tmp_path: Path) -> None:
     ep = open_dataset(tmp_path / "out").episode(0)
     stamps_ms = ((ep.timestamps - T0) // MS).tolist()
     assert stamps_ms == [0, 250, 500, 750]
-    assert [int(round(f.mean())) for f in ep.images["camera_front"]] == [0, 20, 50, 70]
+    assert [round(f.mean()) for f in ep.images["camera_front"]] == [0, 20, 50, 70]
     assert open_dataset(tmp_path / "out").fps == 4.0
 
 

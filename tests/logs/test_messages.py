@@ -59,7 +59,7 @@ def test_raw_image_encodings_decode_to_rgb(tmp_path: Path, storage: str, encodin
 
 
 def test_png_compressed_images_keep_their_bytes(tmp_path: Path) -> None:
-    ok, buf = cv2.imencode(".png", PIXELS[..., ::-1])
+    _ok, buf = cv2.imencode(".png", PIXELS[..., ::-1])
     data = buf.tobytes()
     path = _log(
         tmp_path / "p.bag", "ros1", lambda w, s, k: w.compressed_image(s, data, "png"), {"/action": _float_action}
@@ -71,7 +71,7 @@ def test_png_compressed_images_keep_their_bytes(tmp_path: Path) -> None:
 
 
 def _jpeg_cam(w: LogWriter, stamp: int, k: int) -> Any:
-    ok, buf = cv2.imencode(".jpg", np.full((8, 8, 3), 100, np.uint8))
+    _ok, buf = cv2.imencode(".jpg", np.full((8, 8, 3), 100, np.uint8))
     return w.compressed_image(stamp, buf.tobytes())
 
 
