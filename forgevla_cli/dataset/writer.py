@@ -187,7 +187,10 @@ class DatasetWriter:
             )
         self.options = options
         self.fps = fps
-        shutil.rmtree(self.staging, ignore_errors=True)  # leftovers of an interrupted run
+        # leftovers of an interrupted run: staged episodes and half-written metadata temp files
+        shutil.rmtree(self.staging, ignore_errors=True)
+        for tmp in (root / "meta").glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
         self._rows: list[dict[str, Any]] = read_manifest(root).to_pylist()
         self._sources = {r["source_sha256"] for r in self._rows}
 

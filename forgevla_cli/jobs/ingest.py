@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import multiprocessing
 import time
@@ -214,6 +215,7 @@ def _run(
         return
     ctx = multiprocessing.get_context("fork")
     window = 2 * workers
+    gc.freeze()  # keep the children's garbage collector off the parent's pages (fewer copy-on-write faults)
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(known,)) as pool:
         queue = iter(logs)
         pending: list[tuple[LogFile, Future[Answer]]] = []
@@ -235,3 +237,4 @@ def _run(
         finally:
             for _, fut in pending:
                 fut.cancel()
+            gc.unfreeze()

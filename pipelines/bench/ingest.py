@@ -1,6 +1,6 @@
 """Benchmark: `forgevla ingest` against its floor (read + JPEG-decode the same frames in a bare loop).
 
-Builds a ROS2-mcap and a ROS1 archive (8 logs x 300 frames = 2,400 JPEG frames at 128x128, 10 Hz, plus
+Builds a ROS2-mcap and a ROS1 archive (8 logs x 1,000 frames = 8,000 JPEG frames at 128x128, 10 Hz, plus
 50 Hz joint states), then times, in the same run:
   floor  - one process: rosbags AnyReader over the camera topic, deserialise, cv2.imdecode every frame;
   ingest - forgevla's ingest job with 1 and with 2 workers: read every message, align the joint states
@@ -8,7 +8,7 @@ Builds a ROS2-mcap and a ROS1 archive (8 logs x 300 frames = 2,400 JPEG frames a
            --action /joint_states:velocity --state /joint_states:position.
 Prints median frames/s, the median of paired ratios to the floor, and a Markdown table. Not a test.
 
-    python pipelines/bench/ingest.py [--logs 8] [--frames 300] [--repeats 9]
+    python pipelines/bench/ingest.py [--logs 8] [--frames 1000] [--repeats 9]
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def ours(folder: Path, out: Path, workers: int) -> tuple[float, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--logs", type=int, default=8)
-    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=9)
     args = ap.parse_args()
     cv2.setNumThreads(1)

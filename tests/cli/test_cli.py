@@ -291,3 +291,8 @@ def test_image_size_resizes_every_camera(tmp_path: Path) -> None:
     frames = open_dataset(tmp_path / "ds").episode(0).images["camera_front"]
     assert frames.shape == (3, 8, 8, 3)
     assert cv2.imdecode is not None
+
+
+def test_debug_shows_a_traceback(tmp_path: Path) -> None:
+    code, _, err = run("--debug", "ingest", tmp_path / "missing", "--out", tmp_path / "o")
+    assert code == 2 and "Traceback" in err and err.strip().endswith("no such file or folder")

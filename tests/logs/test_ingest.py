@@ -149,3 +149,65 @@ def test_resize_and_rotate(tmp_path: Path) -> None:
     ds = open_dataset(tmp_path / "out")
     assert ds.info["cameras"]["camera_front"] == {"height": 8, "width": 16, "codec": "jpeg"}
     assert ds.episode(0).images["camera_front"].shape == (3, 8, 16, 3)
+
+
+def test_interrupt_keeps_committed_work_and_resume_completes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from forgevla_cli.dataset.writer import DatasetWriter
+
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for i in range(4):
+        write_basic_log(folder / f"{i}.bag", "ros1", frames=5 + i)
+    ingest([folder], tmp_path / "clean", _opts())
+    monkeypatch.setattr("forgevla_cli.jobs.ingest.GROUP_COMMIT_S", 0.0)  # one commit per log
+    real = DatasetWriter.commit_many
+    calls = {"n": 0}
+
+    def interrupted(self: DatasetWriter, batch: list) -> list:  # type: ignore[type-arg]
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt  # Ctrl-C while the third log is being committed
+        return real(self, batch)
+
+    monkeypatch.setattr(DatasetWriter, "commit_many", interrupted)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        ingest([folder], out, _opts())
+    monkeypatch.setattr(DatasetWriter, "commit_many", real)
+    ds = open_dataset(out)
+    assert [r["source"] for r in ds.rows] == [str(folder / "0.bag"), str(folder / "1.bag")]
+    assert not (out / ".staging").exists()
+    # what a hard kill can leave behind: a staged episode and a half-written manifest temp file
+    (out / ".staging").mkdir()
+    (out / ".staging" / "episode-x.parquet").write_bytes(b"partial")
+    (out / "meta" / ".episodes.parquet.abc.tmp").write_bytes(b"partial")
+    report = ingest([folder], out, _opts())
+    assert [f.status for f in report.files] == ["skipped", "skipped", "ok", "ok"]
+    assert not list((out / "meta").glob(".*.tmp"))
+    a, b = open_dataset(tmp_path / "clean"), open_dataset(out)
+    assert [r["length"] for r in a.rows] == [r["length"] for r in b.rows]
+    for x, y in zip(a.episodes(), b.episodes(), strict=True):
+        assert x.encoded_images == y.encoded_images and np.array_equal(x.actions, y.actions)
+
+
+def test_bare_db3_file(tmp_path: Path) -> None:
+    import shutil
+
+    bag = write_basic_log(tmp_path / "bag", "ros2-sqlite3", frames=4)
+    bare = tmp_path / "bare.db3"
+    shutil.copy(bag / "bag.db3", bare)
+    report = ingest([bare], tmp_path / "out", _opts())
+    assert report.to_dict()["samples"] == 4
+
+
+def test_samples_stream_in_order(tmp_path: Path) -> None:
+    for i in range(2):
+        write_basic_log(tmp_path / f"{i}.bag", "ros1", frames=3 + i)
+    ingest([tmp_path / "0.bag", tmp_path / "1.bag"], tmp_path / "out", _opts())
+    ds = open_dataset(tmp_path / "out")
+    samples = list(ds.samples())
+    assert [(s.episode_index, s.frame_index) for s in samples] == [(0, 0), (0, 1), (0, 2)] + [(1, k) for k in range(4)]
+    ep = ds.episode(1)
+    assert np.array_equal(np.stack([s.action for s in samples[3:]]), ep.actions)
+    assert np.array_equal(samples[4].images["camera_front"], ep.images["camera_front"][1])
+    assert ds.num_samples == 7 and len(ds) == 2
