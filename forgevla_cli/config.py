@@ -1,40 +1,40 @@
-"""Settings from ``forgevla.toml`` in the working folder, as typed dataclasses (flags override them)."""
+"""Settings from ``forgevla.toml`` in the working folder, loaded into the library's typed options.
+
+Flags override the file; unknown keys in a known table are an error so that typos do not pass silently.
+Tables of later commands are left to those commands.
+"""
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from forgevla_cli.errors import ConfigError
+from forgevla_cli.errors import ConfigError, UsageError
+from forgevla_cli.logs.episode import ExtractOptions
 
 CONFIG_NAME = "forgevla.toml"
 
 
 @dataclass(frozen=True)
-class IngestSettings:
-    """The ``[ingest]`` table: how a site's logs map onto cameras, actions and states."""
-
-    cameras: tuple[str, ...] = ()
-    actions: tuple[str, ...] = ()
-    states: tuple[str, ...] = ()
-    no_state: bool = False
-    rate: float | None = None
-    max_age: float = 0.2
-    time: str = "header"
-    split_gap: float | None = None
-    image_size: str | None = None
-    rotate_180: bool = False
-    hdf5_fps: float = 20.0
-
-
-@dataclass(frozen=True)
 class Config:
-    """Everything a ``forgevla.toml`` may hold; unknown keys are an error so typos do not pass silently."""
+    """What a ``forgevla.toml`` holds (so far: the ``[ingest]`` table)."""
 
     path: Path | None = None
-    ingest: IngestSettings = field(default_factory=IngestSettings)
+    ingest: ExtractOptions = field(default_factory=ExtractOptions)
+
+
+def parse_image_size(text: str | int | None, label: str = "image_size") -> tuple[int, int] | None:
+    """``128`` -> (128, 128); ``160x120`` -> (width 160, height 120)."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+))?\s*", str(text))
+    if not m or int(m.group(1)) <= 0 or (m.group(2) and int(m.group(2)) <= 0):
+        raise UsageError(f"bad {label} {text!r}: expected N or WIDTHxHEIGHT")
+    width = int(m.group(1))
+    return (width, int(m.group(2)) if m.group(2) else width)
 
 
 def _as_tuple(value: Any, key: str, path: Path) -> tuple[str, ...]:
@@ -45,8 +45,8 @@ def _as_tuple(value: Any, key: str, path: Path) -> tuple[str, ...]:
     raise ConfigError(f"{path}: [ingest] {key} must be a string or a list of strings")
 
 
-def _ingest_from_table(table: dict[str, Any], path: Path) -> IngestSettings:
-    known = {f.name: f for f in fields(IngestSettings)}
+def _ingest_from_table(table: dict[str, Any], path: Path) -> ExtractOptions:
+    known = {f.name for f in fields(ExtractOptions)}
     aliases = {"camera": "cameras", "action": "actions", "state": "states"}
     values: dict[str, Any] = {}
     for raw_key, value in table.items():
@@ -56,8 +56,8 @@ def _ingest_from_table(table: dict[str, Any], path: Path) -> IngestSettings:
         if key in ("cameras", "actions", "states"):
             values[key] = _as_tuple(value, raw_key, path)
         elif key in ("rate", "max_age", "split_gap", "hdf5_fps"):
-            if not isinstance(value, int | float) or isinstance(value, bool) or value <= 0:
-                raise ConfigError(f"{path}: [ingest] {raw_key} must be a positive number")
+            if not isinstance(value, int | float) or isinstance(value, bool) or value < 0:
+                raise ConfigError(f"{path}: [ingest] {raw_key} must be a non-negative number")
             values[key] = float(value)
         elif key in ("no_state", "rotate_180"):
             if not isinstance(value, bool):
@@ -68,8 +68,11 @@ def _ingest_from_table(table: dict[str, Any], path: Path) -> IngestSettings:
                 raise ConfigError(f"{path}: [ingest] time must be 'header' or 'log'")
             values[key] = value
         elif key == "image_size":
-            values[key] = str(value)
-    return IngestSettings(**values)
+            try:
+                values[key] = parse_image_size(value)
+            except UsageError as err:
+                raise ConfigError(f"{path}: [ingest] {err}") from err
+    return ExtractOptions(**values)
 
 
 def load_config(folder: Path | None = None) -> Config:

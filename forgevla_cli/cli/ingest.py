@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import os
-import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info, json_option, progress
-from forgevla_cli.config import load_config
-from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, UsageError
+from forgevla_cli.config import load_config, parse_image_size
+from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from forgevla_cli.jobs.ingest import FileOutcome, ingest
-from forgevla_cli.logs.episode import ExtractOptions
 
 EXAMPLE = """\b
 Examples:
@@ -32,21 +31,6 @@ Topic mapping can also live in ./forgevla.toml (flags win):
 
 Exit codes: 0 every file ingested (or already there), 1 a file failed, 2 usage error.
 """
-
-
-def parse_image_size(text: str | None) -> tuple[int, int] | None:
-    """``128`` -> (128, 128); ``160x120`` -> (width 160, height 120)."""
-    if text is None:
-        return None
-    m = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+))?\s*", str(text))
-    if not m or int(m.group(1)) <= 0 or (m.group(2) and int(m.group(2)) <= 0):
-        raise UsageError(f"bad --image-size {text!r}: expected N or WIDTHxHEIGHT")
-    w = int(m.group(1))
-    return (w, int(m.group(2)) if m.group(2) else w)
-
-
-def _pick(flag: Any, conf: Any) -> Any:
-    return conf if flag is None or flag == () else flag
 
 
 @click.command("ingest", epilog=EXAMPLE)
@@ -137,20 +121,21 @@ def ingest_command(
     PATHS are log files or folders, searched recursively: ROS1 .bag, ROS2 bags (folders, .db3, .mcap),
     plain MCAP, and robomimic/LIBERO .hdf5 demo files. Re-running skips logs already in OUT.
     """
-    conf = load_config().ingest
-    options = ExtractOptions(
-        cameras=_pick(cameras, conf.cameras),
-        actions=_pick(actions, conf.actions),
-        states=_pick(states, conf.states),
-        no_state=bool(_pick(no_state, conf.no_state)),
-        rate=_pick(rate, conf.rate),
-        max_age=float(_pick(max_age, conf.max_age)),
-        time=_pick(time_source, conf.time),
-        split_gap=_pick(split_gap, conf.split_gap),
-        image_size=parse_image_size(_pick(image_size, conf.image_size)),
-        rotate_180=bool(_pick(rotate_180, conf.rotate_180)),
-        hdf5_fps=float(_pick(hdf5_fps, conf.hdf5_fps)),
-    )
+    flags: dict[str, Any] = {
+        "cameras": cameras,
+        "actions": actions,
+        "states": states,
+        "no_state": no_state,
+        "rate": rate,
+        "max_age": max_age,
+        "time": time_source,
+        "split_gap": split_gap,
+        "image_size": parse_image_size(image_size, "--image-size"),
+        "rotate_180": rotate_180,
+        "hdf5_fps": hdf5_fps,
+    }
+    # flags win over ./forgevla.toml, which wins over the defaults
+    options = replace(load_config().ingest, **{k: v for k, v in flags.items() if v is not None and v != ()})
     workers = workers or os.cpu_count() or 1
     codes: list[int] = []
     with progress("ingest", "files") as bar:

@@ -296,3 +296,13 @@ def test_image_size_resizes_every_camera(tmp_path: Path) -> None:
 def test_debug_shows_a_traceback(tmp_path: Path) -> None:
     code, _, err = run("--debug", "ingest", tmp_path / "missing", "--out", tmp_path / "o")
     assert code == 2 and "Traceback" in err and err.strip().endswith("no such file or folder")
+
+
+def test_bad_config_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    write_basic_log(tmp_path / "a.bag", "ros1", frames=3)
+    (tmp_path / "forgevla.toml").write_text("[ingest]\ncamras = ['/x']\n")
+    code, _, err = run("ingest", "a.bag", "--out", "ds", cwd=tmp_path)
+    assert code == 2 and err.strip() == f"ERROR: {tmp_path / 'forgevla.toml'}: unknown key 'camras' in [ingest]"
+    (tmp_path / "forgevla.toml").write_text("[ingest]\nimage_size = 'big'\n")
+    code, _, err = run("ingest", "a.bag", "--out", "ds", cwd=tmp_path)
+    assert code == 2 and "bad image_size 'big'" in err
