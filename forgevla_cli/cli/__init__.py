@@ -49,9 +49,13 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
 def _register() -> None:
     from forgevla_cli.cli.ingest import ingest_command
     from forgevla_cli.cli.inspect import inspect_command
+    from forgevla_cli.cli.simulate import simulate_command
+    from forgevla_cli.cli.suites import suites_command
 
     main.add_command(inspect_command)
     main.add_command(ingest_command)
+    main.add_command(suites_command)
+    main.add_command(simulate_command)
 
 
 _register()

@@ -1,0 +1,267 @@
+"""``forgevla simulate``: expert rollouts written as real robot logs (or a ready annotated dataset)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.dataset.format import atomic_write_json
+from forgevla_cli.errors import ForgevlaError, UsageError
+from forgevla_cli.logs.episode import ExtractOptions
+
+BASE_NS = 1_767_225_600_000_000_000  # 2026-01-01: episode k starts k * 100 s later
+EPISODE_SPACING_NS = 100 * 1_000_000_000
+SEED_STRIDE = 1_000_003
+
+
+@dataclass(frozen=True)
+class SimulateOptions:
+    suite: str
+    tasks: tuple[int, ...]
+    episodes: int
+    out: Path
+    fmt: str = "ros2-mcap"
+    seed: int = 0
+    noise: float = 0.05
+    annotated: bool = False
+    object_state: bool = False
+
+
+@dataclass
+class EpisodeOutcome:
+    index: int
+    task: int
+    instruction: str
+    seed: int
+    log: str
+    status: str  # "ok", "skipped" or "failed"
+    success: bool = False
+    length: int = 0
+    error: str | None = None
+
+
+@dataclass
+class SimulateReport:
+    out: str
+    suite: str
+    episodes: list[EpisodeOutcome] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        done = [e for e in self.episodes if e.status == "ok"]
+        return {
+            "out": self.out,
+            "suite": self.suite,
+            "episodes_written": len(done),
+            "episodes_skipped": sum(e.status == "skipped" for e in self.episodes),
+            "episodes_failed": sum(e.status == "failed" for e in self.episodes),
+            "expert_success_rate": (sum(e.success for e in done) / len(done)) if done else None,
+            "steps": sum(e.length for e in done),
+            "episodes": [e.__dict__ for e in self.episodes],
+        }
+
+
+def sim_ingest_options(suite_name: str) -> ExtractOptions:
+    """How forgevla's simulated logs map onto episodes: every control step a sample."""
+    from forgevla_cli.sim.record import TOPICS, camera_topic
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(suite_name)
+    return ExtractOptions(
+        cameras=(f"{camera_topic(suite)}:{suite.camera}",),
+        actions=(TOPICS["action"],),
+        states=(f"{TOPICS['joints']}:position", TOPICS["eef"]),
+        rate=float(suite.control_hz),
+    )
+
+
+def plan(options: SimulateOptions) -> list[tuple[int, int, int]]:
+    """(episode index, task index, seed) for every episode: tasks in turn, seeds from ``--seed``."""
+    return [(k, options.tasks[k % len(options.tasks)], options.seed * SEED_STRIDE + k) for k in range(options.episodes)]
+
+
+_ENV: Any = None
+
+
+def _env(suite_name: str) -> Any:
+    global _ENV
+    if _ENV is None:
+        from forgevla_cli.sim.suites import get_suite
+
+        _ENV = get_suite(suite_name).make_env()
+    return _ENV
+
+
+def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, staging: Path | None) -> Any:
+    """Roll out and write one episode (runs in a worker). Returns (outcome, staged episodes or None)."""
+    from forgevla_cli.sim.experts import expert_for
+    from forgevla_cli.sim.record import log_name, write_episode
+    from forgevla_cli.sim.rollout import run_episode
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(options.suite)
+    task = suite.task(task_index)
+    fmt = "ros2-mcap" if options.annotated else options.fmt
+    name = log_name(index, fmt)
+    outcome = EpisodeOutcome(index, task.index, task.instruction, seed, name, "ok")
+    try:
+        env = _env(options.suite)
+        every = 1 if fmt == "hdf5" else suite.control_hz // suite.camera_hz
+        result = run_episode(
+            env,
+            suite,
+            task,
+            seed,
+            expert_for(suite.name, options.noise),
+            record_every=every,
+            start_ns=BASE_NS + index * EPISODE_SPACING_NS,
+            object_state=options.object_state,
+        )
+        outcome.success, outcome.length = result.success, result.length
+        if not options.annotated:
+            write_episode(options.out / name, fmt, suite, result)
+            return outcome, None
+        assert staging is not None
+        from forgevla_cli.dataset.writer import stage_episode
+        from forgevla_cli.logs.extract import extract
+        from forgevla_cli.logs.readers import LogFile
+
+        tmp = staging / f"log-{index}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        write_episode(tmp, fmt, suite, result)
+        try:
+            extracted = extract(LogFile(tmp, "ros2-mcap"), sim_ingest_options(options.suite))
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        staged = []
+        for ep in extracted.episodes:
+            ep.task = task.instruction
+            staged.append(stage_episode(staging, ep))
+        return outcome, staged
+    except ForgevlaError as err:
+        outcome.status, outcome.error = "failed", str(err)
+    except Exception as err:  # a simulator crash fails this episode, not the run
+        global _ENV
+        _ENV = None
+        outcome.status = "failed"
+        outcome.error = f"{type(err).__name__}: {err} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})"
+    return outcome, None
+
+
+def _source_key(options: SimulateOptions, index: int, task: int, seed: int) -> str:
+    text = f"{options.suite}:{index}:{task}:{seed}:{options.noise}:{options.object_state}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def simulate(
+    options: SimulateOptions, workers: int = 1, on_episode: Callable[[EpisodeOutcome], None] | None = None
+) -> SimulateReport:
+    """Roll out ``options.episodes`` expert episodes; finished episodes survive Ctrl-C, a re-run resumes."""
+    from forgevla_cli.sim.record import FORMATS
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(options.suite)
+    if options.fmt not in FORMATS:
+        raise UsageError(f"unknown format {options.fmt!r} (choose from {', '.join(FORMATS)})")
+    for t in options.tasks:
+        suite.task(t)
+    if options.episodes < 1:
+        raise UsageError("--episodes must be at least 1")
+    try:
+        options.out.mkdir(parents=True, exist_ok=True)
+        probe = options.out / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise UsageError(f"{options.out}: cannot write here: {err.strerror or err}") from err
+    report = SimulateReport(str(options.out), suite.name)
+    episodes = plan(options)
+    if options.annotated:
+        from forgevla_cli.dataset.writer import DatasetWriter
+
+        fingerprint = {
+            "simulate": {"suite": suite.name, "noise": options.noise},
+            **sim_ingest_options(suite.name).fingerprint(),
+        }
+        with DatasetWriter(options.out, fingerprint) as writer:
+            todo = [(k, t, s) for k, t, s in episodes if not writer.has_source(_source_key(options, k, t, s))]
+            skipped = {k for k, _, _ in episodes} - {k for k, _, _ in todo}
+            for k, t, s in episodes:
+                if k in skipped:
+                    report.episodes.append(EpisodeOutcome(k, t, suite.task(t).instruction, s, "", "skipped"))
+            for outcome, staged in _run(options, todo, workers, writer.staging):
+                if staged is not None:
+                    key = _source_key(options, outcome.index, outcome.task, outcome.seed)
+                    writer.commit(f"sim:{suite.name}:{outcome.log}", key, staged)
+                report.episodes.append(outcome)
+                if on_episode:
+                    on_episode(outcome)
+        return report
+    from forgevla_cli.sim.record import log_name
+
+    labels_path = options.out / "labels.json"
+    labels = _read_labels(labels_path)
+    todo = []
+    for k, t, s in episodes:
+        name = log_name(k, options.fmt)
+        if (options.out / name).exists() and name in labels:
+            report.episodes.append(EpisodeOutcome(k, t, suite.task(t).instruction, s, name, "skipped"))
+        else:
+            todo.append((k, t, s))
+    try:
+        for outcome, _ in _run(options, todo, workers, None):
+            report.episodes.append(outcome)
+            if outcome.status == "ok":
+                labels[outcome.log] = {
+                    "log": outcome.log,
+                    "task": outcome.task,
+                    "instruction": outcome.instruction,
+                    "seed": outcome.seed,
+                    "expert_success": outcome.success,
+                    "length": outcome.length,
+                }
+            if on_episode:
+                on_episode(outcome)
+    finally:
+        # the labels stay beside the logs, never inside them; written even when interrupted
+        atomic_write_json(
+            labels_path, {"suite": suite.name, "format": options.fmt, "episodes": [labels[k] for k in sorted(labels)]}
+        )
+    return report
+
+
+def _read_labels(path: Path) -> dict[str, dict[str, Any]]:
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+        return {e["log"]: e for e in data["episodes"]}
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise UsageError(f"{path}: cannot read labels: {err}") from err
+
+
+def _run(
+    options: SimulateOptions, todo: list[tuple[int, int, int]], workers: int, staging: Path | None
+) -> Iterator[tuple[EpisodeOutcome, Any]]:
+    """Episodes in order, inline or in worker processes (each builds its environment once)."""
+    if workers <= 1 or len(todo) <= 1:
+        for k, t, s in todo:
+            yield _episode(options, k, t, s, staging)
+        return
+    ctx = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        futures: list[Future[Any]] = [pool.submit(_episode, options, k, t, s, staging) for k, t, s in todo]
+        try:
+            for fut in futures:
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()

@@ -1,0 +1,1 @@
+"""Simulation: task suites on robosuite, scripted experts, log recording and rollout evaluation."""

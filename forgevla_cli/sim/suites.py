@@ -1,0 +1,104 @@
+"""The task suite registry: suites of language-conditioned tasks that share one scene distribution."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from forgevla_cli.errors import UsageError
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task: its index in the suite, instruction, horizon (control steps) and suite-specific goal."""
+
+    index: int
+    name: str
+    instruction: str
+    horizon: int
+    goal: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A scene distribution and its tasks; ``make_env`` builds the robosuite environment lazily."""
+
+    name: str
+    description: str
+    tasks: tuple[Task, ...]
+    make_env: Callable[..., Any]
+    camera: str
+    control_hz: int = 20
+    camera_hz: int = 10
+    image_size: int = 128
+    action_dim: int = 7
+
+    def task(self, index: int) -> Task:
+        if not 0 <= index < len(self.tasks):
+            raise UsageError(f"suite {self.name} has no task {index} (tasks 0-{len(self.tasks) - 1})")
+        return self.tasks[index]
+
+    def select(self, spec: str | None) -> list[Task]:
+        """Tasks from a ``0,3,5`` / ``0-4`` list (all when None)."""
+        if spec is None or spec.strip() in ("", "all"):
+            return list(self.tasks)
+        out: list[Task] = []
+        for part in spec.split(","):
+            part = part.strip()
+            try:
+                if "-" in part:
+                    lo, hi = (int(x) for x in part.split("-", 1))
+                    out += [self.task(i) for i in range(lo, hi + 1)]
+                else:
+                    out.append(self.task(int(part)))
+            except ValueError as err:
+                raise UsageError(f"bad task list {spec!r}: expected e.g. 0,3,5 or 0-4") from err
+        return out
+
+
+def _make_reach(**kwargs: Any) -> Any:
+    from robosuite.controllers import load_composite_controller_config
+
+    from forgevla_cli.sim.reach_env import TabletopReach
+
+    return TabletopReach(
+        controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"), **kwargs
+    )
+
+
+def _reach_tasks() -> tuple[Task, ...]:
+    from forgevla_cli.sim.reach_layout import OBJECTS
+
+    tasks = []
+    for i, name in enumerate(OBJECTS):
+        colour, shape = name.split("_")
+        tasks.append(Task(i, f"touch-{colour}-{shape}", f"touch the {colour} {shape}", horizon=60, goal={"object": i}))
+    return tuple(tasks)
+
+
+SUITES: dict[str, Suite] = {}
+
+
+def register(suite: Suite) -> None:
+    SUITES[suite.name] = suite
+
+
+register(
+    Suite(
+        name="tabletop-reach",
+        description="Ten large coloured objects (five colours, cube or ball) shuffled over the table every "
+        "episode; touch the named one. Short horizons; learnable from pixels on a CPU.",
+        tasks=_reach_tasks(),
+        make_env=_make_reach,
+        camera="taskview",
+    )
+)
+
+
+def get_suite(name: str) -> Suite:
+    """The suite called ``name``, or a usage error listing the known ones."""
+    suite = SUITES.get(name)
+    if suite is None:
+        raise UsageError(f"unknown suite {name!r} (known: {', '.join(sorted(SUITES))})")
+    return suite
