@@ -3,7 +3,7 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-done
-GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
 export OMP_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
 
@@ -21,6 +21,7 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt torch==2.13.0
 	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps robosuite==1.5.2
 	$(PY) -c "import torch; assert torch.__version__.startswith('2.13.0') and not torch.version.cuda, torch.__version__"
 	touch $(STAMP)
 

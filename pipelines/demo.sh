@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job on the bundled samples: inspect each site's logs, ingest them into episodes (each site
-# from its own folder, so its forgevla.toml maps the topics), ingest the public seed set, inspect all.
+# from its own folder, so its forgevla.toml maps the topics), then inspect the episodes and the seed set.
 # Usage: pipelines/demo.sh [OUT]   (default OUT: build/demo; re-running resumes and skips what is done)
 set -euo pipefail
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,4p' "$0"; exit 0; fi
@@ -17,9 +17,7 @@ for site in site-a site-b site-c; do
   run forgevla ingest logs/ --out "$out/$site/episodes"
 done
 cd "$repo"
-step "seed set: forgevla ingest samples/seed --out $out/seed"
-run forgevla ingest samples/seed --out "$out/seed" --camera agentview_rgb --state ee_pos
-for ds in "$out"/site-a/episodes "$out"/site-b/episodes "$out"/site-c/episodes "$out"/seed; do
+for ds in "$out"/site-a/episodes "$out"/site-b/episodes "$out"/site-c/episodes "$repo/samples/seed"; do
   step "forgevla inspect ${ds#"$repo"/}"
   run forgevla inspect "$ds"
 done

@@ -13,6 +13,7 @@ import pytest
 from forgevla_cli.logs.writers import open_log_writer
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000

@@ -47,6 +47,7 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
 
 
 def _register() -> None:
+    from forgevla_cli.cli.evaluate import evaluate_command
     from forgevla_cli.cli.ingest import ingest_command
     from forgevla_cli.cli.inspect import inspect_command
     from forgevla_cli.cli.simulate import simulate_command
@@ -56,6 +57,7 @@ def _register() -> None:
     main.add_command(ingest_command)
     main.add_command(suites_command)
     main.add_command(simulate_command)
+    main.add_command(evaluate_command)
 
 
 _register()

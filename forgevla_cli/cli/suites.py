@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
 from forgevla_cli.cli.common import echo_json, json_option
@@ -18,7 +20,7 @@ Examples:
 @json_option
 def suites_command(as_json: bool) -> None:
     """List the simulated task suites and their tasks."""
-    data = [
+    data: list[dict[str, Any]] = [
         {
             "name": s.name,
             "description": s.description,

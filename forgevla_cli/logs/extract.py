@@ -173,8 +173,10 @@ def _episodes(
     episodes: list[Episode] = []
     for seg_no, (lo, hi) in enumerate(align.split_on_gaps(ref_stream, gap)):
         if options.rate:
-            first = max(ref_stream[lo], *(int(s[0]) for s in stamps))
-            reference = align.rate_grid(first, int(ref_stream[hi - 1]), options.rate)
+            # the grid spans the segment's frames, plus what the last frame may still serve (max-age)
+            first = max(int(ref_stream[lo]), *(int(s[0]) for s in stamps))
+            last = min(int(ref_stream[hi - 1]) + max_age, max(int(s[-1]) for s in stamps))
+            reference = align.rate_grid(first, last, options.rate)
         else:
             reference = ref_stream[lo:hi]
         indices = [align.latest_at_or_before(st, reference, max_age) for st in stamps]

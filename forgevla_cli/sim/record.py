@@ -103,6 +103,8 @@ def _write_hdf5(path: Path, suite: Suite, result: EpisodeResult) -> None:
         demo.create_dataset("obs/ee_pos", data=np.stack([s.eef_pos for s in steps]))
         demo.create_dataset("obs/ee_ori", data=np.stack([s.eef_quat for s in steps]))
         if steps[0].object_state is not None:
-            demo.create_dataset("obs/object_state", data=np.stack([s.object_state for s in steps]))
+            demo.create_dataset(
+                "obs/object_state", data=np.stack([s.object_state for s in steps if s.object_state is not None])
+            )
         demo.create_dataset("actions", data=np.stack([s.action for s in steps]))
         demo.create_dataset("dones", data=np.eye(1, len(steps), len(steps) - 1, dtype=np.uint8)[0])

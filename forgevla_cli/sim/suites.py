@@ -58,6 +58,9 @@ class Suite:
 
 
 def _make_reach(**kwargs: Any) -> Any:
+    from forgevla_cli.sim.backend import import_robosuite
+
+    import_robosuite()
     from robosuite.controllers import load_composite_controller_config
 
     from forgevla_cli.sim.reach_env import TabletopReach

@@ -1,0 +1,123 @@
+"""``forgevla evaluate``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+
+from forgevla_cli.cli.common import echo_json, error_line, info, json_option, progress
+from forgevla_cli.dataset.format import atomic_write_json
+from forgevla_cli.errors import EXIT_OK
+from forgevla_cli.jobs.evaluate import EXPERT, EvalOptions, RolloutOutcome, evaluate, evaluate_offline
+from forgevla_cli.sim.suites import get_suite
+
+EXAMPLE = """\b
+Examples:
+  forgevla evaluate global-0010.pt --suite tabletop-reach --episodes-per-task 10
+  forgevla evaluate expert --suite tabletop-reach --episodes-per-task 20 --json
+  forgevla evaluate global-0010.pt --suite tabletop-reach --tasks 0,1 --video videos/
+  forgevla evaluate global-0010.pt --offline held-out-triplets/
+"""
+
+
+@click.command("evaluate", epilog=EXAMPLE)
+@click.argument("checkpoint")
+@click.option("--suite", default=None, help="Task suite to roll out in (see `forgevla suites`).")
+@click.option("--tasks", default=None, metavar="LIST", help="Task indices, e.g. 0,3,5 [default: all].")
+@click.option("--episodes-per-task", "-n", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the evaluation episodes.")
+@click.option("--k", "ks", type=click.IntRange(min=1), multiple=True, help="Pass@K values [default: 1, 3, 5].")
+@click.option("--video", "video_dir", type=click.Path(path_type=Path), help="Save an MP4 of one episode per task.")
+@click.option(
+    "--offline",
+    "offline",
+    type=click.Path(path_type=Path),
+    help="Instead of rollouts: action error on these held-out triplets (no simulator).",
+)
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(path_type=Path),
+    default=Path("eval.json"),
+    show_default=True,
+    help="Where to write the report.",
+)
+@click.option(
+    "--workers",
+    "-j",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Environments in parallel processes [default: number of cores].",
+)
+@json_option
+def evaluate_command(
+    checkpoint: str,
+    suite: str | None,
+    tasks: str | None,
+    episodes_per_task: int,
+    seed: int,
+    ks: tuple[int, ...],
+    video_dir: Path | None,
+    offline: Path | None,
+    out: Path,
+    workers: int | None,
+    as_json: bool,
+) -> None:
+    """Score a global checkpoint (or `expert`, the scripted experts) by rollouts in simulation.
+
+    Reports per-task and overall success rate and Pass@K (unbiased), episode lengths and wall time.
+    """
+    if offline is not None:
+        if checkpoint == EXPERT:
+            raise click.UsageError("--offline needs a checkpoint, not `expert`")
+        report = evaluate_offline(Path(checkpoint), offline)
+        atomic_write_json(out, report)
+        if as_json:
+            echo_json(report)
+        else:
+            info(
+                f"offline action error on {report['predictions']} predictions: MSE {report['mse']:.5f}, "
+                f"L1 {report['l1']:.5f} -> {out}"
+            )
+        raise SystemExit(EXIT_OK)
+    if suite is None:
+        raise click.UsageError("--suite is required for rollouts")
+    chosen = get_suite(suite).select(tasks)
+    options = EvalOptions(
+        suite=suite,
+        tasks=tuple(t.index for t in chosen),
+        episodes_per_task=episodes_per_task,
+        seed=seed,
+        ks=tuple(ks) or (1, 3, 5),
+        video_dir=video_dir,
+    )
+    with progress("evaluate", "episodes") as bar:
+        bar.start(len(chosen) * episodes_per_task)
+        wins = 0
+
+        def on_episode(o: RolloutOutcome) -> None:
+            nonlocal wins
+            wins += o.success
+            if o.error:
+                error_line(f"task {o.task} episode {o.episode} (seed {o.seed}): simulator failed: {o.error}")
+            bar.advance(1, f"{wins} successes")
+
+        report = evaluate(checkpoint, options, workers=workers or os.cpu_count() or 1, on_episode=on_episode)
+    atomic_write_json(out, report)
+    if as_json:
+        echo_json(report)
+    else:
+        for t in report["per_task"]:
+            passk = "  ".join(f"pass@{k} {v:.2f}" for k, v in t["pass_at_k"].items())
+            info(
+                f"  {t['task']:>2} {t['instruction']:<28} success {t['success_rate']:.0%}  {passk}  "
+                f"mean length {t['mean_length']:.1f}"
+            )
+        passk = "  ".join(f"pass@{k} {v:.2f}" for k, v in report["pass_at_k"].items())
+        info(
+            f"success rate {report['success_rate']:.1%}  {passk}  ({report['episodes']} episodes, "
+            f"{report['wall_s']:.1f} s, {report['steps_per_s']} steps/s) -> {out}"
+        )
+    raise SystemExit(EXIT_OK)

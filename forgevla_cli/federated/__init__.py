@@ -1,0 +1,1 @@
+"""Global checkpoints and update files (formats with validation), aggregation and the task bank."""

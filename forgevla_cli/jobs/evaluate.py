@@ -1,0 +1,258 @@
+"""``forgevla evaluate``: roll out a checkpoint's policy (or the scripted experts) and score it."""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forgevla_cli.errors import UsageError
+from forgevla_cli.sim.metrics import pass_at_k
+
+EVAL_SEED_BASE = 1_000_000_000  # evaluation seeds never coincide with `simulate` seeds
+SEED_STRIDE = 1_000_003
+EXPERT = "expert"
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    suite: str
+    tasks: tuple[int, ...]
+    episodes_per_task: int
+    seed: int = 0
+    ks: tuple[int, ...] = (1, 3, 5)
+    video_dir: Path | None = None
+
+
+@dataclass
+class RolloutOutcome:
+    task: int
+    episode: int
+    seed: int
+    success: bool
+    length: int
+    wall_s: float
+    error: str | None = None
+    video: str | None = None
+
+
+def episode_seed(options: EvalOptions, task: int, j: int) -> int:
+    return EVAL_SEED_BASE + options.seed * SEED_STRIDE + task * 10_000 + j
+
+
+def check_policy_source(source: str, suite_name: str) -> None:
+    """Fail before any rollout when the checkpoint cannot drive this suite."""
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(suite_name)
+    if source == EXPERT:
+        from forgevla_cli.sim.experts import expert_for
+
+        expert_for(suite.name)
+        return
+    from forgevla_cli.federated.checkpoint import load_checkpoint
+
+    path = Path(source)
+    ckpt = load_checkpoint(path)
+    dim = int(ckpt["config"].get("action_dim", -1))
+    if dim != suite.action_dim:
+        raise UsageError(
+            f"{path}: the checkpoint's action space ({dim}-D) is not suite {suite.name}'s ({suite.action_dim}-D)"
+        )
+
+
+_CACHE: dict[str, Any] = {}
+
+
+def _policy(source: str, suite_name: str) -> Any:
+    if source == EXPERT:
+        from forgevla_cli.sim.experts import expert_for
+
+        return expert_for(suite_name, noise=0.0)
+    if "policy" not in _CACHE:
+        import torch
+
+        from forgevla_cli.federated.checkpoint import load_checkpoint
+        from forgevla_cli.models.policy import CheckpointPolicy
+
+        torch.set_num_threads(1)
+        _CACHE["policy"] = CheckpointPolicy(load_checkpoint(Path(source)))
+    return _CACHE["policy"]
+
+
+def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
+    """One evaluation episode (in a worker); a simulator crash fails the episode, not the evaluation."""
+    from forgevla_cli.sim.rollout import run_episode
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(options.suite)
+    task = suite.task(task_index)
+    seed = episode_seed(options, task_index, j)
+    video = options.video_dir is not None and j == 0
+    try:
+        if "env" not in _CACHE:
+            _CACHE["env"] = suite.make_env()
+        result = run_episode(
+            _CACHE["env"],
+            suite,
+            task,
+            seed,
+            _policy(source, suite.name),
+            record_every=1 if video else None,
+            keep_frames=video,
+        )
+        outcome = RolloutOutcome(task_index, j, seed, result.success, result.length, result.wall_s)
+        if video and options.video_dir is not None:
+            outcome.video = str(
+                write_video(options.video_dir / f"task_{task_index:02d}.mp4", result.frames, suite.control_hz)
+            )
+        return outcome
+    except UsageError:
+        raise
+    except Exception as err:
+        _CACHE.pop("env", None)  # rebuild the simulator for the next episode
+        line = traceback.format_exc(limit=-1).strip().splitlines()[-1]
+        return RolloutOutcome(task_index, j, seed, False, 0, 0.0, error=f"{type(err).__name__}: {err} ({line})")
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
+    """An MP4 of RGB frames (OpenCV's own encoder, no external tools)."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not frames:
+        raise UsageError("no frames to write")
+    h, w = frames[0].shape[:2]
+    tmp = path.with_name(f".{path.name}.tmp.mp4")
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), float(fps), (w, h))
+    if not writer.isOpened():
+        raise UsageError(f"{path}: this OpenCV build cannot write MP4")
+    for frame in frames:
+        writer.write(np.ascontiguousarray(frame[..., ::-1]))
+    writer.release()
+    tmp.replace(path)
+    return path
+
+
+def _runs(source: str, options: EvalOptions, workers: int) -> Iterator[RolloutOutcome]:
+    jobs = [(t, j) for t in options.tasks for j in range(options.episodes_per_task)]
+    if workers <= 1 or len(jobs) <= 1:
+        for t, j in jobs:
+            yield _rollout(source, options, t, j)
+        return
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = [pool.submit(_rollout, source, options, t, j) for t, j in jobs]
+        try:
+            for fut in futures:
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()
+
+
+def summarize(
+    options: EvalOptions, outcomes: list[RolloutOutcome], instructions: dict[int, str], wall_s: float, policy: str
+) -> dict[str, Any]:
+    """The eval report: per task and overall success rate and Pass@K, episode lengths, wall time."""
+    n = options.episodes_per_task
+    ks = [k for k in options.ks if k <= n]
+    per_task: list[dict[str, Any]] = []
+    for t in options.tasks:
+        mine = [o for o in outcomes if o.task == t]
+        c = sum(o.success for o in mine)
+        lengths = [o.length for o in mine]
+        per_task.append(
+            {
+                "task": t,
+                "instruction": instructions[t],
+                "episodes": len(mine),
+                "successes": c,
+                "success_rate": c / len(mine) if mine else 0.0,
+                "pass_at_k": {str(k): pass_at_k(len(mine), c, k) for k in ks if k <= len(mine)},
+                "mean_length": float(np.mean(lengths)) if lengths else 0.0,
+                "lengths": lengths,
+                "errors": [o.error for o in mine if o.error],
+                **({"video": next(o.video for o in mine if o.video)} if any(o.video for o in mine) else {}),
+            }
+        )
+    steps = sum(o.length for o in outcomes)
+    return {
+        "policy": policy,
+        "suite": options.suite,
+        "seed": options.seed,
+        "episodes_per_task": n,
+        "success_rate": float(np.mean([p["success_rate"] for p in per_task])) if per_task else 0.0,
+        "pass_at_k": {str(k): float(np.mean([p["pass_at_k"][str(k)] for p in per_task])) for k in ks},
+        "episodes": len(outcomes),
+        "failed_episodes": sum(o.error is not None for o in outcomes),
+        "steps": steps,
+        "wall_s": round(wall_s, 3),
+        "steps_per_s": round(steps / wall_s, 2) if wall_s else None,
+        "per_task": per_task,
+    }
+
+
+def evaluate(
+    source: str, options: EvalOptions, workers: int = 1, on_episode: Callable[[RolloutOutcome], None] | None = None
+) -> dict[str, Any]:
+    """Roll out ``source`` (a checkpoint path or ``expert``) on the chosen tasks and summarise."""
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(options.suite)
+    instructions = {t: suite.task(t).instruction for t in options.tasks}
+    check_policy_source(source, suite.name)
+    started = time.perf_counter()
+    outcomes = []
+    for outcome in _runs(source, options, workers):
+        outcomes.append(outcome)
+        if on_episode:
+            on_episode(outcome)
+    return summarize(options, outcomes, instructions, time.perf_counter() - started, source)
+
+
+def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:
+    """Action error (MSE and L1 per dimension) of a checkpoint's policy on held-out triplets."""
+    from forgevla_cli.dataset import open_dataset
+    from forgevla_cli.federated.checkpoint import load_checkpoint
+    from forgevla_cli.models.policy import CheckpointPolicy
+    from forgevla_cli.sim.rollout import Observation
+
+    policy = CheckpointPolicy(load_checkpoint(checkpoint))
+    if policy.needs_object_state:
+        raise UsageError(f"{checkpoint}: this policy needs simulator object state; offline evaluation has none")
+    ds = open_dataset(triplets)
+    sq: list[np.ndarray] = []
+    ab: list[np.ndarray] = []
+    skipped = 0
+    for ep in ds.episodes():
+        if ep.task is None or ep.task not in policy.instructions or ep.states is None:
+            skipped += 1
+            continue
+        policy.task_index = policy.instructions.index(ep.task)
+        for t in range(len(ep)):
+            chunk = policy.act(Observation(t, {}, ep.states[t]))
+            target = ep.actions[t : t + len(chunk)]
+            err = chunk[: len(target)] - target
+            sq.append(err**2)
+            ab.append(np.abs(err))
+    if not sq:
+        raise UsageError(f"{triplets}: no episode with a task the checkpoint knows (and states)")
+    mse = np.concatenate(sq).mean(axis=0)
+    l1 = np.concatenate(ab).mean(axis=0)
+    return {
+        "checkpoint": str(checkpoint),
+        "triplets": str(triplets),
+        "predictions": int(sum(len(s) for s in sq)),
+        "episodes_skipped": skipped,
+        "mse": float(mse.mean()),
+        "l1": float(l1.mean()),
+        "mse_per_dim": mse.tolist(),
+        "l1_per_dim": l1.tolist(),
+    }

@@ -1,0 +1,1 @@
+"""Models: policies (and, later, backbones and the instruction classifier)."""

@@ -1,0 +1,202 @@
+"""Simulation end to end on short episodes: formats round-trip through ingest, labels stay out of the
+logs, experts succeed, evaluation reports, bad input fails cleanly."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from forgevla_cli.dataset import open_dataset
+from forgevla_cli.federated.checkpoint import save_checkpoint
+from forgevla_cli.jobs.evaluate import EvalOptions, evaluate, evaluate_offline
+from forgevla_cli.jobs.ingest import ingest
+from forgevla_cli.jobs.simulate import SimulateOptions, sim_ingest_options, simulate
+from forgevla_cli.logs.episode import ExtractOptions
+from forgevla_cli.models.policy import new_checkpoint
+from forgevla_cli.sim.suites import get_suite
+from tests.cli.test_cli import run
+
+SUITE = "tabletop-reach"
+
+
+def _sim(out: Path, fmt: str = "ros2-mcap", episodes: int = 2, tasks: tuple[int, ...] = (0, 7), **kw: object):
+    return simulate(SimulateOptions(SUITE, tasks, episodes, out, fmt=fmt, **kw), workers=1)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-sqlite3", "ros1", "hdf5"])
+def test_every_format_reads_back_through_ingest(tmp_path: Path, fmt: str) -> None:
+    report = _sim(tmp_path / "logs", fmt)
+    summary = report.to_dict()
+    assert summary["episodes_written"] == 2 and summary["expert_success_rate"] == 1.0
+    labels = json.loads((tmp_path / "logs" / "labels.json").read_text())
+    assert [e["task"] for e in labels["episodes"]] == [0, 7]
+    assert labels["episodes"][1]["instruction"] == "touch the blue ball"
+    # no instruction anywhere in the logs
+    for path in (tmp_path / "logs").rglob("*"):
+        if path.is_file() and path.name != "labels.json":
+            data = path.read_bytes()
+            assert b"touch the" not in data and b"red cube" not in data and b"blue ball" not in data
+    if fmt == "hdf5":
+        options = ExtractOptions(
+            cameras=("taskview_rgb:taskview",), states=("joint_states", "gripper_states", "ee_pos", "ee_ori")
+        )
+    else:
+        options = sim_ingest_options(SUITE)
+    code, out, err = run("inspect", tmp_path / "logs", "--json")
+    assert code == 0, err
+    reports = json.loads(out)
+    assert len(reports) == 2
+    ingested = ingest([tmp_path / "logs"], tmp_path / "ds", options)
+    assert ingested.to_dict()["files_ok"] == 2
+    ds = open_dataset(tmp_path / "ds")
+    lengths = [e["length"] for e in labels["episodes"]]
+    assert [r["length"] for r in ds.rows] == lengths  # one sample per control step
+    ep = ds.episode(0)
+    assert ep.images["taskview"].shape == (lengths[0], 128, 128, 3)
+    assert ep.states is not None and ep.states.shape == (lengths[0], 16)
+    assert ep.actions.shape == (lengths[0], 7) and np.all(np.abs(ep.actions) <= 1.0)
+
+
+def test_annotated_seed_set_and_determinism(tmp_path: Path) -> None:
+    _sim(tmp_path / "a", annotated=True, seed=3)
+    _sim(tmp_path / "b", annotated=True, seed=3)
+    a, b = open_dataset(tmp_path / "a"), open_dataset(tmp_path / "b")
+    assert [r["task"] for r in a.rows] == ["touch the red cube", "touch the blue ball"]
+    assert a.instructions == ["touch the red cube", "touch the blue ball"]
+    for x, y in zip(a.episodes(), b.episodes(), strict=True):
+        assert np.array_equal(x.actions, y.actions) and np.array_equal(x.states, y.states)
+    again = _sim(tmp_path / "a", annotated=True, seed=3)
+    assert [e.status for e in again.episodes] == ["skipped", "skipped"]
+
+
+def test_interrupt_keeps_finished_episodes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import forgevla_cli.jobs.simulate as sim_job
+
+    real = sim_job._episode
+    calls = {"n": 0}
+
+    def interrupted(*args: object) -> object:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(sim_job, "_episode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _sim(tmp_path / "logs", episodes=4)
+    labels = json.loads((tmp_path / "logs" / "labels.json").read_text())
+    assert [e["log"] for e in labels["episodes"]] == ["episode_00000", "episode_00001"]
+    monkeypatch.setattr(sim_job, "_episode", real)
+    report = _sim(tmp_path / "logs", episodes=4)
+    assert [e.status for e in report.episodes] == ["skipped", "skipped", "ok", "ok"]
+    assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == [
+        "episode_00000",
+        "episode_00001",
+        "episode_00002",
+        "episode_00003",
+        "labels.json",
+    ]
+
+
+def test_simulator_crash_fails_one_episode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import forgevla_cli.jobs.simulate as sim_job
+
+    env = sim_job._env(SUITE)
+    real_step = env.step
+    calls = {"n": 0}
+
+    def flaky(action: np.ndarray) -> object:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("mjWARN_BADQACC: simulation unstable")
+        return real_step(action)
+
+    monkeypatch.setattr(env, "step", flaky)
+    report = _sim(tmp_path / "logs", episodes=2)
+    first, second = report.episodes
+    assert first.status == "failed" and "simulation unstable" in (first.error or "")
+    assert second.status == "ok" and second.success
+
+
+def test_expert_scores_through_the_evaluation_path(tmp_path: Path) -> None:
+    report = evaluate("expert", EvalOptions(SUITE, (2, 9), 3, ks=(1, 2)), workers=1)
+    assert report["success_rate"] == 1.0 and report["pass_at_k"] == {"1": 1.0, "2": 1.0}
+    assert [t["episodes"] for t in report["per_task"]] == [3, 3]
+    assert report["per_task"][1]["instruction"] == "touch the purple ball"
+
+
+def _random_checkpoint(path: Path, action_dim: int = 7) -> Path:
+    suite = get_suite(SUITE)
+    config = {"kind": "state-mlp", "state_dim": 16, "action_dim": action_dim, "chunk": 4, "hidden": 16}
+    norm = {
+        "state_mean": [0.0] * 16,
+        "state_std": [1.0] * 16,
+        "action_mean": [0.0] * action_dim,
+        "action_std": [0.1] * action_dim,
+    }
+    save_checkpoint(path, new_checkpoint([t.instruction for t in suite.tasks], config, norm, seed=0))
+    return path
+
+
+def test_evaluate_a_tiny_random_policy(tmp_path: Path) -> None:
+    ckpt = _random_checkpoint(tmp_path / "global-0000.pt")
+    code, out, err = run(
+        "evaluate",
+        ckpt,
+        "--suite",
+        SUITE,
+        "--tasks",
+        "0,1",
+        "-n",
+        "2",
+        "--out",
+        tmp_path / "eval.json",
+        "--video",
+        tmp_path / "videos",
+        "-j",
+        "1",
+        "--json",
+    )
+    assert code == 0, err
+    report = json.loads(out)
+    assert json.loads((tmp_path / "eval.json").read_text()) == report
+    assert set(report) >= {"success_rate", "pass_at_k", "per_task", "wall_s"}
+    assert 0.0 <= report["success_rate"] <= 1.0 and report["episodes"] == 4
+    assert [t["instruction"] for t in report["per_task"]] == ["touch the red cube", "touch the green cube"]
+    video = cv2.VideoCapture(str(tmp_path / "videos" / "task_00.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == report["per_task"][0]["lengths"][0]
+    offline = evaluate_offline(ckpt, Path(__file__).resolve().parents[2] / "samples" / "seed")
+    assert len(offline["mse_per_dim"]) == 7 and offline["predictions"] > 0 and offline["mse"] > 0
+
+
+def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
+    code, _, err = run("simulate", "--suite", "nope", "--episodes", "1", "--out", tmp_path / "x")
+    assert code == 2 and err.strip() == "ERROR: unknown suite 'nope' (known: tabletop-reach)"
+    code, _, err = run("simulate", "--suite", SUITE, "--tasks", "3,12", "--episodes", "1", "--out", tmp_path / "x")
+    assert code == 2 and err.strip() == "ERROR: suite tabletop-reach has no task 12 (tasks 0-9)"
+    (tmp_path / "file").write_text("")
+    code, _, err = run("simulate", "--suite", SUITE, "--episodes", "1", "--out", tmp_path / "file" / "logs")
+    assert code == 2 and err.startswith(f"ERROR: {tmp_path / 'file' / 'logs'}: cannot write here")
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    code, _, err = run("evaluate", garbage, "--suite", SUITE)
+    assert code == 1 and err.startswith(f"ERROR: {garbage}: not a forgevla checkpoint")
+    other = tmp_path / "other.pt"
+    torch.save({"format": {"name": "forgevla-update", "version": 1}}, other)
+    code, _, err = run("evaluate", other, "--suite", SUITE)
+    assert code == 1 and err.strip() == f"ERROR: {other}: is a 'forgevla-update' file, not a global checkpoint"
+    wrong = _random_checkpoint(tmp_path / "wrong.pt", action_dim=6)
+    code, _, err = run("evaluate", wrong, "--suite", SUITE)
+    assert code == 2 and "action space (6-D) is not suite tabletop-reach's (7-D)" in err
+
+
+def test_suites_lists_tasks() -> None:
+    _code, out, _ = run("suites", "--json")
+    (reach,) = [s for s in json.loads(out) if s["name"] == SUITE]
+    assert len(reach["tasks"]) >= 10 and len({t["instruction"] for t in reach["tasks"]}) == len(reach["tasks"])
+    assert all(t["horizon"] < 80 for t in reach["tasks"])
