@@ -28,6 +28,13 @@ Examples:
 @click.option("--tasks", default=None, metavar="LIST", help="Task indices, e.g. 0,3,5 [default: all].")
 @click.option("--episodes-per-task", "-n", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the evaluation episodes.")
+@click.option(
+    "--render-quality",
+    type=click.Choice(["fast", "high"]),
+    default="fast",
+    show_default=True,
+    help="fast: no shadows, reflections or multisampling; high: robosuite's defaults.",
+)
 @click.option("--k", "ks", type=click.IntRange(min=1), multiple=True, help="Pass@K values [default: 1, 3, 5].")
 @click.option("--video", "video_dir", type=click.Path(path_type=Path), help="Save an MP4 of one episode per task.")
 @click.option(
@@ -58,6 +65,7 @@ def evaluate_command(
     tasks: str | None,
     episodes_per_task: int,
     seed: int,
+    render_quality: str,
     ks: tuple[int, ...],
     video_dir: Path | None,
     offline: Path | None,
@@ -92,6 +100,7 @@ def evaluate_command(
         seed=seed,
         ks=tuple(ks) or (1, 3, 5),
         video_dir=video_dir,
+        render_quality=render_quality,
     )
     with progress("evaluate", "episodes") as bar:
         bar.start(len(chosen) * episodes_per_task)

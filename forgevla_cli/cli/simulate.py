@@ -45,6 +45,13 @@ Re-running resumes: episodes already written are kept.
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds every episode reproducibly.")
 @click.option(
+    "--render-quality",
+    type=click.Choice(["fast", "high"]),
+    default="fast",
+    show_default=True,
+    help="fast: no shadows, reflections or multisampling; high: robosuite's defaults.",
+)
+@click.option(
     "--noise",
     type=click.FloatRange(min=0),
     default=0.05,
@@ -68,6 +75,7 @@ def simulate_command(
     annotated: bool,
     obs: str,
     seed: int,
+    render_quality: str,
     noise: float,
     workers: int | None,
     as_json: bool,
@@ -84,6 +92,7 @@ def simulate_command(
         noise=noise,
         annotated=annotated,
         object_state=obs == "image+object-state",
+        render_quality=render_quality,
     )
     failed = []
     with progress("simulate", "episodes") as bar:

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +27,7 @@ class EvalOptions:
     seed: int = 0
     ks: tuple[int, ...] = (1, 3, 5)
     video_dir: Path | None = None
+    render_quality: str = "fast"
 
 
 @dataclass
@@ -98,7 +97,7 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
     video = options.video_dir is not None and j == 0
     try:
         if "env" not in _CACHE:
-            _CACHE["env"] = suite.make_env()
+            _CACHE["env"] = suite.make_env(fast_render=options.render_quality != "high")
         result = run_episode(
             _CACHE["env"],
             suite,
@@ -147,7 +146,9 @@ def _runs(source: str, options: EvalOptions, workers: int) -> Iterator[RolloutOu
         for t, j in jobs:
             yield _rollout(source, options, t, j)
         return
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+    from forgevla_cli.sim.workers import pool as sim_pool
+
+    with sim_pool(workers) as pool:
         futures = [pool.submit(_rollout, source, options, t, j) for t, j in jobs]
         try:
             for fut in futures:

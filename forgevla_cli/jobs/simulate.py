@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
 import os
 import shutil
 import traceback
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ class SimulateOptions:
     noise: float = 0.05
     annotated: bool = False
     object_state: bool = False
+    render_quality: str = "fast"
 
 
 @dataclass
@@ -91,12 +91,13 @@ def plan(options: SimulateOptions) -> list[tuple[int, int, int]]:
 _ENV: Any = None
 
 
-def _env(suite_name: str) -> Any:
+def _env(suite_name: str, high_quality: bool = False) -> Any:
+    """This process's simulator (built on first use, kept for the following episodes)."""
     global _ENV
-    if _ENV is None:
+    if _ENV is None or getattr(_ENV, "fast_render", True) == high_quality:
         from forgevla_cli.sim.suites import get_suite
 
-        _ENV = get_suite(suite_name).make_env()
+        _ENV = get_suite(suite_name).make_env(fast_render=not high_quality)
     return _ENV
 
 
@@ -113,7 +114,7 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
     name = log_name(index, fmt)
     outcome = EpisodeOutcome(index, task.index, task.instruction, seed, name, "ok")
     try:
-        env = _env(options.suite)
+        env = _env(options.suite, options.render_quality == "high")
         every = 1 if fmt == "hdf5" else suite.control_hz // suite.camera_hz
         result = run_episode(
             env,
@@ -256,8 +257,9 @@ def _run(
         for k, t, s in todo:
             yield _episode(options, k, t, s, staging)
         return
-    ctx = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+    from forgevla_cli.sim.workers import pool as sim_pool
+
+    with sim_pool(workers) as pool:
         futures: list[Future[Any]] = [pool.submit(_episode, options, k, t, s, staging) for k, t, s in todo]
         try:
             for fut in futures:

@@ -18,12 +18,22 @@ STORAGES = ("ros1", "ros2-sqlite3", "ros2-mcap", "mcap-ros2", "mcap-ros1")
 """``mcap-ros2`` is a bare ROS2-profile ``.mcap`` file (no bag folder); ``mcap-ros1`` a ROS1-profile one."""
 
 
+_TYPESTORES: dict[bool, Any] = {}
+
+
+def _typestore(ros1: bool) -> Any:
+    """One typestore per ROS version and process: rosbags compiles serialisers per typestore."""
+    from rosbags.typesys import Stores, get_typestore
+
+    if ros1 not in _TYPESTORES:
+        _TYPESTORES[ros1] = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    return _TYPESTORES[ros1]
+
+
 class LogWriter:
     """Open with :func:`open_log_writer`; build messages with :meth:`message`, write with :meth:`write`."""
 
     def __init__(self, path: Path, storage: str) -> None:
-        from rosbags.typesys import Stores, get_typestore
-
         if storage not in STORAGES:
             raise UsageError(f"unknown log format {storage!r} (choose from {', '.join(STORAGES)})")
         if path.exists():
@@ -31,7 +41,7 @@ class LogWriter:
         self.path = path
         self.storage = storage
         self.ros1 = storage in ("ros1", "mcap-ros1")
-        self.typestore = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.ROS2_HUMBLE)
+        self.typestore = _typestore(self.ros1)
         self._topics: dict[str, Any] = {}
         self._seq: dict[str, int] = {}
         self._writer: Any = None

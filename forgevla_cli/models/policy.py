@@ -89,6 +89,7 @@ class CheckpointPolicy:
         self.action_mean = np.asarray(norm["action_mean"], dtype=np.float32)
         self.action_std = np.asarray(norm["action_std"], dtype=np.float32)
         self.needs_object_state = int(self.config.get("object_dim", 0)) > 0
+        self.needs_images = False  # state-mlp reads proprioception only
         self.task_index = 0
 
     def reset(self, task: Any, rng: np.random.Generator) -> None:

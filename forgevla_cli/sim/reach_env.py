@@ -46,6 +46,9 @@ class TabletopReach(ManipulationEnv):
         kwargs.setdefault("hard_reset", False)
         super().__init__(**kwargs)
 
+    def set_task(self, goal: dict[str, Any]) -> None:
+        self.target = int(goal["object"])
+
     def reward(self, action: Any = None) -> float:
         return float(self._check_success())
 

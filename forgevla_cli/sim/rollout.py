@@ -38,6 +38,7 @@ class Policy(Protocol):
     """A controller for rollouts: it returns a chunk of actions per frame it is given."""
 
     needs_object_state: bool
+    needs_images: bool
 
     def reset(self, task: Task, rng: np.random.Generator) -> None: ...
 
@@ -111,12 +112,13 @@ def run_episode(
     object_state: bool = False,
     stop_on_success: bool = True,
 ) -> EpisodeResult:
-    """One seeded episode. Renders a frame only when the policy needs one (end of its chunk) or when
-    recording (every ``record_every`` control steps); records :class:`StepLog` entries when recording."""
+    """One seeded episode. Renders a frame only when the policy needs one (it uses images and its chunk
+    is used up) or when recording (every ``record_every`` control steps); records :class:`StepLog`
+    entries when recording."""
     started = time.perf_counter()
     rng = np.random.default_rng(seed)
     env.rng = np.random.default_rng(seed)
-    env.target = int(task.goal.get("object", task.index))
+    env.set_task(task.goal)
     env.reset()
     policy.reset(task, rng)
     queue: list[FloatArray] = []
@@ -128,7 +130,8 @@ def run_episode(
     length = 0
     for step in range(task.horizon):
         frame = None
-        need_policy_frame = not queue
+        need_policy = not queue
+        need_policy_frame = need_policy and policy.needs_images
         need_record_frame = record_every is not None and step % record_every == 0
         if need_policy_frame or need_record_frame:
             frame = render_rgb(env.sim, suite.camera, size, size)
@@ -138,7 +141,7 @@ def run_episode(
         objects = (
             env.object_positions().astype(np.float32).ravel() if (object_state or policy.needs_object_state) else None
         )
-        if need_policy_frame:
+        if need_policy:
             obs = Observation(
                 step, {suite.camera: frame} if frame is not None else {}, np.concatenate([pos, eef, quat]), objects
             )

@@ -73,10 +73,41 @@ def _make_reach(**kwargs: Any) -> Any:
 def _reach_tasks() -> tuple[Task, ...]:
     from forgevla_cli.sim.reach_layout import OBJECTS
 
-    tasks = []
+    tasks: list[Task] = []
     for i, name in enumerate(OBJECTS):
         colour, shape = name.split("_")
         tasks.append(Task(i, f"touch-{colour}-{shape}", f"touch the {colour} {shape}", horizon=60, goal={"object": i}))
+    return tuple(tasks)
+
+
+def _make_goal(**kwargs: Any) -> Any:
+    from forgevla_cli.sim.backend import import_robosuite
+
+    import_robosuite()
+    from robosuite.controllers import load_composite_controller_config
+
+    from forgevla_cli.sim.goal_env import TabletopGoal
+
+    return TabletopGoal(
+        controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"), **kwargs
+    )
+
+
+def _goal_tasks() -> tuple[Task, ...]:
+    from forgevla_cli.sim.goal_layout import BLOCKS, HORIZON, PADS
+
+    tasks: list[Task] = []
+    for b, block in enumerate(BLOCKS):
+        for p, pad in enumerate(PADS):
+            tasks.append(
+                Task(
+                    len(tasks),
+                    f"{block}-block-on-{pad}-pad",
+                    f"put the {block} block on the {pad} pad",
+                    horizon=HORIZON,
+                    goal={"block": b, "pad": p},
+                )
+            )
     return tuple(tasks)
 
 
@@ -94,6 +125,18 @@ register(
         "episode; touch the named one. Short horizons; learnable from pixels on a CPU.",
         tasks=_reach_tasks(),
         make_env=_make_reach,
+        camera="taskview",
+    )
+)
+
+
+register(
+    Suite(
+        name="tabletop-goal",
+        description="Four coloured blocks and four coloured pads shuffled over the table every episode; put "
+        "the named block on the named pad. Sixteen goals in one scene (the LIBERO-Goal situation).",
+        tasks=_goal_tasks(),
+        make_env=_make_goal,
         camera="taskview",
     )
 )

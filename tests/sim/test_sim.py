@@ -130,6 +130,29 @@ def test_expert_scores_through_the_evaluation_path(tmp_path: Path) -> None:
     assert report["per_task"][1]["instruction"] == "touch the purple ball"
 
 
+def test_goal_suite_expert_and_logs(tmp_path: Path) -> None:
+    import forgevla_cli.jobs.evaluate as eval_job
+    import forgevla_cli.jobs.simulate as sim_job
+
+    eval_job._CACHE.clear()
+    report = evaluate("expert", EvalOptions("tabletop-goal", (0, 15), 1), workers=1)
+    assert report["success_rate"] == 1.0
+    assert [t["instruction"] for t in report["per_task"]] == [
+        "put the red block on the orange pad",
+        "put the yellow block on the cyan pad",
+    ]
+    sim_job._ENV = None
+    out = simulate(
+        SimulateOptions("tabletop-goal", (6,), 1, tmp_path / "logs", fmt="ros1", object_state=True), workers=1
+    )
+    assert out.to_dict()["expert_success_rate"] == 1.0
+    _code, text, _ = run("inspect", tmp_path / "logs", "--json")
+    topics = {t["name"]: t for t in json.loads(text)[0]["topics"]}
+    assert "/sim/object_state" in topics and topics["/camera/taskview/image_raw/compressed"]["width"] == 128
+    sim_job._ENV = None
+    eval_job._CACHE.clear()
+
+
 def _random_checkpoint(path: Path, action_dim: int = 7) -> Path:
     suite = get_suite(SUITE)
     config = {"kind": "state-mlp", "state_dim": 16, "action_dim": action_dim, "chunk": 4, "hidden": 16}
@@ -176,7 +199,7 @@ def test_evaluate_a_tiny_random_policy(tmp_path: Path) -> None:
 
 def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     code, _, err = run("simulate", "--suite", "nope", "--episodes", "1", "--out", tmp_path / "x")
-    assert code == 2 and err.strip() == "ERROR: unknown suite 'nope' (known: tabletop-reach)"
+    assert code == 2 and err.strip() == "ERROR: unknown suite 'nope' (known: tabletop-goal, tabletop-reach)"
     code, _, err = run("simulate", "--suite", SUITE, "--tasks", "3,12", "--episodes", "1", "--out", tmp_path / "x")
     assert code == 2 and err.strip() == "ERROR: suite tabletop-reach has no task 12 (tasks 0-9)"
     (tmp_path / "file").write_text("")
@@ -197,6 +220,9 @@ def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
 
 def test_suites_lists_tasks() -> None:
     _code, out, _ = run("suites", "--json")
-    (reach,) = [s for s in json.loads(out) if s["name"] == SUITE]
-    assert len(reach["tasks"]) >= 10 and len({t["instruction"] for t in reach["tasks"]}) == len(reach["tasks"])
-    assert all(t["horizon"] < 80 for t in reach["tasks"])
+    suites = {s["name"]: s for s in json.loads(out)}
+    for suite in suites.values():
+        assert len(suite["tasks"]) >= 10
+        assert len({t["instruction"] for t in suite["tasks"]}) == len(suite["tasks"])
+    assert all(t["horizon"] < 80 for t in suites[SUITE]["tasks"])
+    assert len(suites["tabletop-goal"]["tasks"]) == 16

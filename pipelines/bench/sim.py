@@ -1,0 +1,120 @@
+"""Benchmark: `forgevla simulate` and `forgevla evaluate expert` against the bare simulator.
+
+For the same seeded episodes (tabletop-reach, expert lengths), in one run:
+  bare (render every 2nd step) - env.reset, env.step and a 128x128 render at the camera rate (10 Hz):
+                                 the floor of recording logs;
+  bare (render every step)     - the same with a render per control step: the floor of evaluating a
+                                 policy that needs a frame per action;
+  simulate -j1 / -j2           - `forgevla simulate` (rollout + ROS2-mcap logs + labels), steps/s;
+  evaluate expert -j1 / -j2    - `forgevla evaluate expert`: the expert reads privileged state, needs
+                                 no frame, so none is rendered (compare with both floors).
+Each command run builds its simulator(s) as the CLI does, so -j1 and -j2 pay the same start-up.
+Per-worker ratios to the floors and the 2-worker speed-ups are printed. Not a test.
+
+    python pipelines/bench/sim.py [--episodes 100] [--repeats 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from forgevla_cli.jobs import evaluate as evaluate_job
+from forgevla_cli.jobs import simulate as simulate_job
+from forgevla_cli.sim.render import render_rgb
+from forgevla_cli.sim.suites import get_suite
+
+SUITE = "tabletop-reach"
+
+
+def bare(env, suite, episodes: list[tuple[int, int, int]], every: int) -> tuple[float, int]:
+    """reset + step + render on the same schedule, zero actions, the expert's episode lengths."""
+    steps = 0
+    start = time.perf_counter()
+    for task, seed, length in episodes:
+        env.rng = np.random.default_rng(seed)
+        env.target = task
+        env.reset()
+        for k in range(length):
+            if k % every == 0:
+                render_rgb(env.sim, suite.camera, suite.image_size, suite.image_size)
+            env.step(np.zeros(7))
+            steps += 1
+    return time.perf_counter() - start, steps
+
+
+def run_simulate(tmp: Path, n: int, workers: int, tag: str) -> tuple[float, int, list[tuple[int, int, int]]]:
+    simulate_job._ENV = None  # as from the command line: the run builds its simulator(s)
+    opts = simulate_job.SimulateOptions(SUITE, tuple(range(10)), n, tmp / f"sim-{tag}", seed=5)
+    start = time.perf_counter()
+    report = simulate_job.simulate(opts, workers=workers)
+    elapsed = time.perf_counter() - start
+    eps = [(e.task, e.seed, e.length) for e in report.episodes]
+    return elapsed, sum(e.length for e in report.episodes), eps
+
+
+def run_evaluate(n_per_task: int, workers: int) -> tuple[float, int]:
+    evaluate_job._CACHE.clear()
+    opts = evaluate_job.EvalOptions(SUITE, tuple(range(10)), n_per_task, seed=5, ks=(1,))
+    start = time.perf_counter()
+    report = evaluate_job.evaluate("expert", opts, workers=workers)
+    return time.perf_counter() - start, int(report["steps"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args()
+    suite = get_suite(SUITE)
+    env = suite.make_env()  # the floor's simulator, built once (warms numba and the render context)
+    print(f"# sim benchmark, {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores")
+    rates: dict[str, list[float]] = {k: [] for k in ("bare2", "bare1", "sim1", "sim2", "eval1", "eval2")}
+    with tempfile.TemporaryDirectory(prefix="forgevla-simbench-") as tmp_name:
+        tmp = Path(tmp_name)
+        for r in range(args.repeats):
+            t, s, episodes = run_simulate(tmp, args.episodes, 1, f"1-{r}")
+            rates["sim1"].append(s / t)
+            t, s, _ = run_simulate(tmp, args.episodes, 2, f"2-{r}")
+            rates["sim2"].append(s / t)
+            t, s = bare(env, suite, episodes, suite.control_hz // suite.camera_hz)
+            rates["bare2"].append(s / t)
+            t, s = bare(env, suite, episodes, 1)
+            rates["bare1"].append(s / t)
+            t, s = run_evaluate(args.episodes // 10, 1)
+            rates["eval1"].append(s / t)
+            t, s = run_evaluate(args.episodes // 10, 2)
+            rates["eval2"].append(s / t)
+    m = {k: statistics.median(v) for k, v in rates.items()}
+    print(f"bare step + render every 2nd step: {m['bare2']:.1f} steps/s; every step: {m['bare1']:.1f} steps/s")
+    print(
+        f"simulate -j1 {m['sim1']:.1f} steps/s ({m['sim1'] / m['bare2']:.2f}x bare)  "
+        f"-j2 {m['sim2']:.1f} steps/s ({m['sim2'] / m['sim1']:.2f}x -j1)"
+    )
+    print(
+        f"evaluate expert -j1 {m['eval1']:.1f} steps/s ({m['eval1'] / m['bare1']:.2f}x bare)  "
+        f"-j2 {m['eval2']:.1f} steps/s ({m['eval2'] / m['eval1']:.2f}x -j1)"
+    )
+    print("\n| what | steps/s | ratio |")
+    print("|---|---|---|")
+    print(f"| bare, render every 2nd step | {m['bare2']:.1f} | |")
+    print(f"| bare, render every step | {m['bare1']:.1f} | |")
+    print(f"| simulate -j1 | {m['sim1']:.1f} | {m['sim1'] / m['bare2']:.2f} x bare (2nd step) |")
+    print(f"| simulate -j2 | {m['sim2']:.1f} | {m['sim2'] / m['sim1']:.2f} x -j1 |")
+    print(f"| evaluate expert -j1 | {m['eval1']:.1f} | {m['eval1'] / m['bare2']:.2f} x bare (2nd step) |")
+    print(f"| evaluate expert -j2 | {m['eval2']:.1f} | {m['eval2'] / m['eval1']:.2f} x -j1 |")
+
+
+if __name__ == "__main__":
+    main()
