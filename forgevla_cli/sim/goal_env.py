@@ -61,7 +61,7 @@ class TabletopGoal(ManipulationEnv):
         arena = TableArena(table_full_size=self.table_full_size, table_offset=self.table_offset)
         arena.set_origin([0, 0, 0])
         pos = np.array([0.42, 0.0, 1.3])
-        arena.set_camera(CAMERA, pos, look_at_quat(pos, np.array([-0.05, 0.0, 0.83])), {"fovy": "56"})
+        arena.set_camera(CAMERA, pos, look_at_quat(pos, np.array([-0.03, 0.0, 0.81])), {"fovy": "44"})
         h = BLOCK_HALF
         self.blocks = [
             BoxObject(name=f"{c}_block", size=[h, h, h], rgba=list(rgba), density=400, friction=(1.5, 0.01, 0.001))

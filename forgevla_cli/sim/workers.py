@@ -13,6 +13,7 @@ def preload() -> None:
     from forgevla_cli.sim.backend import import_robosuite
 
     import_robosuite()
+    import forgevla_cli.sim.goal_env
     import forgevla_cli.sim.reach_env  # noqa: F401
 
 

@@ -11,7 +11,7 @@ For the same seeded episodes (tabletop-reach, expert lengths), in one run:
 Each command run builds its simulator(s) as the CLI does, so -j1 and -j2 pay the same start-up.
 Per-worker ratios to the floors and the 2-worker speed-ups are printed. Not a test.
 
-    python pipelines/bench/sim.py [--episodes 100] [--repeats 2]
+    python pipelines/bench/sim.py [--episodes 100] [--eval-episodes 300] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -75,6 +75,7 @@ def run_evaluate(n_per_task: int, workers: int) -> tuple[float, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--eval-episodes", type=int, default=300, help="evaluate runs ~3x faster (no frames)")
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args()
     suite = get_suite(SUITE)
@@ -92,9 +93,9 @@ def main() -> None:
             rates["bare2"].append(s / t)
             t, s = bare(env, suite, episodes, 1)
             rates["bare1"].append(s / t)
-            t, s = run_evaluate(args.episodes // 10, 1)
+            t, s = run_evaluate(args.eval_episodes // 10, 1)
             rates["eval1"].append(s / t)
-            t, s = run_evaluate(args.episodes // 10, 2)
+            t, s = run_evaluate(args.eval_episodes // 10, 2)
             rates["eval2"].append(s / t)
     m = {k: statistics.median(v) for k, v in rates.items()}
     print(f"bare step + render every 2nd step: {m['bare2']:.1f} steps/s; every step: {m['bare1']:.1f} steps/s")
@@ -103,7 +104,7 @@ def main() -> None:
         f"-j2 {m['sim2']:.1f} steps/s ({m['sim2'] / m['sim1']:.2f}x -j1)"
     )
     print(
-        f"evaluate expert -j1 {m['eval1']:.1f} steps/s ({m['eval1'] / m['bare1']:.2f}x bare)  "
+        f"evaluate expert -j1 {m['eval1']:.1f} steps/s ({m['eval1'] / m['bare2']:.2f}x bare)  "
         f"-j2 {m['eval2']:.1f} steps/s ({m['eval2'] / m['eval1']:.2f}x -j1)"
     )
     print("\n| what | steps/s | ratio |")

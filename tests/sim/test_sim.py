@@ -226,3 +226,26 @@ def test_suites_lists_tasks() -> None:
         assert len({t["instruction"] for t in suite["tasks"]}) == len(suite["tasks"])
     assert all(t["horizon"] < 80 for t in suites[SUITE]["tasks"])
     assert len(suites["tabletop-goal"]["tasks"]) == 16
+
+
+def test_evaluation_goes_on_after_a_simulator_crash(monkeypatch: pytest.MonkeyPatch) -> None:
+    import forgevla_cli.jobs.evaluate as eval_job
+
+    eval_job._CACHE.clear()
+    env = get_suite(SUITE).make_env()
+    real_step = env.step
+    calls = {"n": 0}
+
+    def flaky(action: np.ndarray) -> object:
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("mjWARN_BADQACC: simulation unstable")
+        return real_step(action)
+
+    monkeypatch.setattr(env, "step", flaky)
+    eval_job._CACHE["env"] = env
+    report = evaluate("expert", EvalOptions(SUITE, (4,), 3, ks=(1,)), workers=1)
+    (task,) = report["per_task"]
+    assert task["successes"] == 2 and report["failed_episodes"] == 1
+    assert task["success_rate"] == pytest.approx(2 / 3) and "simulation unstable" in task["errors"][0]
+    eval_job._CACHE.clear()
