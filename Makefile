@@ -38,6 +38,7 @@ demo: setup
 
 bench: setup
 	$(PY) pipelines/bench/ingest.py
+	$(PY) pipelines/bench/sim.py
 
 clean:
 	rm -rf build .pytest_cache .mypy_cache .ruff_cache

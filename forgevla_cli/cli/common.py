@@ -108,3 +108,29 @@ def progress(description: str, unit: str) -> Iterator[Progress]:
 
 
 json_option = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+
+
+def workers_option(what: str) -> Any:
+    """``--workers/-j``: processes in parallel, default the number of cores."""
+    return click.option(
+        "--workers",
+        "-j",
+        type=click.IntRange(min=1),
+        default=None,
+        help=f"{what} in parallel processes [default: number of cores].",
+    )
+
+
+def default_workers(workers: int | None) -> int:
+    import os
+
+    return workers or os.cpu_count() or 1
+
+
+render_quality_option = click.option(
+    "--render-quality",
+    type=click.Choice(["fast", "high"]),
+    default="fast",
+    show_default=True,
+    help="fast: no shadows, reflections or multisampling; high: robosuite's defaults.",
+)

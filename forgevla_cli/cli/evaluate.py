@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, info, json_option, progress
-from forgevla_cli.dataset.format import atomic_write_json
+from forgevla_cli.cli.common import (
+    default_workers,
+    echo_json,
+    error_line,
+    info,
+    json_option,
+    progress,
+    render_quality_option,
+    workers_option,
+)
 from forgevla_cli.errors import EXIT_OK
+from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.jobs.evaluate import EXPERT, EvalOptions, RolloutOutcome, evaluate, evaluate_offline
 from forgevla_cli.sim.suites import get_suite
 
@@ -28,13 +36,7 @@ Examples:
 @click.option("--tasks", default=None, metavar="LIST", help="Task indices, e.g. 0,3,5 [default: all].")
 @click.option("--episodes-per-task", "-n", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the evaluation episodes.")
-@click.option(
-    "--render-quality",
-    type=click.Choice(["fast", "high"]),
-    default="fast",
-    show_default=True,
-    help="fast: no shadows, reflections or multisampling; high: robosuite's defaults.",
-)
+@render_quality_option
 @click.option("--k", "ks", type=click.IntRange(min=1), multiple=True, help="Pass@K values [default: 1, 3, 5].")
 @click.option("--video", "video_dir", type=click.Path(path_type=Path), help="Save an MP4 of one episode per task.")
 @click.option(
@@ -51,13 +53,7 @@ Examples:
     show_default=True,
     help="Where to write the report.",
 )
-@click.option(
-    "--workers",
-    "-j",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Environments in parallel processes [default: number of cores].",
-)
+@workers_option("Environments")
 @json_option
 def evaluate_command(
     checkpoint: str,
@@ -113,7 +109,7 @@ def evaluate_command(
                 error_line(f"task {o.task} episode {o.episode} (seed {o.seed}): simulator failed: {o.error}")
             bar.advance(1, f"{wins} successes")
 
-        report = evaluate(checkpoint, options, workers=workers or os.cpu_count() or 1, on_episode=on_episode)
+        report = evaluate(checkpoint, options, workers=default_workers(workers), on_episode=on_episode)
     atomic_write_json(out, report)
     if as_json:
         echo_json(report)

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, info, json_option, progress
+from forgevla_cli.cli.common import (
+    default_workers,
+    echo_json,
+    error_line,
+    info,
+    json_option,
+    progress,
+    workers_option,
+)
 from forgevla_cli.config import load_config, parse_image_size
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from forgevla_cli.jobs.ingest import FileOutcome, ingest
@@ -89,13 +96,7 @@ Exit codes: 0 every file ingested (or already there), 1 a file failed, 2 usage e
     type=click.FloatRange(min=0, min_open=True),
     help="Frame rate of HDF5 demos without an fps attribute [default: 20].",
 )
-@click.option(
-    "--workers",
-    "-j",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Files ingested in parallel [default: number of cores].",
-)
+@workers_option("Files")
 @click.option("--keep-going", "-k", is_flag=True, help="Ingest the other files when one fails (exit 1).")
 @json_option
 def ingest_command(
@@ -136,7 +137,7 @@ def ingest_command(
     }
     # flags win over ./forgevla.toml, which wins over the defaults
     options = replace(load_config().ingest, **{k: v for k, v in flags.items() if v is not None and v != ()})
-    workers = workers or os.cpu_count() or 1
+    workers = default_workers(workers)
     codes: list[int] = []
     with progress("ingest", "files") as bar:
         samples = 0

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, info, json_option, progress
+from forgevla_cli.cli.common import (
+    default_workers,
+    echo_json,
+    error_line,
+    info,
+    json_option,
+    progress,
+    render_quality_option,
+    workers_option,
+)
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
 from forgevla_cli.jobs.simulate import EpisodeOutcome, SimulateOptions, simulate
 from forgevla_cli.sim.record import FORMATS
@@ -44,13 +52,7 @@ Re-running resumes: episodes already written are kept.
     help="image+object-state also logs the privileged object positions (a simulation-only aid).",
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds every episode reproducibly.")
-@click.option(
-    "--render-quality",
-    type=click.Choice(["fast", "high"]),
-    default="fast",
-    show_default=True,
-    help="fast: no shadows, reflections or multisampling; high: robosuite's defaults.",
-)
+@render_quality_option
 @click.option(
     "--noise",
     type=click.FloatRange(min=0),
@@ -58,13 +60,7 @@ Re-running resumes: episodes already written are kept.
     show_default=True,
     help="Gaussian action noise of the expert (so demonstrations differ).",
 )
-@click.option(
-    "--workers",
-    "-j",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Episodes in parallel processes [default: number of cores].",
-)
+@workers_option("Episodes")
 @json_option
 def simulate_command(
     suite: str,
@@ -107,7 +103,7 @@ def simulate_command(
             ok += outcome.success
             bar.advance(1, f"expert success {ok}")
 
-        report = simulate(options, workers=workers or os.cpu_count() or 1, on_episode=on_episode)
+        report = simulate(options, workers=default_workers(workers), on_episode=on_episode)
     summary = report.to_dict()
     if as_json:
         echo_json(summary)

@@ -9,12 +9,6 @@ DIR/data/chunk-000/file-000.parquet   one episode per file, one row per sample, 
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from pathlib import Path
-from typing import Any
-
 import pyarrow as pa
 
 FORMAT_NAME = "forgevla-dataset"
@@ -64,32 +58,3 @@ def sample_schema(cameras: list[str], action_dim: int, state_dim: int | None) ->
         fields.append(pa.field(STATE, pa.list_(pa.float32(), state_dim)))
     fields.append(pa.field(ACTION, pa.list_(pa.float32(), action_dim)))
     return pa.schema(fields)
-
-
-def fsync_dir(folder: Path) -> None:
-    """Make a rename in ``folder`` durable."""
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temp file beside ``path``, fsync, rename over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
-
-
-def atomic_write_json(path: Path, value: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(value, indent=2, sort_keys=False) + "\n").encode())

@@ -24,6 +24,7 @@ import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
 from forgevla_cli.errors import DatasetError
+from forgevla_cli.fsutil import atomic_write_json, fsync_dir
 
 
 class EpisodeLike(Protocol):
@@ -120,7 +121,7 @@ def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_G
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    fmt.fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def read_info(root: Path) -> dict[str, Any]:
@@ -338,11 +339,11 @@ class DatasetWriter:
         if len(rows) == len(self._rows):
             return results
         for folder in folders:
-            fmt.fsync_dir(folder)
+            fsync_dir(folder)
         assert info is not None
         if info_changed:
             info["instructions"] = instructions or None
-            fmt.atomic_write_json(self.root / fmt.INFO, info)
+            atomic_write_json(self.root / fmt.INFO, info)
         write_parquet_atomic(self.root / fmt.EPISODES, pa.Table.from_pylist(rows, schema=fmt.EPISODES_SCHEMA))
         self.info = info
         self._rows = rows

@@ -6,12 +6,11 @@ ever unpickled.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import ForgevlaError
+from forgevla_cli.fsutil import atomic_file
 
 FORMAT = {"name": "forgevla-global", "version": 1}
 REQUIRED = ("format", "round", "config", "instructions", "params", "trainable", "bank", "norm")
@@ -53,14 +52,5 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> None:
 
     if path.exists():
         raise CheckpointError(f"{path}: exists; refusing to overwrite")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(checkpoint, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as f:
+        torch.save(checkpoint, f)

@@ -141,21 +141,10 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
 
 
 def _runs(source: str, options: EvalOptions, workers: int) -> Iterator[RolloutOutcome]:
-    jobs = [(t, j) for t in options.tasks for j in range(options.episodes_per_task)]
-    if workers <= 1 or len(jobs) <= 1:
-        for t, j in jobs:
-            yield _rollout(source, options, t, j)
-        return
-    from forgevla_cli.sim.workers import pool as sim_pool
+    from forgevla_cli.sim.workers import run_ordered
 
-    with sim_pool(workers) as pool:
-        futures = [pool.submit(_rollout, source, options, t, j) for t, j in jobs]
-        try:
-            for fut in futures:
-                yield fut.result()
-        finally:
-            for fut in futures:
-                fut.cancel()
+    jobs = [(source, options, t, j) for t in options.tasks for j in range(options.episodes_per_task)]
+    return run_ordered(_rollout, jobs, workers)
 
 
 def summarize(

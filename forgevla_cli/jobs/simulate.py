@@ -8,13 +8,12 @@ import os
 import shutil
 import traceback
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from forgevla_cli.dataset.format import atomic_write_json
 from forgevla_cli.errors import ForgevlaError, UsageError
+from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.logs.episode import ExtractOptions
 
 BASE_NS = 1_767_225_600_000_000_000  # 2026-01-01: episode k starts k * 100 s later
@@ -253,17 +252,6 @@ def _run(
     options: SimulateOptions, todo: list[tuple[int, int, int]], workers: int, staging: Path | None
 ) -> Iterator[tuple[EpisodeOutcome, Any]]:
     """Episodes in order, inline or in worker processes (each builds its environment once)."""
-    if workers <= 1 or len(todo) <= 1:
-        for k, t, s in todo:
-            yield _episode(options, k, t, s, staging)
-        return
-    from forgevla_cli.sim.workers import pool as sim_pool
+    from forgevla_cli.sim.workers import run_ordered
 
-    with sim_pool(workers) as pool:
-        futures: list[Future[Any]] = [pool.submit(_episode, options, k, t, s, staging) for k, t, s in todo]
-        try:
-            for fut in futures:
-                yield fut.result()
-        finally:
-            for fut in futures:
-                fut.cancel()
+    return run_ordered(_episode, [(options, k, t, s, staging) for k, t, s in todo], workers)

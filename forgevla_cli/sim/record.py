@@ -51,22 +51,20 @@ def jpeg(frame: np.ndarray) -> bytes:
 
 
 def write_episode(path: Path, fmt: str, suite: Suite, result: EpisodeResult) -> None:
-    """Write ``result`` to ``path`` atomically: a temp name beside it, renamed when complete."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
+    """Write ``result`` to ``path`` atomically: built under a temp folder beside it, under its final name
+    (rosbag2 names its storage file after the bag folder), then renamed into place."""
+    staging = path.parent / f".tmp-{path.name}-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
     try:
+        target = staging / path.name
         if fmt == "hdf5":
-            _write_hdf5(tmp, suite, result)
+            _write_hdf5(target, suite, result)
         else:
-            _write_log(tmp, fmt, suite, result)
-        os.replace(tmp, path)
-    except BaseException:
-        if tmp.is_dir():
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            tmp.unlink(missing_ok=True)
-        raise
+            _write_log(target, fmt, suite, result)
+        os.replace(target, path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _write_log(path: Path, fmt: str, suite: Suite, result: EpisodeResult) -> None:

@@ -4,8 +4,11 @@ already hold a render context (forking one deadlocks EGL in the child)."""
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 def preload() -> None:
@@ -22,3 +25,21 @@ def pool(workers: int, **kwargs: Any) -> ProcessPoolExecutor:
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(["forgevla_cli.sim.workers_preload"])
     return ProcessPoolExecutor(workers, mp_context=ctx, **kwargs)
+
+
+def run_ordered(fn: Callable[..., T], jobs: Iterable[tuple[Any, ...]], workers: int) -> Iterator[T]:
+    """``fn(*job)`` for every job, in job order: inline for one worker, else in simulation workers.
+    Stopping the iteration (Ctrl-C) cancels what has not started."""
+    jobs = list(jobs)
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield fn(*job)
+        return
+    with pool(workers) as executor:
+        futures = [executor.submit(fn, *job) for job in jobs]
+        try:
+            for fut in futures:
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()

@@ -36,6 +36,11 @@ def test_every_format_reads_back_through_ingest(tmp_path: Path, fmt: str) -> Non
     labels = json.loads((tmp_path / "logs" / "labels.json").read_text())
     assert [e["task"] for e in labels["episodes"]] == [0, 7]
     assert labels["episodes"][1]["instruction"] == "touch the blue ball"
+    # complete logs under their final names only (rosbag2 names its storage file after the folder)
+    assert not [p for p in (tmp_path / "logs").rglob(".*")]
+    if fmt.startswith("ros2"):
+        suffix = ".db3" if fmt == "ros2-sqlite3" else ".mcap"
+        assert (tmp_path / "logs" / "episode_00001" / f"episode_00001{suffix}").is_file()
     # no instruction anywhere in the logs
     for path in (tmp_path / "logs").rglob("*"):
         if path.is_file() and path.name != "labels.json":

@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 1250000000
     message_count: 91
-    path: .episode_00001.tmp-9372.db3
+    path: episode_00001.db3
     starting_time:
       nanoseconds_since_epoch: 1767225700000000000
   message_count: 91
   relative_file_paths:
-  - .episode_00001.tmp-9372.db3
+  - episode_00001.db3
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767225700000000000

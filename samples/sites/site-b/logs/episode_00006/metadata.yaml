@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 550000000
     message_count: 42
-    path: .episode_00006.tmp-9372.db3
+    path: episode_00006.db3
     starting_time:
       nanoseconds_since_epoch: 1767226200000000000
   message_count: 42
   relative_file_paths:
-  - .episode_00006.tmp-9372.db3
+  - episode_00006.db3
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767226200000000000

@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 950000000
     message_count: 70
-    path: .episode_00009.tmp-9371.db3
+    path: episode_00009.db3
     starting_time:
       nanoseconds_since_epoch: 1767226500000000000
   message_count: 70
   relative_file_paths:
-  - .episode_00009.tmp-9371.db3
+  - episode_00009.db3
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767226500000000000

@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 1250000000
     message_count: 91
-    path: .episode_00000.tmp-9389.mcap
+    path: episode_00000.mcap
     starting_time:
       nanoseconds_since_epoch: 1767225600000000000
   message_count: 91
   relative_file_paths:
-  - .episode_00000.tmp-9389.mcap
+  - episode_00000.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767225600000000000

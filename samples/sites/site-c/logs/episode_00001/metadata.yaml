@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 700000000
     message_count: 53
-    path: .episode_00001.tmp-9390.mcap
+    path: episode_00001.mcap
     starting_time:
       nanoseconds_since_epoch: 1767225700000000000
   message_count: 53
   relative_file_paths:
-  - .episode_00001.tmp-9390.mcap
+  - episode_00001.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767225700000000000

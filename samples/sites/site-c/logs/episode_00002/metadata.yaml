@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 550000000
     message_count: 42
-    path: .episode_00002.tmp-9390.mcap
+    path: episode_00002.mcap
     starting_time:
       nanoseconds_since_epoch: 1767225800000000000
   message_count: 42
   relative_file_paths:
-  - .episode_00002.tmp-9390.mcap
+  - episode_00002.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767225800000000000

@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 550000000
     message_count: 42
-    path: .episode_00003.tmp-9390.mcap
+    path: episode_00003.mcap
     starting_time:
       nanoseconds_since_epoch: 1767225900000000000
   message_count: 42
   relative_file_paths:
-  - .episode_00003.tmp-9390.mcap
+  - episode_00003.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767225900000000000

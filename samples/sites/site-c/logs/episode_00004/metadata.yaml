@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 550000000
     message_count: 42
-    path: .episode_00004.tmp-9389.mcap
+    path: episode_00004.mcap
     starting_time:
       nanoseconds_since_epoch: 1767226000000000000
   message_count: 42
   relative_file_paths:
-  - .episode_00004.tmp-9389.mcap
+  - episode_00004.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767226000000000000

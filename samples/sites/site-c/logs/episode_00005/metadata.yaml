@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 1000000000
     message_count: 74
-    path: .episode_00005.tmp-9390.mcap
+    path: episode_00005.mcap
     starting_time:
       nanoseconds_since_epoch: 1767226100000000000
   message_count: 74
   relative_file_paths:
-  - .episode_00005.tmp-9390.mcap
+  - episode_00005.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767226100000000000

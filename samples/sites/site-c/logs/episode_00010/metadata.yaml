@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 550000000
     message_count: 42
-    path: .episode_00010.tmp-9389.mcap
+    path: episode_00010.mcap
     starting_time:
       nanoseconds_since_epoch: 1767226600000000000
   message_count: 42
   relative_file_paths:
-  - .episode_00010.tmp-9389.mcap
+  - episode_00010.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767226600000000000

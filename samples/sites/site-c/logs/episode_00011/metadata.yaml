@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 1200000000
     message_count: 88
-    path: .episode_00011.tmp-9390.mcap
+    path: episode_00011.mcap
     starting_time:
       nanoseconds_since_epoch: 1767226700000000000
   message_count: 88
   relative_file_paths:
-  - .episode_00011.tmp-9390.mcap
+  - episode_00011.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1767226700000000000
