@@ -39,9 +39,14 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
     """Train a shared vision-language-action policy across robot sites from their own logs.
 
     \b
-    Typical site session:
+    A site:
       forgevla inspect logs/
       forgevla ingest logs/ --out episodes/
+    \b
+    Simulation (benchmarks, sample archives, scoring):
+      forgevla suites
+      forgevla simulate --suite tabletop-reach --tasks 0,1,2 --episodes 30 --out logs/ --format ros1
+      forgevla evaluate expert --suite tabletop-reach --episodes-per-task 20
     """
     ctx.obj = AppState(debug=debug, quiet=quiet)
 

@@ -60,7 +60,8 @@ def progress_enabled() -> bool:
 class Progress:
     """A rich progress bar on stderr, or nothing when stderr is not a TTY or with ``--quiet``."""
 
-    def __init__(self, description: str, unit: str) -> None:
+    def __init__(self, description: str, unit: str, transient: bool = False) -> None:
+        self.transient = transient
         self._bar: Any = None
         self._task: Any = None
         self.description = description
@@ -83,7 +84,7 @@ class Progress:
             TimeElapsedColumn(),
             TimeRemainingColumn(),
             console=Console(stderr=True),
-            transient=False,
+            transient=self.transient,
         )
         self._bar.start()
         self._task = self._bar.add_task(self.description, total=total, extra="")
@@ -99,8 +100,8 @@ class Progress:
 
 
 @contextmanager
-def progress(description: str, unit: str) -> Iterator[Progress]:
-    bar = Progress(description, unit)
+def progress(description: str, unit: str, transient: bool = False) -> Iterator[Progress]:
+    bar = Progress(description, unit, transient)
     try:
         yield bar
     finally:

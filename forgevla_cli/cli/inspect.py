@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, json_option
+from forgevla_cli.cli.common import echo_json, error_line, json_option, progress
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
 from forgevla_cli.jobs.inspect import inspect_paths
 
@@ -59,7 +59,15 @@ def inspect_command(paths: tuple[Path, ...], as_json: bool) -> None:
     Per log: storage format, duration, message count, and per topic its type, count, rate and, for
     image topics, the encoding and size. Per dataset: episodes, samples, cameras, dimensions, tasks.
     """
-    reports, errors = inspect_paths(list(paths))
+    with progress("inspect", "logs", transient=True) as bar:
+
+        def on_item(n: int) -> None:
+            if n < 0:
+                bar.start(-n)
+            else:
+                bar.advance(n)
+
+        reports, errors = inspect_paths(list(paths), on_item)
     if as_json:
         echo_json(reports)
     else:

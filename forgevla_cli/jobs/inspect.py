@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter, defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -147,22 +147,25 @@ def inspect_dataset(path: Path) -> dict[str, Any]:
     }
 
 
-def inspect_paths(paths: Sequence[Path], keep_going: bool = True) -> tuple[list[dict[str, Any]], list[str]]:
-    """Reports for every dataset and log under ``paths``, and the one-line errors of those that failed."""
+def inspect_paths(
+    paths: Sequence[Path], on_item: Callable[[int], None] | None = None
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """Reports for every dataset and log under ``paths``, and the one-line errors of those that failed.
+
+    ``on_item`` is called first with the number of items, then with 1 after each one.
+    """
+    items: list[Path | LogFile] = []
+    for path in paths:
+        items.extend([path] if path.is_dir() and is_dataset(path) else discover([path]))
+    if on_item:
+        on_item(-len(items))
     reports: list[dict[str, Any]] = []
     errors: list[str] = []
-    for path in paths:
-        if path.is_dir() and is_dataset(path):
-            try:
-                reports.append(inspect_dataset(path))
-            except ForgevlaError as err:
-                errors.append(str(err))
-            continue
-        for log in discover([path]):
-            try:
-                reports.append(inspect_log(log))
-            except ForgevlaError as err:
-                errors.append(str(err))
-                if not keep_going:
-                    return reports, errors
+    for item in items:
+        try:
+            reports.append(inspect_dataset(item) if isinstance(item, Path) else inspect_log(item))
+        except ForgevlaError as err:
+            errors.append(str(err))
+        if on_item:
+            on_item(1)
     return reports, errors
