@@ -108,20 +108,24 @@ def test_interrupt_keeps_finished_episodes(tmp_path: Path, monkeypatch: pytest.M
     ]
 
 
-def test_simulator_crash_fails_one_episode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import forgevla_cli.jobs.simulate as sim_job
-
-    env = sim_job._env(SUITE)
-    real_step = env.step
+def _crash_on_step(monkeypatch: pytest.MonkeyPatch, env: object, n: int) -> None:
+    """Make the simulator raise on its n-th step, as MuJoCo does on an unstable state."""
+    real_step = env.step  # type: ignore[attr-defined]
     calls = {"n": 0}
 
     def flaky(action: np.ndarray) -> object:
         calls["n"] += 1
-        if calls["n"] == 3:
+        if calls["n"] == n:
             raise RuntimeError("mjWARN_BADQACC: simulation unstable")
         return real_step(action)
 
     monkeypatch.setattr(env, "step", flaky)
+
+
+def test_simulator_crash_fails_one_episode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import forgevla_cli.jobs.simulate as sim_job
+
+    _crash_on_step(monkeypatch, sim_job._env(SUITE), 3)
     report = _sim(tmp_path / "logs", episodes=2)
     first, second = report.episodes
     assert first.status == "failed" and "simulation unstable" in (first.error or "")
@@ -238,16 +242,7 @@ def test_evaluation_goes_on_after_a_simulator_crash(monkeypatch: pytest.MonkeyPa
 
     eval_job._CACHE.clear()
     env = get_suite(SUITE).make_env()
-    real_step = env.step
-    calls = {"n": 0}
-
-    def flaky(action: np.ndarray) -> object:
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise RuntimeError("mjWARN_BADQACC: simulation unstable")
-        return real_step(action)
-
-    monkeypatch.setattr(env, "step", flaky)
+    _crash_on_step(monkeypatch, env, 2)
     eval_job._CACHE["env"] = env
     report = evaluate("expert", EvalOptions(SUITE, (4,), 3, ks=(1,)), workers=1)
     (task,) = report["per_task"]
