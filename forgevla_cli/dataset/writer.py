@@ -208,10 +208,6 @@ class DatasetWriter:
             self._lock.close()
 
     @property
-    def num_episodes(self) -> int:
-        return len(self._rows)
-
-    @property
     def sources(self) -> frozenset[str]:
         """Checksums of every committed source."""
         return frozenset(self._sources)
@@ -266,10 +262,6 @@ class DatasetWriter:
             raise DatasetError(
                 f"{source}: state dimension {ep.state_dim} differs from the dataset's {info['state_dim']}"
             )
-
-    def add_source(self, source: str, sha256: str, episodes: Sequence[EpisodeLike]) -> list[int]:
-        """Stage and commit every episode of one source (all or none); returns their indices."""
-        return self.commit(source, sha256, [stage_episode(self.staging, ep) for ep in episodes])
 
     def commit(self, source: str, sha256: str, staged: Sequence[StagedEpisode]) -> list[int]:
         """Move one source's staged episodes into place and record them in the manifest (all or none)."""

@@ -23,5 +23,4 @@ SLOTS_X = (-0.09, 0.07)
 SLOTS_Y = (-0.21, -0.07, 0.07, 0.21)
 JITTER = 0.015
 YAW_NOISE = 0.25  # radians; blocks spawn near-aligned so that a top grasp needs no wrist turn
-CAMERA = "taskview"
 HORIZON = 160

@@ -15,6 +15,5 @@ HALF = 0.03
 SLOTS_X = (-0.09, 0.07)
 SLOTS_Y = (-0.24, -0.12, 0.0, 0.12, 0.24)
 JITTER = 0.02
-CAMERA = "taskview"
 TOUCH_XY = 0.025
 TOUCH_Z = 0.02

@@ -13,7 +13,6 @@ from forgevla_cli.sim.render import render_rgb
 from forgevla_cli.sim.suites import Suite, Task
 
 ARM_JOINTS = 7
-GRIPPER_JOINTS = 2
 STATE_NAMES = (
     [f"joint{i}" for i in range(1, ARM_JOINTS + 1)]
     + ["finger_left", "finger_right"]
