@@ -34,3 +34,20 @@ def test_split_on_gaps() -> None:
 def test_rate_grid() -> None:
     grid = align.rate_grid(100, 100 + 1_000_000_000, 4.0)
     assert grid.tolist() == [100 + k * 250_000_000 for k in range(5)]
+
+
+def test_latest_at_or_before_matches_brute_force() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        stream = np.unique(rng.integers(0, 1000, size=rng.integers(1, 40))).astype(np.int64)
+        reference = np.sort(rng.integers(-50, 1100, size=30)).astype(np.int64)
+        max_age = int(rng.integers(0, 200))
+        got = align.latest_at_or_before(stream, reference, max_age)
+        for r, g in zip(reference.tolist(), got.tolist(), strict=True):
+            before = [i for i, s in enumerate(stream.tolist()) if s <= r]
+            if not before:
+                assert g == align.MISSING
+            elif r - stream[before[-1]] > max_age:
+                assert g == align.STALE
+            else:
+                assert g == before[-1]
