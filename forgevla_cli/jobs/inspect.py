@@ -61,7 +61,8 @@ def inspect_log(log: LogFile) -> dict[str, Any]:
                     "rate_hz": _rate(times[name]),
                 }
                 if msgtype in IMAGE_TYPES and times[name]:
-                    _, _, first = next(iter(reader.messages([name])))
+                    _, _, raw = next(iter(reader.raw_messages([name])))
+                    first = reader.deserialize(name, raw)
                     entry.update(_image_info(msgtype, first))
                 topics.append(entry)
         except ForgevlaError:

@@ -108,10 +108,6 @@ class MessageLog(Protocol):
     start_ns: int
     end_ns: int
 
-    def messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, Any]]:
-        """Yield ``(topic, log_time_ns, message)`` for the given topics."""
-        ...
-
     def log_times(self) -> Iterator[tuple[str, int]]:
         """Yield ``(topic, log_time_ns)`` for every message, without deserialising it."""
         ...
@@ -184,13 +180,6 @@ class RosbagsLog:
         self._typestore = _shared_typestore(self._reader.typestore)
         self._ros1 = not self._reader.is2
 
-    def messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, Any]]:
-        wanted = set(topics)
-        cons = [c for c in self._reader.connections if c.topic in wanted]
-        deserialize = self._reader.deserialize
-        for con, log_ns, raw in self._reader.messages(connections=cons):
-            yield con.topic, log_ns, deserialize(raw, con.msgtype)
-
     def log_times(self) -> Iterator[tuple[str, int]]:
         for con, log_ns, _raw in self._reader.messages():
             yield con.topic, log_ns
@@ -230,7 +219,7 @@ class McapLog:
         self._typestore = get_typestore(Stores.ROS1_NOETIC)
         self._msgtypes: dict[int, str] = {}
         self._encodings: dict[int, str] = {}
-        self._channel_topics: dict[int, str] = {}
+        self._channel_ids: dict[str, int] = {}
         counts = summary.statistics.channel_message_counts
         self.topics: dict[str, Topic] = {}
         for channel in summary.channels.values():
@@ -242,21 +231,10 @@ class McapLog:
                 self._typestore.register(types)
             self._msgtypes[channel.id] = msgtype
             self._encodings[channel.id] = channel.message_encoding
-            self._channel_topics[channel.id] = channel.topic
+            self._channel_ids[channel.topic] = channel.id
             self.topics[channel.topic] = Topic(channel.topic, msgtype, counts.get(channel.id, 0))
         self.start_ns = summary.statistics.message_start_time
         self.end_ns = summary.statistics.message_end_time
-
-    def messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, Any]]:
-        for _schema, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
-            msgtype = self._msgtypes[channel.id]
-            if self._encodings[channel.id] == "ros1":
-                msg = self._typestore.deserialize_ros1(message.data, msgtype)
-            elif self._encodings[channel.id] == "cdr":
-                msg = self._typestore.deserialize_cdr(message.data, msgtype)
-            else:
-                raise LogError(self.path, f"{channel.topic}: unsupported message encoding {channel.message_encoding!r}")
-            yield channel.topic, message.log_time, msg
 
     def log_times(self) -> Iterator[tuple[str, int]]:
         for _schema, channel, message in self._reader.iter_messages(log_time_order=True):
@@ -266,11 +244,8 @@ class McapLog:
         for _schema, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
             yield channel.topic, message.log_time, message.data
 
-    def _channel(self, topic: str) -> int:
-        return next(cid for cid, t in self._channel_topics.items() if t == topic)
-
     def deserialize(self, topic: str, raw: bytes) -> Any:
-        cid = self._channel(topic)
+        cid = self._channel_ids[topic]
         if self._encodings[cid] == "ros1":
             return self._typestore.deserialize_ros1(raw, self._msgtypes[cid])
         if self._encodings[cid] == "cdr":
@@ -278,7 +253,7 @@ class McapLog:
         raise LogError(self.path, f"{topic}: unsupported message encoding {self._encodings[cid]!r}")
 
     def header_decoder(self, topic: str) -> Callable[[bytes], int] | None:
-        cid = self._channel(topic)
+        cid = self._channel_ids[topic]
         if self._encodings[cid] not in ("ros1", "cdr"):
             return None
         return _header_decoder(self._typestore, self._msgtypes[cid], self._encodings[cid] == "ros1")

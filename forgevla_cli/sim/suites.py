@@ -57,17 +57,22 @@ class Suite:
         return out
 
 
-def _make_reach(**kwargs: Any) -> Any:
-    from forgevla_cli.sim.backend import import_robosuite
+def _maker(module: str, name: str) -> Callable[..., Any]:
+    """A lazy environment factory: robosuite is imported (quietly) only when a scene is built."""
 
-    import_robosuite()
-    from robosuite.controllers import load_composite_controller_config
+    def make(**kwargs: Any) -> Any:
+        import importlib
 
-    from forgevla_cli.sim.reach_env import TabletopReach
+        from forgevla_cli.sim.backend import import_robosuite
 
-    return TabletopReach(
-        controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"), **kwargs
-    )
+        import_robosuite()
+        from robosuite.controllers import load_composite_controller_config
+
+        env_class = getattr(importlib.import_module(f"forgevla_cli.sim.{module}"), name)
+        controller = load_composite_controller_config(controller="BASIC", robot="Panda")
+        return env_class(controller_configs=controller, **kwargs)
+
+    return make
 
 
 def _reach_tasks() -> tuple[Task, ...]:
@@ -78,19 +83,6 @@ def _reach_tasks() -> tuple[Task, ...]:
         colour, shape = name.split("_")
         tasks.append(Task(i, f"touch-{colour}-{shape}", f"touch the {colour} {shape}", horizon=60, goal={"object": i}))
     return tuple(tasks)
-
-
-def _make_goal(**kwargs: Any) -> Any:
-    from forgevla_cli.sim.backend import import_robosuite
-
-    import_robosuite()
-    from robosuite.controllers import load_composite_controller_config
-
-    from forgevla_cli.sim.goal_env import TabletopGoal
-
-    return TabletopGoal(
-        controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"), **kwargs
-    )
 
 
 def _goal_tasks() -> tuple[Task, ...]:
@@ -124,7 +116,7 @@ register(
         description="Ten large coloured objects (five colours, cube or ball) shuffled over the table every "
         "episode; touch the named one. Short horizons; learnable from pixels on a CPU.",
         tasks=_reach_tasks(),
-        make_env=_make_reach,
+        make_env=_maker("reach_env", "TabletopReach"),
         camera="taskview",
     )
 )
@@ -136,7 +128,7 @@ register(
         description="Four coloured blocks and four coloured pads shuffled over the table every episode; put "
         "the named block on the named pad. Sixteen goals in one scene (the LIBERO-Goal situation).",
         tasks=_goal_tasks(),
-        make_env=_make_goal,
+        make_env=_maker("goal_env", "TabletopGoal"),
         camera="taskview",
     )
 )
