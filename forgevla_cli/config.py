@@ -1,7 +1,7 @@
 """Settings from ``forgevla.toml`` in the working folder, loaded into the library's typed options.
 
-Flags override the file; unknown keys in a known table are an error so that typos do not pass silently.
-Tables of later commands are left to those commands.
+Flags override the file; unknown keys in a known table are an error so that typos do not pass silently;
+unknown tables are left alone (a newer forgevla may read them).
 """
 
 from __future__ import annotations
@@ -18,12 +18,55 @@ from forgevla_cli.logs.episode import ExtractOptions
 CONFIG_NAME = "forgevla.toml"
 
 
+SECTIONS: dict[str, dict[str, str]] = {
+    "annotate": {"classifier": "path", "min_confidence": "fraction", "batch_size": "count", "instructions": "path"},
+}
+"""Tables other than ``[ingest]``: key -> kind (``path`` values are relative to the file's folder)."""
+
+
 @dataclass(frozen=True)
 class Config:
-    """What a ``forgevla.toml`` holds (so far: the ``[ingest]`` table)."""
+    """What a ``forgevla.toml`` holds: the ``[ingest]`` mapping and the settings of later commands."""
 
     path: Path | None = None
     ingest: ExtractOptions = field(default_factory=ExtractOptions)
+    settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def get(self, section: str, key: str) -> Any:
+        """A typed setting, or None when the file does not set it."""
+        return self.settings.get(section, {}).get(key)
+
+
+def _setting(value: Any, kind: str, where: str, folder: Path) -> Any:
+    if kind == "path":
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{where} must be a path (a string)")
+        return folder / Path(value).expanduser()
+    if kind == "fraction":
+        if not isinstance(value, int | float) or isinstance(value, bool) or not 0 <= value <= 1:
+            raise ConfigError(f"{where} must be a number between 0 and 1")
+        return float(value)
+    if kind == "count":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ConfigError(f"{where} must be a positive integer")
+        return value
+    raise AssertionError(kind)
+
+
+def _settings(data: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for section, keys in SECTIONS.items():
+        table = data.get(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: [{section}] must be a table")
+        values = {}
+        for raw_key, value in table.items():
+            key = raw_key.replace("-", "_")
+            if key not in keys:
+                raise ConfigError(f"{path}: unknown key {raw_key!r} in [{section}]")
+            values[key] = _setting(value, keys[key], f"{path}: [{section}] {raw_key}", path.parent)
+        out[section] = values
+    return out
 
 
 def parse_image_size(text: str | int | None, label: str = "image_size") -> tuple[int, int] | None:
@@ -87,4 +130,4 @@ def load_config(folder: Path | None = None) -> Config:
     ingest_table = data.get("ingest", {})
     if not isinstance(ingest_table, dict):
         raise ConfigError(f"{path}: [ingest] must be a table")
-    return Config(path=path, ingest=_ingest_from_table(ingest_table, path))
+    return Config(path=path, ingest=_ingest_from_table(ingest_table, path), settings=_settings(data, path))

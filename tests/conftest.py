@@ -74,3 +74,38 @@ def basic_log(tmp_path: Path) -> Callable[..., Path]:
         return write_basic_log(tmp_path / f"{name}{SUFFIX[storage]}", storage, **kw)  # type: ignore[arg-type]
 
     return make
+
+
+TASK_COLOURS = [(220, 30, 30), (30, 200, 40), (40, 60, 230), (230, 220, 30), (200, 40, 220)]
+
+
+def write_task_logs(
+    folder: Path, tasks: int = 3, per_task: int = 4, frames: int = 16, storage: str = "ros2-mcap", seed: int = 0
+) -> Path:
+    """Logs whose task is visible by construction: task k shows colour k and acts with a k-dependent
+    signature. Returns the labels.json (simulate's layout) beside them."""
+    import json
+
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for n in range(tasks * per_task):
+        task = n % tasks
+        name = f"episode_{n:03d}{SUFFIX[storage]}"
+        start = T0 + n * 100_000 * MS
+        with open_log_writer(folder / name, storage) as w:
+            for k in range(frames):
+                stamp = start + k * 100 * MS
+                img = np.clip(np.array(TASK_COLOURS[task]) + rng.normal(0, 12, (32, 32, 3)), 0, 255).astype(np.uint8)
+                ok, buf = cv2.imencode(".jpg", img[:, :, ::-1])
+                assert ok
+                w.write(CAMERA, stamp, w.compressed_image(stamp, buf.tobytes()))
+                act = np.array([np.sin(k / 3 + task), 0.5 * task]) + rng.normal(0, 0.05, 2)
+                w.write("/action", stamp, w.float_array([float(a) for a in act]))
+        entries.append({"log": name, "task": task, "instruction": f"do task {task}"})
+    labels = folder / "labels.json"
+    labels.write_text(json.dumps({"episodes": entries}))
+    return labels
+
+
+TASK_TOML = f'[ingest]\ncameras = ["{CAMERA}:front"]\nactions = ["/action"]\n'

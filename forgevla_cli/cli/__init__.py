@@ -52,17 +52,21 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
 
 
 def _register() -> None:
+    from forgevla_cli.cli.annotate import annotate_command
     from forgevla_cli.cli.evaluate import evaluate_command
     from forgevla_cli.cli.ingest import ingest_command
     from forgevla_cli.cli.inspect import inspect_command
     from forgevla_cli.cli.simulate import simulate_command
     from forgevla_cli.cli.suites import suites_command
+    from forgevla_cli.cli.train_classifier import train_classifier_command
 
     main.add_command(inspect_command)
     main.add_command(ingest_command)
     main.add_command(suites_command)
     main.add_command(simulate_command)
     main.add_command(evaluate_command)
+    main.add_command(train_classifier_command)
+    main.add_command(annotate_command)
 
 
 _register()

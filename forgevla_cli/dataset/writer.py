@@ -54,6 +54,7 @@ class StagedEpisode:
     action_dim: int
     state_dim: int | None
     fps: float
+    task_confidence: float | None = None
 
 
 def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
@@ -167,7 +168,10 @@ class DatasetWriter:
     per source with :meth:`commit`: files are renamed into place and the manifest is rewritten last.
     """
 
-    def __init__(self, root: Path, options: dict[str, Any], fps: float | None = None) -> None:
+    def __init__(
+        self, root: Path, options: dict[str, Any], fps: float | None = None, instructions: list[str] | None = None
+    ) -> None:
+        """``instructions`` fixes the instruction list (triplets: the classifier's), else tasks are added as seen."""
         self.root = root
         self.staging = root / fmt.STAGING
         if root.exists() and not root.is_dir():
@@ -186,8 +190,12 @@ class DatasetWriter:
                 f"{root}: was written with other ingest options "
                 f"({_diff(self.info.get('ingest') or {}, options)}); use another --out"
             )
+        if instructions is not None and self.info is not None and self.info.get("instructions") != instructions:
+            self.close()
+            raise DatasetError(f"{root}: holds another instruction list than this job's; use another --out")
         self.options = options
         self.fps = fps
+        self.fixed_instructions = list(instructions) if instructions is not None else None
         # leftovers of an interrupted run: staged episodes and half-written metadata temp files
         shutil.rmtree(self.staging, ignore_errors=True)
         for tmp in (root / "meta").glob(".*.tmp"):
@@ -238,7 +246,7 @@ class DatasetWriter:
             "features": features,
             "chunks_size": fmt.CHUNK_SIZE,
             "data_path": fmt.DATA_PATH,
-            "instructions": None,
+            "instructions": self.fixed_instructions,
             "ingest": self.options,
         }
 
@@ -289,13 +297,17 @@ class DatasetWriter:
                 for ep in staged:
                     assert candidate is not None
                     self._check(candidate, source, ep)
+                    if self.fixed_instructions is not None and ep.task not in self.fixed_instructions:
+                        raise DatasetError(f"{source}: task {ep.task!r} is not in the dataset's instruction list")
             except DatasetError as err:
                 for ep in staged:
                     ep.path.unlink(missing_ok=True)
                 results.append(err)
                 continue
             if candidate is not info:
+                assert candidate is not None
                 info, info_changed = candidate, True
+                instructions = list(candidate.get("instructions") or [])
             indices = []
             for ep in staged:
                 index = len(rows)
@@ -322,7 +334,9 @@ class DatasetWriter:
                         "end_ns": ep.end_ns,
                         "task": ep.task,
                         "task_index": task_index,
-                        "task_confidence": 1.0 if ep.task is not None else None,
+                        "task_confidence": (
+                            ep.task_confidence if ep.task_confidence is not None else 1.0 if ep.task else None
+                        ),
                     }
                 )
                 indices.append(index)

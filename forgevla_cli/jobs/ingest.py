@@ -88,14 +88,14 @@ def _init_worker(known: frozenset[str]) -> None:
 
 
 @dataclass
-class _Extracted:
+class Extracted:
     """A worker's answer: episodes staged on disk (not sent through the pipe) and what to report."""
 
     result: ExtractResult
     staged: list[StagedEpisode]
 
 
-Answer = _Extracted | str | tuple[str, int]
+Answer = Extracted | str | tuple[str, int]
 """A worker's answer: staged episodes, the checksum of a source already ingested, or (error, exit code)."""
 
 
@@ -109,7 +109,7 @@ def _work(log: LogFile, options: ExtractOptions, staging: Path) -> Answer:
         result.sha256 = sha
         staged = [stage_episode(staging, ep) for ep in result.episodes]
         result.episodes = []
-        return _Extracted(result, staged)
+        return Extracted(result, staged)
     except ForgevlaError as err:
         return (str(err), err.exit_code)
     except OSError as err:
@@ -158,7 +158,7 @@ def ingest(
                 first_bad = next((i for i, (_, a) in enumerate(batch) if isinstance(a, tuple)), None)
                 if first_bad is not None:
                     batch = batch[: first_bad + 1]
-            ready = [(log, a) for log, a in batch if isinstance(a, _Extracted)]
+            ready = [(log, a) for log, a in batch if isinstance(a, Extracted)]
             results = writer.commit_many([(str(log.path), a.result.sha256, a.staged) for log, a in ready])
             by_log = {id(log): r for (log, _), r in zip(ready, results, strict=True)}
             outcomes = []
@@ -179,7 +179,7 @@ def ingest(
                     outcomes.append(FileOutcome(path, "ok", len(answer.staged), samples, dict(result.dropped)))
             return outcomes
 
-        for batch in _run(logs, options, workers, known, writer.staging):
+        for batch in extract_in_order(logs, options, workers, known, writer.staging):
             stop = False
             for outcome in commit(batch):
                 report.files.append(outcome)
@@ -191,7 +191,7 @@ def ingest(
     return report
 
 
-def _run(
+def extract_in_order(
     logs: list[LogFile],
     options: ExtractOptions,
     workers: int,

@@ -1,0 +1,75 @@
+"""PNG figures (matplotlib, headless Agg backend), written atomically."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.fsutil import atomic_file
+
+
+def _figure() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path) as f:
+        fig.savefig(f, format="png", dpi=120, bbox_inches="tight")
+    _figure().close(fig)
+
+
+def plot_confusion(matrix: list[list[int]], labels: list[str], path: Path, title: str = "confusion matrix") -> None:
+    """Rows: true instruction; columns: predicted."""
+    plt = _figure()
+    m = len(labels)
+    side = max(4.0, 0.45 * m + 2)
+    fig, ax = plt.subplots(figsize=(side + 1.5, side))
+    image = ax.imshow(matrix, cmap="Blues")
+    fig.colorbar(image, ax=ax, fraction=0.046)
+    short = [s if len(s) <= 32 else s[:30] + ".." for s in labels]
+    ax.set_xticks(range(m), [str(i) for i in range(m)])
+    ax.set_yticks(range(m), [f"{s} ({i})" for i, s in enumerate(short)], fontsize=7)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title)
+    top = max((max(r) for r in matrix), default=0)
+    for i, row in enumerate(matrix):
+        for j, v in enumerate(row):
+            if v:
+                ax.text(j, i, str(v), ha="center", va="center", fontsize=6, color="white" if v > top / 2 else "black")
+    _save(fig, path)
+
+
+def plot_curves(curves: list[dict[str, Any]], path: Path, keys: tuple[str, ...], title: str) -> None:
+    """One line per key over the ``epoch`` (or ``round``) axis; losses left, accuracies right."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    x_key = "epoch" if curves and "epoch" in curves[0] else "round"
+    xs = [c[x_key] for c in curves]
+    right = None
+    for key in keys:
+        ys = [c.get(key) for c in curves]
+        if all(y is None for y in ys):
+            continue
+        if "accuracy" in key:
+            right = right or ax.twinx()
+            right.plot(xs, ys, linestyle="--", marker=".", label=key)
+            right.set_ylabel("accuracy")
+            right.set_ylim(0, 1.02)
+        else:
+            ax.plot(xs, ys, marker=".", label=key)
+    ax.set_xlabel(x_key)
+    ax.set_ylabel("loss")
+    ax.set_title(title)
+    handles, names = ax.get_legend_handles_labels()
+    if right is not None:
+        h2, n2 = right.get_legend_handles_labels()
+        handles, names = handles + h2, names + n2
+    ax.legend(handles, names, fontsize=8, loc="center right")
+    _save(fig, path)
