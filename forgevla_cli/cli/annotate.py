@@ -15,12 +15,15 @@ from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, UsageError
 
 EXAMPLE = """\b
-Examples (in a site folder whose forgevla.toml maps the topics and names the classifier):
-  forgevla annotate logs/ --out triplets/
+Examples:
+  forgevla annotate logs/ --out triplets/     # in a site folder with a forgevla.toml like the one below
   forgevla annotate episodes/ --out triplets/ --classifier classifier.pt --min-confidence 0.8
   forgevla annotate logs/ --out triplets/ --labels logs/labels.json --json
 
 \b
+  [ingest]
+  cameras = ["/camera/front/image_raw/compressed:front"]
+  actions = ["/action"]
   [annotate]
   classifier = "../server/classifier.pt"   # relative to this file
   min_confidence = 0.5

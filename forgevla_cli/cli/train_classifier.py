@@ -19,7 +19,7 @@ Examples:
   forgevla train-classifier seed/ --out classifier.pt
   forgevla train-classifier seed/ --out c.pt --fraction 0.2 --plot plots/
   forgevla train-classifier seed/ --out c.pt --one-per-task --epochs 60
-  forgevla train-classifier seed-logs/ --labels seed-logs/labels.json --instructions instructions.txt --out c.pt
+  forgevla train-classifier seed-logs/ --labels seed-logs/labels.json --instructions tasks.txt --out c.pt
   forgevla train-classifier seed/ --out c.pt --backbone hf:models/smolvlm --lora-rank 16 --lora-targets q_proj,v_proj
 
 Writes OUT (load it with forgevla annotate --classifier OUT) and OUT with .json: the report.

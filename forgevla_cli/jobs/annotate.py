@@ -9,16 +9,19 @@ the manifest stays the commit point).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import queue
 import shutil
 import tempfile
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -33,11 +36,13 @@ from forgevla_cli.errors import DatasetError, ForgevlaError, UsageError
 from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.logs.episode import ExtractOptions
 from forgevla_cli.models.classifier import Classifier, combine_windows, file_sha256, frame_offsets, window_starts
-from forgevla_cli.models.inputs import episode_inputs, window_batch, window_frame_indices
+from forgevla_cli.models.inputs import EpisodeInputs, episode_inputs, window_batch, window_frame_indices
 
 REJECTED = "meta/rejected.json"
 REPORT = "annotate-report.json"
 HIST_BINS = 10
+PREFETCH = 32
+"""Sources read and decoded ahead of the classifier."""
 FLUSH_SAMPLES = 4096
 """Episodes are classified and committed in groups of about this many samples (batching, few manifest writes)."""
 
@@ -59,6 +64,7 @@ class Pending:
     sha256: str
     frames: list[bytes]
     actions: npt.NDArray[np.float32]
+    prepared: tuple[EpisodeInputs, list[int]] | None = None
 
 
 @dataclass
@@ -87,17 +93,19 @@ class EpisodeLabeler:
                 f"{source}: episode has {length} samples, shorter than the classifier's window ({self.clf.window})"
             )
 
-    def label(self, episodes: Sequence[tuple[list[bytes], npt.NDArray[np.float32]]]) -> list[tuple[int, float]]:
+    def prepare(self, frames: list[bytes], actions: npt.NDArray[np.float32]) -> tuple[EpisodeInputs, list[int]]:
+        """Decode the frames the windows show (any thread may do this: OpenCV releases the GIL)."""
         clf = self.clf
-        inputs = []
-        pairs: list[tuple[int, int]] = []
-        for e, (frames, actions) in enumerate(episodes):
-            starts = window_starts(len(actions), clf.window, clf.stride)
-            needed = window_frame_indices(starts, self.offsets, clf.reference)
-            inputs.append(
-                episode_inputs(frames, actions, clf.image_size, clf.action_mean, clf.action_std, needed=needed)
-            )
-            pairs += [(e, s) for s in starts]
+        starts = window_starts(len(actions), clf.window, clf.stride)
+        needed = window_frame_indices(starts, self.offsets, clf.reference)
+        inputs = episode_inputs(frames, actions, clf.image_size, clf.action_mean, clf.action_std, needed=needed)
+        return inputs, starts
+
+    def label(self, episodes: Sequence[tuple[EpisodeInputs, list[int]]]) -> list[tuple[int, float]]:
+        """Prepared episodes -> (label, confidence) each; windows of several episodes share a batch."""
+        clf = self.clf
+        inputs = [ep for ep, _ in episodes]
+        pairs = [(e, s) for e, (_, starts) in enumerate(episodes) for s in starts]
         logp = []
         with torch.inference_mode():
             for i in range(0, len(pairs), self.batch_size):
@@ -115,6 +123,50 @@ class EpisodeLabeler:
             label, conf, _ = combine_windows(rows[bounds[e] : bounds[e + 1]])
             out.append((label, conf))
         return out
+
+
+T = TypeVar("T")
+
+
+def prefetch(items: Iterator[T], depth: int) -> Iterator[T]:
+    """Run ``items`` in a thread, up to ``depth`` ahead; its errors are raised here, in order.
+
+    Leaving the loop early stops the thread after its current item.
+    """
+    slots: queue.Queue[tuple[str, Any]] = queue.Queue(depth)
+    stop = threading.Event()
+
+    def run() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        slots.put(("item", item), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            slots.put(("end", None))
+        except BaseException as err:  # handed to the consumer
+            slots.put(("error", err))
+
+    thread = threading.Thread(target=run, name="annotate-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            kind, value = slots.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise value
+            yield value
+    finally:
+        stop.set()
+        while thread.is_alive():
+            with contextlib.suppress(queue.Empty):
+                slots.get(timeout=0.1)
+        thread.join()
 
 
 def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> Iterator[SourceWork]:
@@ -342,7 +394,7 @@ def annotate(
             good = [s for s in good if s.error is None]
             flat = [p for s in good for p in s.episodes]
             t0 = time.perf_counter()
-            results = labeler.label([(p.frames, p.actions) for p in flat])
+            results = labeler.label([p.prepared or labeler.prepare(p.frames, p.actions) for p in flat])
             report.classify_s += time.perf_counter() - t0
             by_id = {id(p): r for p, r in zip(flat, results, strict=True)}
             batch = []
@@ -402,8 +454,16 @@ def annotate(
             queue.clear()
             return not stop
 
+        def prepared() -> Iterator[SourceWork]:
+            for work in sources():
+                for p in work.episodes:
+                    if len(p.actions) >= classifier.window:
+                        p.prepared = labeler.prepare(p.frames, p.actions)
+                yield work
+
         queued = 0
-        for work in sources():
+        # reading, copying and decoding run in a thread, ahead of the forward passes of the main thread
+        for work in prefetch(prepared(), PREFETCH):
             queue.append(work)
             queued += sum(len(p.actions) for p in work.episodes)
             if work.error is not None or queued >= FLUSH_SAMPLES:

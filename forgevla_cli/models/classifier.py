@@ -90,8 +90,13 @@ def window_starts(length: int, window: int, stride: int) -> list[int]:
 
 
 def frame_offsets(window: int, frames: int) -> npt.NDArray[np.int64]:
-    """Which samples of a window are shown as frames: spread evenly, first and last included."""
-    return np.round(np.linspace(0, window - 1, frames)).astype(np.int64)
+    """Which samples of a window are shown as frames: every ``window // frames``, the last one included.
+
+    On that grid, windows a multiple of the step apart show the same frames, so annotation decodes each
+    frame once (with the default window 12, frames 4 and stride 6: a third of the frames).
+    """
+    step = max(1, window // frames)
+    return (window - 1 - step * np.arange(frames)[::-1]).astype(np.int64)
 
 
 def combine_windows(log_probs: npt.NDArray[np.float64]) -> tuple[int, float, npt.NDArray[np.float64]]:

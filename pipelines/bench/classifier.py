@@ -137,30 +137,36 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", type=Path, default=Path("build/bench/classifier"))
     ap.add_argument("--pairs", type=int, default=3)
-    ap.add_argument("--only", default="0.9,0.5,0.2,0.1,odpt")
+    ap.add_argument("--only", default="0.9,0.5,0.2,0.1,odpt", help="settings to train and score")
+    ap.add_argument("--throughput-only", action="store_true", help="reuse classifier-0.5.pt; measure throughput")
     args = ap.parse_args()
     work = args.work.resolve()
     machine = f"{platform.machine()} {platform.processor() or ''}".strip()
     print(f"# {machine}, {os.cpu_count()} cores, Python {platform.python_version()}")
     make_data(work)
     rows = []
-    for setting in args.only.split(","):
+    for setting in [] if args.throughput_only else args.only.split(","):
         row = accuracy(work, setting)
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print("\n| p | seed episodes | epochs | train time | annotation accuracy | paper (LIBERO-Goal) |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        name = "one per task" if r["setting"] == "odpt" else r["setting"]
-        print(f"| {name} | {r['seed_episodes']} | {r['epochs']} | {r['train_s'] / 60:.1f} min | "
-              f"{100 * r['accuracy']:.1f}% ({r['episodes']} episodes) | {PAPER[r['setting']]}% |")  # fmt: skip
-    setting = "0.5" if "0.5" in args.only.split(",") else rows[0]["setting"]
+    if rows:
+        table(rows)
+    setting = "0.5" if "0.5" in args.only.split(",") else args.only.split(",")[0]
     pairs = throughput(work, setting, args.pairs)
     ratios = [ours / bare for bare, ours in pairs]
     print(f"\nthroughput (classifier {setting}, {len(_rows(work / 'site-episodes'))} episodes, 2 threads):")
     print(f"  bare forward {statistics.median(b for b, _ in pairs):.1f} episodes/s, annotate "
           f"{statistics.median(o for _, o in pairs):.1f} episodes/s, ratio {statistics.median(ratios):.2f} "
           f"({min(ratios):.2f}-{max(ratios):.2f})")  # fmt: skip
+
+
+def table(rows: list[dict]) -> None:
+    print("\n| p | seed episodes | epochs | train time | annotation accuracy | paper (LIBERO-Goal) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        name = "one per task" if r["setting"] == "odpt" else r["setting"]
+        print(f"| {name} | {r['seed_episodes']} | {r['epochs']} | {r['train_s'] / 60:.1f} min | "
+              f"{100 * r['accuracy']:.1f}% ({r['episodes']} episodes) | {PAPER[r['setting']]}% |")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ def test_version_and_module_entry_point() -> None:
     assert __version__ in proc.stdout
 
 
-@pytest.mark.parametrize("command", ["ingest", "inspect"])
+@pytest.mark.parametrize("command", ["ingest", "inspect", "simulate", "train-classifier", "annotate"])
 def test_help_has_an_example(command: str) -> None:
     code, out, _ = run(command, "--help")
     assert code == 0 and "Examples:" in out and f"forgevla {command} " in out

@@ -57,7 +57,9 @@ def test_windows_cover_the_episode() -> None:
     assert window_starts(11, 12, 6) == []
     assert window_starts(12, 12, 6) == [0]
     assert window_starts(20, 12, 6) == [0, 6, 8]
-    assert frame_offsets(12, 4).tolist() == [0, 4, 7, 11]
+    assert frame_offsets(12, 4).tolist() == [2, 5, 8, 11]
+    assert frame_offsets(12, 12).tolist() == list(range(12))
+    assert frame_offsets(5, 2).tolist() == [2, 4]
 
 
 def test_decode_frame_reduced_scale_matches_full_decode_and_resize() -> None:
