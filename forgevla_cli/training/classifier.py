@@ -35,6 +35,7 @@ from forgevla_cli.models.inputs import EpisodeInputs, episode_inputs, random_shi
 
 DEFAULT_LR = {"compact": 1e-3, "hf": 2e-4}
 MIN_EPOCH_WINDOWS = 512
+MIN_EPOCHS = 15
 """Small seed sets (one episode per task) still get enough optimizer steps per epoch."""
 
 
@@ -325,7 +326,8 @@ def train_classifier(
         curves.append(row)
         if on_epoch:
             on_epoch(row)
-        if val_in and stale >= options.patience:
+        # from-scratch models sit at chance for a few epochs first: no early stop during that warm-up
+        if val_in and stale >= options.patience and epoch >= min(options.epochs, MIN_EPOCHS):
             break
     wall = time.perf_counter() - started
     if best_state is not None:
