@@ -1,0 +1,105 @@
+"""The server's math, as pure functions: adaptive aggregation (paper eq. 6) and the task-bank refresh.
+
+Adaptive aggregation minimises, over the aggregate x in R^D,
+
+    sum_i w_i (h_i . x - 1)^2 + alpha ||x - g_bar||^2,   h_i = g_i / (||g_i||^2 + eps),  g_bar = sum_i w_i g_i,
+
+so that x projects onto every client's update g_i with coefficient ~1 (no client's progress is cancelled
+by the others) while staying near the FedAvg mean. The gradient vanishes at x = g_bar + sum_i c_i h_i with
+(W K + alpha I) c = W (1 - H g_bar), K = H H^T. Everything is a function of the N x N Gram matrix
+G_ij = g_i . g_j, and the result is a reweighted FedAvg: x = sum_j beta_j g_j. The aggregator therefore
+never forms a D x D system, nor holds N updates in memory: one streaming pass computes G, this solve
+gives beta, a second pass forms the weighted sum.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+
+
+def scaled_eps(gram: Array, eps: float) -> float:
+    """``eps`` relative to the updates' scale (their mean squared norm), so the solve does not depend on
+    the units of the parameters; ``eps`` itself when every update is zero."""
+    scale = float(np.mean(np.diag(gram))) if gram.size else 0.0
+    return eps * scale if scale > 0 else eps
+
+
+def adaptive_coefficients(gram: Array, weights: Array, alpha: float, eps: float) -> Array:
+    """beta (N) with x = sum_j beta_j g_j the minimiser of eq. 6, from the Gram matrix of the updates.
+
+    ``eps`` is the absolute regulariser of ||g_i||^2 (see :func:`scaled_eps`). For alpha > 0 the system
+    is always solvable: W K is similar to the PSD matrix W^1/2 K W^1/2, so W K + alpha I is positive
+    definite (zero or parallel updates included).
+    """
+    gram = np.asarray(gram, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    if alpha <= 0:
+        raise ValueError("alpha must be > 0")
+    d = np.diag(gram) + eps
+    k = gram / np.outer(d, d)
+    hg = (gram @ w) / d  # (H g_bar)_i = sum_j w_j G_ij / (G_ii + eps)
+    system = w[:, None] * k + alpha * np.eye(len(w))
+    c = np.linalg.solve(system, w * (1.0 - hg))
+    return np.asarray(w + c / d, dtype=np.float64)
+
+
+def direct_solution(updates: Array, weights: Array, alpha: float, eps: float) -> Array:
+    """The minimiser of eq. 6 by its D x D normal equations (for tests at small D)."""
+    g = np.asarray(updates, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    h = g / ((g * g).sum(1) + eps)[:, None]
+    g_bar = w @ g
+    lhs = h.T @ (w[:, None] * h) + alpha * np.eye(g.shape[1])
+    rhs = h.T @ w + alpha * g_bar
+    return np.asarray(np.linalg.solve(lhs, rhs), dtype=np.float64)
+
+
+def objective(x: Array, updates: Array, weights: Array, alpha: float, eps: float) -> float:
+    """Eq. 6's objective at x."""
+    g = np.asarray(updates, dtype=np.float64)
+    h = g / ((g * g).sum(1) + eps)[:, None]
+    g_bar = weights @ g
+    return float(weights @ (h @ x - 1.0) ** 2 + alpha * np.sum((x - g_bar) ** 2))
+
+
+def sample_weights(num_samples: npt.ArrayLike, participation_prob: float | None = None) -> Array:
+    """w_i: each client's share of the samples; under sampled participation (each client takes part
+    with probability p) the unbiased weights w_i / p, whose expectation over the sampling is the full
+    participation's weights."""
+    n = np.asarray(num_samples, dtype=np.float64)
+    if n.ndim != 1 or n.size == 0 or np.any(n <= 0):
+        raise ValueError("num_samples must be positive")
+    w = n / n.sum()
+    if participation_prob is not None:
+        if not 0 < participation_prob <= 1:
+            raise ValueError("participation probability must be in (0, 1]")
+        w = w / participation_prob
+    return np.asarray(w, dtype=np.float64)
+
+
+def projection_coefficients(gram: Array, beta: Array, eps: float) -> Array:
+    """(x . g_i) / ||g_i||^2 for x = sum_j beta_j g_j (the paper's Figure 4 quantity), per client."""
+    return np.asarray((gram @ beta) / (np.diag(gram) + eps), dtype=np.float64)
+
+
+def refresh_bank(bank: Array, prototypes: Array, counts: Array) -> tuple[Array, list[int]]:
+    """Algorithm 1, line 8: u_m = normalise(sum_i rho_im r_im), rho_im proportional to client i's count of
+    task m. ``prototypes`` N x M x d, ``counts`` N x M. Rows no client uploaded (or whose mean is zero) keep
+    their entry. Returns the new bank and the refreshed rows."""
+    bank = np.asarray(bank, dtype=np.float64)
+    protos = np.asarray(prototypes, dtype=np.float64)
+    cnt = np.asarray(counts, dtype=np.float64)
+    total = cnt.sum(0)  # M
+    out = bank.copy()
+    refreshed = []
+    for m in np.flatnonzero(total > 0):
+        rho = cnt[:, m] / total[m]
+        mixed = rho @ protos[:, m, :]
+        norm = float(np.linalg.norm(mixed))
+        if norm > 0:
+            out[m] = mixed / norm
+            refreshed.append(int(m))
+    return out, refreshed

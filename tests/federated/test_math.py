@@ -1,0 +1,101 @@
+"""Adaptive aggregation and the bank refresh against closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forgevla_cli.federated.math import (
+    adaptive_coefficients,
+    direct_solution,
+    objective,
+    projection_coefficients,
+    refresh_bank,
+    sample_weights,
+    scaled_eps,
+)
+
+
+def _solve(g: np.ndarray, w: np.ndarray, alpha: float, eps: float = 1e-8) -> tuple[np.ndarray, float]:
+    gram = g @ g.T
+    e = scaled_eps(gram, eps)
+    return adaptive_coefficients(gram, w, alpha, e) @ g, e
+
+
+@pytest.mark.parametrize("case", ["random", "anti-parallel", "with-zero", "duplicate"])
+def test_gram_solve_equals_the_direct_solve(case: str) -> None:
+    rng = np.random.default_rng(3)
+    g = rng.normal(size=(4, 9))
+    if case == "anti-parallel":
+        g[1] = -0.98 * g[0] + 1e-3 * rng.normal(size=9)
+    elif case == "with-zero":
+        g[2] = 0.0
+    elif case == "duplicate":
+        g[3] = g[0]
+    w = sample_weights([10, 30, 20, 40])
+    for alpha in (0.01, 0.1, 10.0):
+        x, e = _solve(g, w, alpha)
+        direct = direct_solution(g, w, alpha, e)
+        assert np.allclose(x, direct, rtol=1e-6, atol=1e-9)
+        # and it is the minimum: the objective only grows away from it
+        f = objective(x, g, w, alpha, e)
+        for _ in range(5):
+            assert objective(x + 1e-3 * rng.normal(size=9), g, w, alpha, e) > f
+
+
+def test_large_alpha_gives_fedavg() -> None:
+    rng = np.random.default_rng(0)
+    g = rng.normal(size=(3, 6))
+    w = sample_weights([1, 2, 3])
+    x, _ = _solve(g, w, 1e9)
+    assert np.allclose(x, w @ g, atol=1e-7)
+    assert np.allclose(adaptive_coefficients(g @ g.T, w, 1e9, 1e-12), w, atol=1e-8)
+
+
+def test_one_client_matches_the_scalar_minimiser() -> None:
+    # one client, w = 1: the minimiser lies on x = s g; with eps = 0 it is s = 1 (FedAvg and the target agree)
+    g = np.array([[3.0, -4.0]])
+    x, _ = _solve(g, np.array([1.0]), 0.1, 0.0)
+    assert np.allclose(x, g[0])
+    # with eps > 0, h . g = q = |g|^2 / (|g|^2 + eps) and (s q - 1)^2 + alpha |g|^2 (s - 1)^2 is least at
+    # s = (q + alpha |g|^2) / (q^2 + alpha |g|^2)
+    eps = 5.0
+    n2 = 25.0
+    q = n2 / (n2 + eps)
+    alpha = 0.1
+    s = (q + alpha * n2) / (q * q + alpha * n2)
+    gram = g @ g.T
+    assert np.allclose(adaptive_coefficients(gram, np.array([1.0]), alpha, eps) @ g, s * g[0])
+
+
+def test_conflicting_clients_keep_their_projection() -> None:
+    # two nearly opposite updates: FedAvg nearly cancels them, the adaptive result keeps more of each
+    g = np.array([[1.0, 0.2], [-1.0, 0.25]])
+    w = sample_weights([1, 1])
+    gram = g @ g.T
+    e = scaled_eps(gram, 1e-8)
+    fedavg = projection_coefficients(gram, w, e)
+    ours = projection_coefficients(gram, adaptive_coefficients(gram, w, 0.1, e), e)
+    assert np.all(np.abs(ours - 1) < np.abs(fedavg - 1))
+
+
+def test_sampled_participation_weights_are_unbiased() -> None:
+    assert np.allclose(sample_weights([1, 3]), [0.25, 0.75])
+    assert np.allclose(sample_weights([1, 3], 0.5), [0.5, 1.5])
+    with pytest.raises(ValueError):
+        sample_weights([1, 0])
+
+
+def test_bank_refresh_keeps_untouched_rows_and_renormalises() -> None:
+    rng = np.random.default_rng(1)
+    bank = rng.normal(size=(4, 5))
+    bank /= np.linalg.norm(bank, axis=1, keepdims=True)
+    protos = rng.normal(size=(2, 4, 5))
+    counts = np.array([[3, 0, 1, 0], [1, 0, 0, 0]])
+    new, refreshed = refresh_bank(bank, protos, counts)
+    assert refreshed == [0, 2]
+    assert np.array_equal(new[1], bank[1]) and np.array_equal(new[3], bank[3])
+    want0 = 0.75 * protos[0, 0] + 0.25 * protos[1, 0]
+    assert np.allclose(new[0], want0 / np.linalg.norm(want0))
+    assert np.allclose(new[2], protos[0, 2] / np.linalg.norm(protos[0, 2]))
+    assert np.allclose(np.linalg.norm(new, axis=1), 1.0)
