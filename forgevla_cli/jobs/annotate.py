@@ -34,6 +34,7 @@ from forgevla_cli.dataset.reader import _vectors, is_dataset, open_dataset
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode
 from forgevla_cli.errors import DatasetError, ForgevlaError, UsageError
 from forgevla_cli.fsutil import atomic_write_json
+from forgevla_cli.jobs.ingest import check_output_paths
 from forgevla_cli.logs.episode import ExtractOptions
 from forgevla_cli.models.classifier import Classifier, combine_windows, file_sha256, frame_offsets, window_starts
 from forgevla_cli.models.inputs import EpisodeInputs, episode_inputs, window_batch, window_frame_indices
@@ -324,14 +325,6 @@ def _read_rejected(root: Path) -> list[dict[str, Any]]:
     return list(data)
 
 
-def _check_paths(inputs: Sequence[Path], out: Path) -> None:
-    target = out.resolve()
-    for path in inputs:
-        src = path.resolve()
-        if src == target or target in src.parents:
-            raise UsageError(f"{out}: the output folder is (or holds) the input {path}")
-
-
 def annotate(
     inputs: Sequence[Path],
     out: Path,
@@ -344,7 +337,7 @@ def annotate(
 ) -> tuple[AnnotateReport, dict[str, Any]]:
     """Annotate every episode under ``inputs`` into the triplets dataset ``out``; returns the report."""
     started = time.perf_counter()
-    _check_paths(inputs, out)
+    check_output_paths(inputs, out)
     labels = load_labels(labels_path) if labels_path is not None else None
     missing = [p for p in inputs if not p.exists()]
     if missing:

@@ -119,7 +119,8 @@ def _work(log: LogFile, options: ExtractOptions, staging: Path) -> Answer:
         return (f"{log.path}: internal error: {type(err).__name__}: {err} ({' | '.join(detail)})", EXIT_FAILURE)
 
 
-def _check_paths(inputs: Sequence[Path], out: Path) -> None:
+def check_output_paths(inputs: Sequence[Path], out: Path) -> None:
+    """Refuse an output folder that is, or holds, one of the inputs (a re-run would read its own output)."""
     target = out.resolve()
     for path in inputs:
         src = path.resolve()
@@ -142,7 +143,7 @@ def ingest(
     depend on the worker count. Without ``keep_going`` the first failing file stops the job (what was
     committed before it stays, and a re-run resumes).
     """
-    _check_paths(inputs, out)
+    check_output_paths(inputs, out)
     logs = discover(inputs)
     if on_start:
         on_start(len(logs))

@@ -20,6 +20,7 @@ from torch import nn
 from forgevla_cli.errors import ForgevlaError
 from forgevla_cli.fsutil import atomic_file
 from forgevla_cli.models.backbones import Backbone, build_backbone
+from forgevla_cli.torchfiles import load_format_file
 
 FORMAT = {"name": "forgevla-classifier", "version": 1}
 REQUIRED = ("format", "instructions", "backbone", "head", "params", "norm")
@@ -166,23 +167,7 @@ def save_classifier(path: Path, payload: dict[str, Any]) -> None:
 
 def load_classifier_file(path: Path) -> dict[str, Any]:
     """Load and validate a classifier file (``weights_only=True``: nothing but tensors is unpickled)."""
-    if not path.is_file():
-        raise ClassifierFileError(f"{path}: no such classifier file")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many kinds for a non-classifier or pickled file
-        text = " ".join(str(err).split())[:160]
-        raise ClassifierFileError(f"{path}: not a forgevla classifier ({type(err).__name__}: {text})") from err
-    if not isinstance(data, dict) or not isinstance(data.get("format"), dict):
-        raise ClassifierFileError(f"{path}: not a forgevla classifier (no format record)")
-    fmt = data["format"]
-    if fmt.get("name") != FORMAT["name"]:
-        raise ClassifierFileError(f"{path}: is a {fmt.get('name')!r} file, not a classifier")
-    if fmt.get("version") != FORMAT["version"]:
-        raise ClassifierFileError(f"{path}: classifier format version {fmt.get('version')} is not supported")
-    missing = [k for k in REQUIRED if k not in data]
-    if missing:
-        raise ClassifierFileError(f"{path}: classifier lacks {', '.join(missing)}")
+    data = load_format_file(path, FORMAT, "classifier", ClassifierFileError, REQUIRED)
     params = data["params"]
     if not isinstance(params, dict) or not {"backbone", "head"} <= set(params):
         raise ClassifierFileError(f"{path}: classifier params are malformed")
