@@ -38,6 +38,23 @@ def atomic_file(path: Path) -> Iterator[IO[bytes]]:
     fsync_dir(path.parent)
 
 
+HASH_BLOCK = 1 << 20
+
+
+def hash_files(paths: list[Path], with_names: bool = True) -> str:
+    """sha256 over the files' bytes in the given order (each preceded by its name with ``with_names``)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in paths:
+        if with_names:
+            digest.update(path.name.encode() + b"\0")
+        with path.open("rb") as f:
+            while block := f.read(HASH_BLOCK):
+                digest.update(block)
+    return digest.hexdigest()
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     with atomic_file(path) as f:
         f.write(data)

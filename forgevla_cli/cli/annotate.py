@@ -12,6 +12,7 @@ from forgevla_cli.cli.ingest import extract_options, mapping_options
 from forgevla_cli.cli.train_classifier import format_confusion
 from forgevla_cli.config import load_config
 from forgevla_cli.dataset.labels import read_instructions
+from forgevla_cli.dataset.reader import is_dataset
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, UsageError
 
 EXAMPLE = """\b
@@ -107,7 +108,7 @@ def annotate_command(
                 f"{instructions}: {len(wanted)} instructions do not match the classifier's {len(clf.instructions)} "
                 f"({where})"
             )
-    logs_only = all(not (p / "meta" / "info.json").is_file() for p in paths)
+    logs_only = not any(is_dataset(p) for p in paths)
     torch.set_num_threads(1 if logs_only and workers > 1 else workers)
     codes: list[int] = []
     with progress("annotate", "sources") as bar:

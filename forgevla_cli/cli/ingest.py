@@ -132,27 +132,17 @@ _MAPPING = [
 def ingest_command(
     paths: tuple[Path, ...],
     out: Path,
-    cameras: tuple[str, ...],
-    actions: tuple[str, ...],
-    states: tuple[str, ...],
-    no_state: bool | None,
-    rate: float | None,
-    max_age: float | None,
-    time_source: str | None,
-    split_gap: float | None,
-    image_size: str | None,
-    rotate_180: bool | None,
-    hdf5_fps: float | None,
     workers: int | None,
     keep_going: bool,
     as_json: bool,
+    **mapping: Any,
 ) -> None:
     """Turn robot logs into time-aligned vision-action episodes.
 
     PATHS are log files or folders, searched recursively: ROS1 .bag, ROS2 bags (folders, .db3, .mcap),
     plain MCAP, and robomimic/LIBERO .hdf5 demo files. Re-running skips logs already in OUT.
     """
-    options = extract_options(locals())
+    options = extract_options(mapping)
     workers = default_workers(workers)
     codes: list[int] = []
     with progress("ingest", "files") as bar:

@@ -65,7 +65,8 @@ class Sample:
     encoded: dict[str, bytes] = field(default_factory=dict, repr=False)
 
 
-def _vectors(table: pa.Table, name: str) -> npt.NDArray[np.float32]:
+def fixed_vectors(table: pa.Table, name: str) -> npt.NDArray[np.float32]:
+    """A fixed-size-list column (state, action) as a T x width float32 array."""
     col = table.column(name).combine_chunks()
     width = col.type.list_size
     return np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, width)
@@ -124,13 +125,13 @@ class Dataset:
         if table.num_rows != row["length"]:
             raise DatasetError(f"{path}: holds {table.num_rows} samples, the manifest says {row['length']}")
         images = {cam: table.column(fmt.IMAGE_PREFIX + cam).to_pylist() for cam in self.cameras}
-        states = _vectors(table, fmt.STATE) if fmt.STATE in table.column_names else None
+        states = fixed_vectors(table, fmt.STATE) if fmt.STATE in table.column_names else None
         task_index = row["task_index"]
         return EpisodeRecord(
             index=int(row["episode_index"]),
             path=path,
             encoded_images=images,
-            actions=_vectors(table, fmt.ACTION),
+            actions=fixed_vectors(table, fmt.ACTION),
             states=states,
             timestamps=table.column("timestamp").to_numpy().astype(np.int64),
             task=row["task"],
@@ -152,8 +153,8 @@ class Dataset:
             pf = self._file(row)
             for g in range(pf.num_row_groups):
                 table = pf.read_row_group(g)
-                acts = _vectors(table, fmt.ACTION)
-                states = _vectors(table, fmt.STATE) if fmt.STATE in table.column_names else None
+                acts = fixed_vectors(table, fmt.ACTION)
+                states = fixed_vectors(table, fmt.STATE) if fmt.STATE in table.column_names else None
                 frames = table.column("frame_index").to_numpy()
                 stamps = table.column("timestamp").to_numpy()
                 enc = {cam: table.column(fmt.IMAGE_PREFIX + cam).to_pylist() for cam in cams}

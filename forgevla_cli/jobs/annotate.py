@@ -30,13 +30,13 @@ import torch
 
 from forgevla_cli.dataset import format as fmt
 from forgevla_cli.dataset.labels import label_of, load_labels
-from forgevla_cli.dataset.reader import _vectors, is_dataset, open_dataset
+from forgevla_cli.dataset.reader import fixed_vectors, is_dataset, open_dataset
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode
 from forgevla_cli.errors import DatasetError, ForgevlaError, UsageError
-from forgevla_cli.fsutil import atomic_write_json
+from forgevla_cli.fsutil import atomic_write_json, hash_files
 from forgevla_cli.jobs.ingest import check_output_paths
 from forgevla_cli.logs.episode import ExtractOptions
-from forgevla_cli.models.classifier import Classifier, combine_windows, file_sha256, frame_offsets, window_starts
+from forgevla_cli.models.classifier import Classifier, combine_windows, frame_offsets, window_starts
 from forgevla_cli.models.inputs import EpisodeInputs, episode_inputs, window_batch, window_frame_indices
 
 REJECTED = "meta/rejected.json"
@@ -177,12 +177,13 @@ def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> 
         raise DatasetError(f"{root}: holds no episodes")
     if camera not in ds.cameras:
         raise DatasetError(f"{root}: has no camera {camera!r}, which the classifier reads (it has {ds.cameras})")
+    all_rows = ds.rows
     groups: dict[str, list[int]] = {}
-    for i, row in enumerate(ds.rows):
+    for i, row in enumerate(all_rows):
         groups.setdefault(row["source_sha256"], []).append(i)
     info = ds.info
     for sha, indices in groups.items():
-        rows = [ds.rows[i] for i in indices]
+        rows = [all_rows[i] for i in indices]
         work = SourceWork(rows[0]["source"], sha)
         if sha in done:
             yield work
@@ -211,7 +212,7 @@ def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> 
 
 def _read_staged(staged: StagedEpisode, camera: str) -> tuple[list[bytes], npt.NDArray[np.float32]]:
     table = pq.read_table(staged.path, columns=[fmt.IMAGE_PREFIX + camera, fmt.ACTION])
-    return table.column(fmt.IMAGE_PREFIX + camera).to_pylist(), _vectors(table, fmt.ACTION)
+    return table.column(fmt.IMAGE_PREFIX + camera).to_pylist(), fixed_vectors(table, fmt.ACTION)
 
 
 def _log_sources(
@@ -342,7 +343,7 @@ def annotate(
     missing = [p for p in inputs if not p.exists()]
     if missing:
         raise UsageError(f"{missing[0]}: no such file or folder")
-    clf_sha = file_sha256(classifier_path)
+    clf_sha = hash_files([classifier_path], with_names=False)
     report = AnnotateReport(str(out), str(classifier_path), classifier.instructions, options.min_confidence)
     datasets = [p for p in inputs if is_dataset(p)]
     logs = [p for p in inputs if not is_dataset(p)]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gc
-import hashlib
 import multiprocessing
 import time
 import traceback
@@ -16,11 +15,11 @@ from typing import Any
 
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode
 from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError
+from forgevla_cli.fsutil import hash_files
 from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
 from forgevla_cli.logs.extract import extract
 from forgevla_cli.logs.readers import LogFile, discover
 
-HASH_BLOCK = 1 << 20
 GROUP_COMMIT_S = 0.5
 """Small logs finished within this many seconds are committed with one manifest write."""
 
@@ -70,13 +69,7 @@ class IngestReport:
 
 def source_sha256(log: LogFile) -> str:
     """Checksum of a log's bytes (all files of a ROS2 bag folder, in name order)."""
-    digest = hashlib.sha256()
-    for path in log.files:
-        digest.update(path.name.encode() + b"\0")
-        with path.open("rb") as f:
-            while block := f.read(HASH_BLOCK):
-                digest.update(block)
-    return digest.hexdigest()
+    return hash_files(list(log.files))
 
 
 _KNOWN: frozenset[str] = frozenset()

@@ -15,7 +15,6 @@ backbone's trainable parameters are exactly its own (all of them for ``compact``
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import torch
 from torch import nn
 
 from forgevla_cli.errors import UsageError
+from forgevla_cli.fsutil import hash_files
 
 TEXT_VOCAB = 259  # 256 byte values + pad + begin + end
 TEXT_PAD, TEXT_BOS, TEXT_EOS = 256, 257, 258
@@ -60,9 +60,6 @@ class Backbone(nn.Module):
     def saved_state(self) -> dict[str, torch.Tensor]:
         """The tensors a classifier/policy file must hold to rebuild this backbone."""
         raise NotImplementedError
-
-    def trainable_names(self) -> list[str]:
-        return [n for n, p in self.named_parameters() if p.requires_grad]
 
 
 class ConvPatches(nn.Module):
@@ -164,16 +161,8 @@ class CompactBackbone(Backbone):
 
 def _weights_fingerprint(folder: Path) -> str:
     """sha256 over the folder's config and weight files, so a file trained on one model refuses another."""
-    digest = hashlib.sha256()
-    files = sorted(p for p in folder.iterdir() if p.suffix in (".json", ".safetensors", ".bin") and p.is_file())
-    for path in files:
-        if path.name in ("adapter_config.json",):
-            continue
-        digest.update(path.name.encode() + b"\0")
-        with path.open("rb") as f:
-            while block := f.read(1 << 20):
-                digest.update(block)
-    return digest.hexdigest()
+    kinds = (".json", ".safetensors", ".bin")
+    return hash_files(sorted(p for p in folder.iterdir() if p.suffix in kinds and p.name != "adapter_config.json"))
 
 
 class HFBackbone(Backbone):

@@ -8,7 +8,6 @@ distribution; its top entry is the label and that probability the confidence.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -185,11 +184,3 @@ def load_classifier(path: Path) -> Classifier:
     except (RuntimeError, KeyError, ValueError, TypeError) as err:
         text = " ".join(str(err).split())[:160]
         raise ClassifierFileError(f"{path}: weights do not fit the classifier's config ({text})") from err
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        while block := f.read(1 << 20):
-            digest.update(block)
-    return digest.hexdigest()

@@ -112,14 +112,17 @@ def load_seed(
     logs = [p for p in paths if not is_dataset(p)]
     if logs and labels is None:
         raise UsageError(f"{logs[0]}: is not a dataset; seed logs need --labels FILE (their instructions)")
+
+    def add(ds: Dataset) -> None:
+        eps, cam = _from_dataset(ds, camera, labels)
+        raw.extend(eps)
+        cams.add(cam)
+        fps.append(ds.fps)
+        dims.add(int(ds.info["action_dim"]))
+
     for path in paths:
         if is_dataset(path):
-            ds = open_dataset(path)
-            eps, cam = _from_dataset(ds, camera, labels)
-            raw += eps
-            cams.add(cam)
-            fps.append(ds.fps)
-            dims.add(int(ds.info["action_dim"]))
+            add(open_dataset(path))
     if logs:
         from forgevla_cli.jobs.ingest import ingest
 
@@ -127,12 +130,7 @@ def load_seed(
             report = ingest(logs, Path(tmp) / "episodes", ingest_options, workers=workers)
             if report.failed:
                 raise DatasetError(report.failed[0].error or report.failed[0].path)
-            ds = open_dataset(Path(tmp) / "episodes")
-            eps, cam = _from_dataset(ds, camera, labels)
-            raw += eps
-            cams.add(cam)
-            fps.append(ds.fps)
-            dims.add(int(ds.info["action_dim"]))
+            add(open_dataset(Path(tmp) / "episodes"))
     if len(cams) > 1 or len(dims) > 1:
         raise DatasetError(f"seed sets differ in camera ({sorted(cams)}) or action dimension ({sorted(dims)})")
     notes = []
