@@ -20,6 +20,7 @@ CONFIG_NAME = "forgevla.toml"
 
 SECTIONS: dict[str, dict[str, str]] = {
     "annotate": {"classifier": "path", "min_confidence": "fraction", "batch_size": "count", "instructions": "path"},
+    "federation": {"global": "path", "client": "name"},
 }
 """Tables other than ``[ingest]``: key -> kind (``path`` values are relative to the file's folder)."""
 
@@ -42,6 +43,10 @@ def _setting(value: Any, kind: str, where: str, folder: Path) -> Any:
         if not isinstance(value, str) or not value:
             raise ConfigError(f"{where} must be a path (a string)")
         return folder / Path(value).expanduser()
+    if kind == "name":
+        if not isinstance(value, str) or not value.strip():
+            raise ConfigError(f"{where} must be a non-empty string")
+        return value.strip()
     if kind == "fraction":
         if not isinstance(value, int | float) or isinstance(value, bool) or not 0 <= value <= 1:
             raise ConfigError(f"{where} must be a number between 0 and 1")

@@ -31,13 +31,18 @@ def load_format_file(
     try:
         data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as err:  # torch raises many kinds for a foreign, damaged or pickled file
+        if "Weights only load failed" in str(err):
+            raise error(
+                f"{path}: not loadable with weights_only=True (it holds pickled objects, not only tensors and plain "
+                "values); refused"
+            ) from err
         text = " ".join(str(err).split())[:160]
         raise error(f"{path}: not a forgevla {what} ({type(err).__name__}: {text})") from err
     if not isinstance(data, dict) or not isinstance(data.get("format"), dict):
         raise error(f"{path}: not a forgevla {what} (no format record)")
     found = data["format"]
     if found.get("name") != fmt["name"]:
-        raise error(f"{path}: is a {found.get('name')!r} file, not a {what}")
+        raise error(f"{path}: is a {found.get('name')!r} file, not a forgevla {what}")
     if found.get("version") != fmt["version"]:
         raise error(f"{path}: {what} format version {found.get('version')} is not supported")
     missing = [k for k in required if k not in data]

@@ -43,6 +43,14 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
       forgevla inspect logs/
       forgevla ingest logs/ --out episodes/
     \b
+    \b
+    The federation (sites annotate and train; the server aggregates):
+      forgevla train-classifier seed/ --out classifier.pt
+      forgevla annotate logs/ --out triplets/
+      forgevla init --seed-set seed/ --out global/global-0000.pt
+      forgevla local-round triplets/ --out updates/site-a.pt
+      forgevla aggregate updates/*.pt
+    \b
     Simulation (benchmarks, sample archives, scoring):
       forgevla suites
       forgevla simulate --suite tabletop-reach --tasks 0,1,2 --episodes 30 --out logs/ --format ros1
@@ -52,10 +60,13 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
 
 
 def _register() -> None:
+    from forgevla_cli.cli.aggregate import aggregate_command
     from forgevla_cli.cli.annotate import annotate_command
     from forgevla_cli.cli.evaluate import evaluate_command
     from forgevla_cli.cli.ingest import ingest_command
+    from forgevla_cli.cli.init import init_command
     from forgevla_cli.cli.inspect import inspect_command
+    from forgevla_cli.cli.local_round import local_round_command
     from forgevla_cli.cli.simulate import simulate_command
     from forgevla_cli.cli.suites import suites_command
     from forgevla_cli.cli.train_classifier import train_classifier_command
@@ -67,6 +78,9 @@ def _register() -> None:
     main.add_command(evaluate_command)
     main.add_command(train_classifier_command)
     main.add_command(annotate_command)
+    main.add_command(init_command)
+    main.add_command(local_round_command)
+    main.add_command(aggregate_command)
 
 
 _register()

@@ -65,19 +65,24 @@ def objective(x: Array, updates: Array, weights: Array, alpha: float, eps: float
     return float(weights @ (h @ x - 1.0) ** 2 + alpha * np.sum((x - g_bar) ** 2))
 
 
-def sample_weights(num_samples: npt.ArrayLike, participation_prob: float | None = None) -> Array:
-    """w_i: each client's share of the samples; under sampled participation (each client takes part
-    with probability p) the unbiased weights w_i / p, whose expectation over the sampling is the full
-    participation's weights."""
+def sample_weights(
+    num_samples: npt.ArrayLike, participation_prob: float | None = None, population_samples: float | None = None
+) -> Array:
+    """w_i: each client's share of the samples. Under sampled participation (each client takes part with
+    probability p) the paper's unbiased weights w_i xi_i / p, with w_i = n_i / (samples of all clients,
+    ``population_samples``); without that total it is estimated by sum(n_i) / p (Horvitz-Thompson), and
+    the weights of the clients that did take part then sum to 1."""
     n = np.asarray(num_samples, dtype=np.float64)
     if n.ndim != 1 or n.size == 0 or np.any(n <= 0):
         raise ValueError("num_samples must be positive")
-    w = n / n.sum()
-    if participation_prob is not None:
-        if not 0 < participation_prob <= 1:
-            raise ValueError("participation probability must be in (0, 1]")
-        w = w / participation_prob
-    return np.asarray(w, dtype=np.float64)
+    if participation_prob is None:
+        return np.asarray(n / n.sum(), dtype=np.float64)
+    if not 0 < participation_prob <= 1:
+        raise ValueError("participation probability must be in (0, 1]")
+    total = n.sum() / participation_prob if population_samples is None else float(population_samples)
+    if total < n.sum():
+        raise ValueError("the population's samples cannot be fewer than those of the participants")
+    return np.asarray(n / total / participation_prob, dtype=np.float64)
 
 
 def projection_coefficients(gram: Array, beta: Array, eps: float) -> Array:

@@ -211,13 +211,13 @@ def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:
     """Action error (MSE and L1 per dimension) of a checkpoint's policy on held-out triplets."""
     from forgevla_cli.dataset import open_dataset
     from forgevla_cli.federated.checkpoint import load_checkpoint
+    from forgevla_cli.models.inputs import decode_frame
     from forgevla_cli.models.policy import CheckpointPolicy
-    from forgevla_cli.sim.rollout import Observation
 
     policy = CheckpointPolicy(load_checkpoint(checkpoint))
-    if policy.needs_object_state:
-        raise UsageError(f"{checkpoint}: this policy needs simulator object state; offline evaluation has none")
     ds = open_dataset(triplets)
+    if policy.camera not in ds.cameras:
+        raise UsageError(f"{triplets}: has no camera {policy.camera!r}, which the policy sees")
     sq: list[np.ndarray] = []
     ab: list[np.ndarray] = []
     skipped = 0
@@ -225,9 +225,10 @@ def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:
         if ep.task is None or ep.task not in policy.instructions or ep.states is None:
             skipped += 1
             continue
-        policy.task_index = policy.instructions.index(ep.task)
+        policy.instruction = ep.task
+        frames = ep.encoded_images[policy.camera]
         for t in range(len(ep)):
-            chunk = policy.act(Observation(t, {}, ep.states[t]))
+            chunk = policy.predict(decode_frame(frames[t], policy.size), ep.states[t])
             target = ep.actions[t : t + len(chunk)]
             err = chunk[: len(target)] - target
             sq.append(err**2)

@@ -63,21 +63,26 @@ class Backbone(nn.Module):
 
 
 class ConvPatches(nn.Module):
-    """RGB (side a multiple of 16) -> a grid of patch tokens, one per 16x16 pixels.
+    """RGB (side a multiple of ``patch``) -> a grid of patch tokens, one per ``patch`` x ``patch`` pixels.
 
-    A 4x4 patchify convolution, a strided 3x3 convolution and a 2x2 average: cheap enough to train on
-    two CPU cores, with a receptive field that sees an object and its surroundings.
+    A 4x4 patchify convolution, a strided 3x3 convolution and (for 16-pixel patches) a 2x2 average:
+    cheap enough to train on two CPU cores, with a receptive field that sees an object and its
+    surroundings. The classifier uses 16-pixel patches; the policy, which must place the gripper, 8.
     """
 
-    def __init__(self, dim: int) -> None:
+    def __init__(self, dim: int, patch: int = 16) -> None:
         super().__init__()
-        self.net = nn.Sequential(
+        if patch not in (8, 16):
+            raise UsageError(f"compact backbone patch must be 8 or 16 pixels, not {patch}")
+        layers: list[nn.Module] = [
             nn.Conv2d(3, 64, 4, stride=4),
             nn.GELU(),
             nn.Conv2d(64, dim, 3, stride=2, padding=1),
             nn.GELU(),
-            nn.AvgPool2d(2),
-        )
+        ]
+        if patch == 16:
+            layers.append(nn.AvgPool2d(2))
+        self.net = nn.Sequential(*layers)
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -90,6 +95,7 @@ COMPACT_DEFAULTS: dict[str, Any] = {
     "layers": 2,
     "heads": 4,
     "image_size": 64,
+    "patch": 16,
     "max_frames": 8,
     "max_extra": 64,
     "max_text": 64,
@@ -104,13 +110,13 @@ class CompactBackbone(Backbone):
         super().__init__()
         cfg = {**COMPACT_DEFAULTS, **config}
         self.config = cfg
-        dim, size = int(cfg["dim"]), int(cfg["image_size"])
+        dim, size, patch = int(cfg["dim"]), int(cfg["image_size"]), int(cfg["patch"])
         if size % 16:
             raise UsageError(f"compact backbone image_size must be a multiple of 16, not {size}")
         self.hidden_size = dim
         self.image_size = (size, size)
-        patches = (size // 16) ** 2
-        self.patches = ConvPatches(dim)
+        patches = (size // patch) ** 2
+        self.patches = ConvPatches(dim, patch)
         self.patch_pos = nn.Parameter(torch.randn(1, patches, dim) * 0.02)
         self.frame_pos = nn.Parameter(torch.randn(int(cfg["max_frames"]), 1, dim) * 0.02)
         self.extra_pos = nn.Parameter(torch.randn(1, int(cfg["max_extra"]), dim) * 0.02)
@@ -145,8 +151,9 @@ class CompactBackbone(Backbone):
             masks.append(torch.ones(extra.shape[:2], dtype=torch.bool, device=extra.device))
         if text is not None:
             ids, mask = byte_tokens(text, self.text_pos.shape[1])
-            ids, mask = ids.to(self.text_pos.device), mask.to(self.text_pos.device)
-            parts.append(self.text_embed(ids) + self.text_pos + self.type_embed[2])
+            length = int(mask.sum(1).max())  # pad to the batch's longest instruction, not to max_text
+            ids, mask = ids[:, :length].to(self.text_pos.device), mask[:, :length].to(self.text_pos.device)
+            parts.append(self.text_embed(ids) + self.text_pos[:, :length] + self.type_embed[2])
             masks.append(mask)
         if not parts:
             raise UsageError("a backbone needs at least one input")

@@ -1,109 +1,178 @@
-"""Policies stored in global checkpoints, behind the rollout :class:`~forgevla_cli.sim.rollout.Policy` API.
+"""The vision-language-action policy stored in global checkpoints.
 
-``state-mlp`` is the smallest policy kind: proprioception (and, in simulation, optionally the object
-state) plus the instruction's index -> a chunk of normalised actions. The vision-language policies are
-further kinds of the same interface.
+encoder: a backbone over the current camera frame(s), the instruction text and the robot state (one
+projected token) -> attention pooling -> the latent z (what the contrastive planning loss and the
+prototypes use); decoder: an MLP over [z, state] -> a chunk of future actions, normalised with the
+checkpoint's statistics. Both backbones of the classifier work (``compact`` and ``hf:PATH``).
+
+:class:`CheckpointPolicy` drives rollouts through the :class:`~forgevla_cli.sim.rollout.Policy` API.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 import torch
 from torch import nn
 
 from forgevla_cli.errors import UsageError
+from forgevla_cli.models.backbones import COMPACT_DEFAULTS, Backbone, build_backbone
+from forgevla_cli.models.classifier import AttentionPool
+from forgevla_cli.models.inputs import decode_frame
+
+# The compact policy sees 8-pixel patches (an 8 x 8 grid at 64 x 64): it has to place the gripper on an
+# object, which 16-pixel patches locate too coarsely.
+POLICY_BACKBONE = {**COMPACT_DEFAULTS, "patch": 8, "dropout": 0.0}
+POLICY_DEFAULTS: dict[str, Any] = {
+    "kind": "vla",
+    "chunk": 8,  # actions predicted per step
+    "execute": 4,  # of which a rollout executes the first ones before it looks again
+    "decoder_hidden": 256,
+    "camera": "",
+    "state_dim": 0,
+    "action_dim": 0,
+}
+DECODER_PREFIX = "decoder."
 
 
-class StateMLP(nn.Module):
-    """[state, object state?, one-hot instruction] -> chunk x action_dim."""
+class VLAPolicy(nn.Module):
+    """(frames B x F x 3 x H x W, state B x S normalised, instructions) -> (actions B x chunk x A, z B x d)."""
 
-    def __init__(
-        self, state_dim: int, object_dim: int, num_instructions: int, action_dim: int, chunk: int, hidden: int = 128
-    ) -> None:
+    def __init__(self, backbone: Backbone, state_dim: int, action_dim: int, chunk: int, hidden: int) -> None:
         super().__init__()
+        d = backbone.hidden_size
+        self.backbone = backbone
         self.chunk, self.action_dim = chunk, action_dim
-        self.net = nn.Sequential(
-            nn.Linear(state_dim + object_dim + num_instructions, hidden),
-            nn.ReLU(),
+        self.state_proj = nn.Linear(state_dim, d)
+        self.pool = AttentionPool(d)
+        self.decoder = nn.Sequential(
+            nn.Linear(d + state_dim, hidden),
+            nn.GELU(),
             nn.Linear(hidden, hidden),
-            nn.ReLU(),
+            nn.GELU(),
             nn.Linear(hidden, chunk * action_dim),
         )
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.net(features).view(-1, self.chunk, self.action_dim)
+    def latent(self, images: torch.Tensor, state: torch.Tensor, text: list[str]) -> torch.Tensor:
+        hidden, valid = self.backbone.encode(images, extra=self.state_proj(state)[:, None, :], text=text)
+        z, _ = self.pool(hidden, valid)
+        return z
+
+    def forward(self, images: torch.Tensor, state: torch.Tensor, text: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.latent(images, state, text)
+        actions = self.decoder(torch.cat([z, state], -1)).view(-1, self.chunk, self.action_dim)
+        return actions, z
+
+    @property
+    def latent_dim(self) -> int:
+        return self.backbone.hidden_size
 
 
-def build_policy(config: dict[str, Any], num_instructions: int) -> nn.Module:
-    kind = config.get("kind")
-    if kind == "state-mlp":
-        return StateMLP(
-            int(config["state_dim"]),
-            int(config.get("object_dim", 0)),
-            num_instructions,
-            int(config["action_dim"]),
-            int(config["chunk"]),
-            int(config.get("hidden", 128)),
-        )
-    raise UsageError(f"unknown policy kind {kind!r}")
-
-
-def new_checkpoint(
-    instructions: list[str], config: dict[str, Any], norm: dict[str, Any], seed: int = 0
+def policy_config(
+    backbone: dict[str, Any], state_dim: int, action_dim: int, camera: str, **overrides: Any
 ) -> dict[str, Any]:
-    """A round-0 checkpoint with freshly initialised weights (seeded)."""
-    from forgevla_cli.federated.checkpoint import FORMAT
+    """A checkpoint's ``config``: plain values only."""
+    cfg = {**POLICY_DEFAULTS, **overrides, "state_dim": state_dim, "action_dim": action_dim, "camera": camera}
+    base = {**POLICY_BACKBONE, **backbone} if backbone.get("kind") == "compact" else dict(backbone)
+    cfg["backbone"] = base
+    return cfg
 
-    torch.manual_seed(seed)
-    model = build_policy(config, len(instructions))
-    params = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    return {
-        "format": dict(FORMAT),
-        "round": 0,
-        "config": dict(config),
-        "instructions": list(instructions),
-        "params": params,
-        "trainable": sorted(params),
-        "bank": torch.zeros(len(instructions), 1),
-        "norm": norm,
-        "classifier_sha256": "",
-        "parent_sha256": "",
-    }
+
+def build_policy(config: dict[str, Any]) -> VLAPolicy:
+    if config.get("kind") != "vla":
+        raise UsageError(f"unknown policy kind {config.get('kind')!r} (this version reads 'vla')")
+    backbone = build_backbone(dict(config["backbone"]))
+    return VLAPolicy(
+        backbone,
+        int(config["state_dim"]),
+        int(config["action_dim"]),
+        int(config["chunk"]),
+        int(config["decoder_hidden"]),
+    )
+
+
+def trainable_names(model: VLAPolicy) -> list[str]:
+    """What clients train and send: every parameter of a compact policy; LoRA + heads on an hf backbone."""
+    return sorted(n for n, p in model.named_parameters() if p.requires_grad)
+
+
+def stored_params(model: VLAPolicy) -> dict[str, torch.Tensor]:
+    """The tensors a checkpoint holds: every parameter and buffer, except an hf backbone's frozen base
+    (read from its folder, checked by fingerprint)."""
+    frozen = {n for n, p in model.named_parameters() if not p.requires_grad}
+    return {k: v.detach().clone() for k, v in model.state_dict().items() if k not in frozen}
+
+
+def load_params(model: VLAPolicy, params: dict[str, torch.Tensor]) -> None:
+    """Load a checkpoint's ``params`` (all of them must match the model)."""
+    own = model.state_dict()
+    frozen = {n for n, p in model.named_parameters() if not p.requires_grad}
+    expected = set(own) - frozen
+    missing, unexpected = sorted(expected - set(params)), sorted(set(params) - expected)
+    if missing or unexpected:
+        raise UsageError(
+            f"checkpoint params do not match the model: missing {missing[:3]}, unexpected {unexpected[:3]}"
+        )
+    with torch.no_grad():
+        for name, value in params.items():
+            if own[name].shape != value.shape:
+                raise UsageError(
+                    f"checkpoint param {name} has shape {tuple(value.shape)}, expected {tuple(own[name].shape)}"
+                )
+            own[name].copy_(value)
+
+
+def frames_tensor(frames: npt.NDArray[np.uint8]) -> torch.Tensor:
+    """B x F x H x W x 3 uint8 -> B x F x 3 x H x W float in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 1, 4, 2, 3).float().div_(255.0)
 
 
 class CheckpointPolicy:
-    """Rolls out the policy of a global checkpoint (actions are de-normalised with its statistics)."""
+    """Rolls out the policy of a global checkpoint: the frame goes through the same JPEG encoding and
+    reduced decode as logged frames do, actions are de-normalised with the checkpoint's statistics."""
+
+    needs_object_state = False
+    needs_images = True
 
     def __init__(self, checkpoint: dict[str, Any]) -> None:
         self.config = checkpoint["config"]
-        self.instructions: list[str] = checkpoint["instructions"]
-        self.model = build_policy(self.config, len(self.instructions))
-        self.model.load_state_dict(checkpoint["params"])
+        self.instructions: list[str] = list(checkpoint["instructions"])
+        self.model = build_policy(self.config)
+        load_params(self.model, checkpoint["params"])
         self.model.eval()
         norm = checkpoint["norm"]
         self.state_mean = np.asarray(norm["state_mean"], dtype=np.float32)
         self.state_std = np.asarray(norm["state_std"], dtype=np.float32)
         self.action_mean = np.asarray(norm["action_mean"], dtype=np.float32)
         self.action_std = np.asarray(norm["action_std"], dtype=np.float32)
-        self.needs_object_state = int(self.config.get("object_dim", 0)) > 0
-        self.needs_images = False  # state-mlp reads proprioception only
-        self.task_index = 0
+        self.camera = str(self.config["camera"])
+        self.execute = max(1, min(int(self.config["execute"]), int(self.config["chunk"])))
+        self.size = self.model.backbone.image_size
+        self.instruction = ""
 
     def reset(self, task: Any, rng: np.random.Generator) -> None:
         if task.instruction not in self.instructions:
             raise UsageError(f"the checkpoint does not know the instruction {task.instruction!r}")
-        self.task_index = self.instructions.index(task.instruction)
+        self.instruction = task.instruction
 
     def act(self, obs: Any) -> npt.NDArray[np.float32]:
-        onehot = np.zeros(len(self.instructions), dtype=np.float32)
-        onehot[self.task_index] = 1.0
-        parts = [(obs.state - self.state_mean) / self.state_std]
-        if self.needs_object_state:
-            parts.append(obs.object_state)
-        parts.append(onehot)
-        with torch.no_grad():
-            out = self.model(torch.from_numpy(np.concatenate(parts)[None, :].astype(np.float32)))[0].numpy()
-        return out * self.action_std + self.action_mean
+        from forgevla_cli.sim.record import JPEG_QUALITY
+
+        frame = obs.images.get(self.camera)
+        if frame is None:
+            frame = next(iter(obs.images.values()))
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(frame[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        image = decode_frame(buf.tobytes() if ok else b"", self.size)
+        return self.predict(image, obs.state)[: self.execute]
+
+    def predict(self, image: npt.NDArray[np.uint8], state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        """The whole predicted chunk (de-normalised) for a frame already at the model's size."""
+        norm_state = (np.asarray(state, dtype=np.float32) - self.state_mean) / self.state_std
+        with torch.inference_mode():
+            chunk, _ = self.model(
+                frames_tensor(image[None, None]), torch.from_numpy(norm_state[None]), [self.instruction]
+            )
+        return np.asarray(chunk[0].numpy() * self.action_std + self.action_mean, dtype=np.float32)

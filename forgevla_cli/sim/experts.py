@@ -117,7 +117,7 @@ def expert_for(suite_name: str, noise: float = 0.0) -> ReachExpert | GoalExpert:
     """The scripted expert of a suite."""
     if suite_name == "tabletop-reach":
         return ReachExpert(noise)
-    if suite_name == "tabletop-goal":
+    if suite_name.startswith("tabletop-goal"):
         return GoalExpert(noise)
     from forgevla_cli.errors import UsageError
 

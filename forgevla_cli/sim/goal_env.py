@@ -1,8 +1,10 @@
-"""The ``tabletop-goal`` scene: four coloured blocks and four coloured pads shuffled over the table.
+"""The ``tabletop-goal`` scenes: four coloured blocks and four coloured pads on the table.
 
-Every episode places all blocks and pads on jittered slots in a new order, so the first frame never
-tells the task; only the instruction ("put the red block on the cyan pad") does: sixteen goals in one
-scene, the LIBERO-Goal situation.
+``TabletopGoal`` keeps one arrangement (blocks and pads on a checkerboard of slots, jittered every
+episode), as LIBERO-Goal does: every task starts from the same scene, so only the instruction ("put the
+red block on the cyan pad") tells the sixteen goals apart. ``TabletopGoalShuffled`` deals the objects
+over the slots in a new order every episode, which is harder than the paper's benchmark: the layout no
+longer tells where each object is.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from robosuite.models.objects import BoxObject
 from forgevla_cli.sim.goal_layout import (
     BLOCK_COLOURS,
     BLOCK_HALF,
+    FIXED_ORDER,
     JITTER,
     PAD_COLOURS,
     PAD_HALF,
@@ -30,6 +33,8 @@ class TabletopGoal(TabletopEnv):
     """Panda, four blocks (free) and four pads (fixed); the task is (block index, pad index)."""
 
     jitter = JITTER
+    shuffle = False
+    fixed_order = FIXED_ORDER
     camera_target = np.array([-0.03, 0.0, 0.81])
     camera_fovy = 44
 
@@ -76,3 +81,9 @@ class TabletopGoal(TabletopEnv):
         resting = bool(block[2] < pad[2] + PAD_THICK + 2 * BLOCK_HALF)
         clear = bool(np.linalg.norm(self.eef_pos() - block) > 0.06)
         return inside and resting and clear
+
+
+class TabletopGoalShuffled(TabletopGoal):
+    """The same objects dealt over the slots in a fresh order every episode."""
+
+    shuffle = True

@@ -22,5 +22,8 @@ PAD_THICK = 0.002
 SLOTS_X = (-0.09, 0.07)
 SLOTS_Y = (-0.21, -0.07, 0.07, 0.21)
 JITTER = 0.015
+# The fixed arrangement: slot k (x-major over SLOTS_X x SLOTS_Y) for blocks 0-3, then pads 0-3, a
+# checkerboard so that every block sits next to pads and carries go both along and across the table.
+FIXED_ORDER = (0, 5, 2, 7, 4, 1, 6, 3)
 YAW_NOISE = 0.25  # radians; blocks spawn near-aligned so that a top grasp needs no wrist turn
 HORIZON = 160

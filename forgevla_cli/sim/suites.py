@@ -125,10 +125,22 @@ register(
 register(
     Suite(
         name="tabletop-goal",
-        description="Four coloured blocks and four coloured pads shuffled over the table every episode; put "
-        "the named block on the named pad. Sixteen goals in one scene (the LIBERO-Goal situation).",
+        description="Four coloured blocks and four coloured pads in one arrangement (jittered every episode); "
+        "put the named block on the named pad. Sixteen goals in one scene, as in LIBERO-Goal.",
         tasks=_goal_tasks(),
         make_env=_maker("goal_env", "TabletopGoal"),
+        camera="taskview",
+    )
+)
+
+
+register(
+    Suite(
+        name="tabletop-goal-shuffled",
+        description="tabletop-goal with the blocks and pads dealt over the slots in a new order every "
+        "episode: the layout no longer tells where each object is (harder than LIBERO-Goal).",
+        tasks=_goal_tasks(),
+        make_env=_maker("goal_env", "TabletopGoalShuffled"),
         camera="taskview",
     )
 )

@@ -1,5 +1,7 @@
 """What the tabletop scenes share: a Panda at a table, a close task camera, fast rendering, and
-objects dealt over jittered slots in a fresh order every episode (so the first frame hides the task)."""
+objects dealt over jittered slots, either in a fresh order every episode (``shuffle``) or in one fixed
+arrangement with per-episode jitter (the LIBERO-Goal situation). Either way the first frame alone does
+not tell the task."""
 
 from __future__ import annotations
 
@@ -57,6 +59,8 @@ class TabletopEnv(ManipulationEnv):
         raise NotImplementedError
 
     jitter = 0.0
+    shuffle = True
+    fixed_order: tuple[int, ...] = ()
 
     def reward(self, action: Any = None) -> float:
         return float(self._check_success())
@@ -88,7 +92,7 @@ class TabletopEnv(ManipulationEnv):
         if self.fast_render:
             fast_scene_flags(self.sim)
         slots = self._slots()
-        order = self.rng.permutation(len(slots))
+        order = self.rng.permutation(len(slots)) if self.shuffle else np.asarray(self.fixed_order)
         dealt = [
             (
                 slots[k][0] + self.rng.uniform(-self.jitter, self.jitter),

@@ -1,6 +1,7 @@
 """Benchmark: instruction-classifier annotation accuracy (paper Table 4) and annotation throughput.
 
-On `tabletop-goal` (16 tasks), in one run:
+On `tabletop-goal` (16 tasks, one arrangement as in LIBERO-Goal; `--suite tabletop-goal-shuffled` for the
+harder variant with a new arrangement every episode), in one run:
   data        - a public seed pool of 20 annotated episodes per task (`forgevla simulate --annotated`,
                 seed 7) and held-out site logs, 10 per task (`forgevla simulate`, ROS2 mcap, seed 1000);
                 generated once into the work folder and reused;
@@ -13,7 +14,7 @@ On `tabletop-goal` (16 tasks), in one run:
                 windows as pre-built tensors, same batch size, same threads; back-to-back pairs.
 Not a test.
 
-    python pipelines/bench/classifier.py [--work build/bench/classifier] [--pairs 3] [--only 0.5,odpt]
+    python pipelines/bench/classifier.py [--suite tabletop-goal] [--work DIR] [--pairs 3] [--only 0.5,odpt]
 """
 
 from __future__ import annotations
@@ -51,14 +52,14 @@ def forgevla(*args: str, cwd: Path) -> str:
     return proc.stdout
 
 
-def make_data(work: Path) -> None:
+def make_data(work: Path, suite: str) -> None:
     work.mkdir(parents=True, exist_ok=True)
     (work / "forgevla.toml").write_text(TOML)
     if not (work / "seed-pool" / "meta" / "episodes.parquet").exists() or len(_rows(work / "seed-pool")) < 320:
-        forgevla("simulate", "--suite", "tabletop-goal", "--episodes", "320", "--seed", "7", "--annotated",
+        forgevla("simulate", "--suite", suite, "--episodes", "320", "--seed", "7", "--annotated",
                  "--out", "seed-pool", cwd=work)  # fmt: skip
     if len(list((work / "site-logs").glob("episode_*"))) < 160:
-        forgevla("simulate", "--suite", "tabletop-goal", "--episodes", "160", "--seed", "1000", "--out", "site-logs",
+        forgevla("simulate", "--suite", suite, "--episodes", "160", "--seed", "1000", "--out", "site-logs",
                  cwd=work)  # fmt: skip
     if not (work / "site-episodes" / "meta" / "episodes.parquet").exists():
         forgevla("ingest", "site-logs", "--out", "site-episodes", cwd=work)
@@ -135,15 +136,16 @@ def throughput(work: Path, setting: str, pairs: int) -> list[tuple[float, float]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--work", type=Path, default=Path("build/bench/classifier"))
+    ap.add_argument("--suite", default="tabletop-goal", choices=["tabletop-goal", "tabletop-goal-shuffled"])
+    ap.add_argument("--work", type=Path, help="data and models (default build/bench/classifier-SUITE)")
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--only", default="0.9,0.5,0.2,0.1,odpt", help="settings to train and score")
     ap.add_argument("--throughput-only", action="store_true", help="reuse classifier-0.5.pt; measure throughput")
     args = ap.parse_args()
-    work = args.work.resolve()
+    work = (args.work or Path(f"build/bench/classifier-{args.suite}")).resolve()
     machine = f"{platform.machine()} {platform.processor() or ''}".strip()
-    print(f"# {machine}, {os.cpu_count()} cores, Python {platform.python_version()}")
-    make_data(work)
+    print(f"# {args.suite}; {machine}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    make_data(work, args.suite)
     rows = []
     for setting in [] if args.throughput_only else args.only.split(","):
         row = accuracy(work, setting)

@@ -81,9 +81,21 @@ def test_conflicting_clients_keep_their_projection() -> None:
 
 def test_sampled_participation_weights_are_unbiased() -> None:
     assert np.allclose(sample_weights([1, 3]), [0.25, 0.75])
-    assert np.allclose(sample_weights([1, 3], 0.5), [0.5, 1.5])
+    # with the population known (8 samples), w_i xi_i / p: n_i / 8 / 0.5
+    assert np.allclose(sample_weights([1, 3], 0.5, population_samples=8), [0.25, 0.75])
+    assert np.allclose(sample_weights([1, 3], 0.5), [0.25, 0.75])  # total estimated as 4 / 0.5
+    # unbiased: over every participation pattern of 4 clients at p = 0.5, the expected weights are n_i / total
+    n = np.array([1.0, 2.0, 3.0, 4.0])
+    expected = np.zeros(4)
+    for pattern in range(1, 16):
+        taking_part = [i for i in range(4) if pattern >> i & 1]
+        prob = 0.5**4
+        expected[taking_part] += prob * sample_weights(n[taking_part], 0.5, population_samples=10)
+    assert np.allclose(expected, n / 10)
     with pytest.raises(ValueError):
         sample_weights([1, 0])
+    with pytest.raises(ValueError):
+        sample_weights([5, 5], 0.5, population_samples=4)
 
 
 def test_bank_refresh_keeps_untouched_rows_and_renormalises() -> None:

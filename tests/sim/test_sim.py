@@ -13,11 +13,13 @@ import torch
 
 from forgevla_cli.dataset import open_dataset
 from forgevla_cli.federated.checkpoint import save_checkpoint
+from forgevla_cli.federated.rounds import fresh_checkpoint
 from forgevla_cli.jobs.evaluate import EvalOptions, evaluate, evaluate_offline
 from forgevla_cli.jobs.ingest import ingest
 from forgevla_cli.jobs.simulate import SimulateOptions, sim_ingest_options, simulate
 from forgevla_cli.logs.episode import ExtractOptions
-from forgevla_cli.models.policy import new_checkpoint
+from forgevla_cli.models.backbones import parse_backbone
+from forgevla_cli.models.policy import policy_config
 from forgevla_cli.sim.suites import get_suite
 from tests.cli.test_cli import run
 
@@ -164,14 +166,15 @@ def test_goal_suite_expert_and_logs(tmp_path: Path) -> None:
 
 def _random_checkpoint(path: Path, action_dim: int = 7) -> Path:
     suite = get_suite(SUITE)
-    config = {"kind": "state-mlp", "state_dim": 16, "action_dim": action_dim, "chunk": 4, "hidden": 16}
+    backbone = {**parse_backbone("compact"), "dim": 32, "layers": 1, "heads": 2}
+    config = policy_config(backbone, 16, action_dim, "taskview", chunk=4, decoder_hidden=16)
     norm = {
         "state_mean": [0.0] * 16,
         "state_std": [1.0] * 16,
         "action_mean": [0.0] * action_dim,
         "action_std": [0.1] * action_dim,
     }
-    save_checkpoint(path, new_checkpoint([t.instruction for t in suite.tasks], config, norm, seed=0))
+    save_checkpoint(path, fresh_checkpoint([t.instruction for t in suite.tasks], config, norm, seed=0))
     return path
 
 
@@ -208,7 +211,10 @@ def test_evaluate_a_tiny_random_policy(tmp_path: Path) -> None:
 
 def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     code, _, err = run("simulate", "--suite", "nope", "--episodes", "1", "--out", tmp_path / "x")
-    assert code == 2 and err.strip() == "ERROR: unknown suite 'nope' (known: tabletop-goal, tabletop-reach)"
+    assert (
+        code == 2
+        and err.strip() == "ERROR: unknown suite 'nope' (known: tabletop-goal, tabletop-goal-shuffled, tabletop-reach)"
+    )
     code, _, err = run("simulate", "--suite", SUITE, "--tasks", "3,12", "--episodes", "1", "--out", tmp_path / "x")
     assert code == 2 and err.strip() == "ERROR: suite tabletop-reach has no task 12 (tasks 0-9)"
     (tmp_path / "file").write_text("")
@@ -221,7 +227,7 @@ def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     other = tmp_path / "other.pt"
     torch.save({"format": {"name": "forgevla-update", "version": 1}}, other)
     code, _, err = run("evaluate", other, "--suite", SUITE)
-    assert code == 1 and err.strip() == f"ERROR: {other}: is a 'forgevla-update' file, not a global checkpoint"
+    assert code == 1 and err.strip() == f"ERROR: {other}: is a 'forgevla-update' file, not a forgevla global checkpoint"
     wrong = _random_checkpoint(tmp_path / "wrong.pt", action_dim=6)
     code, _, err = run("evaluate", wrong, "--suite", SUITE)
     assert code == 2 and "action space (6-D) is not suite tabletop-reach's (7-D)" in err

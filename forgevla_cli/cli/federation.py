@@ -1,0 +1,22 @@
+"""What the federated commands share: finding the global checkpoint and loading it with its hash."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.config import load_config
+from forgevla_cli.errors import UsageError
+
+
+def global_checkpoint(flag: Path | None) -> tuple[Path, dict[str, Any], str]:
+    """``--global`` (a file, or a folder: its latest global-NNNN.pt), else ``[federation] global`` of
+    forgevla.toml; returns the path, the validated checkpoint and the file's sha256."""
+    from forgevla_cli.federated.aggregate import file_sha256, resolve_global
+    from forgevla_cli.federated.checkpoint import load_checkpoint
+
+    path = flag or load_config().get("federation", "global")
+    if path is None:
+        raise UsageError("no global checkpoint: pass --global PATH or set [federation] global in forgevla.toml")
+    path = resolve_global(Path(path))
+    return path, load_checkpoint(path), file_sha256(path)

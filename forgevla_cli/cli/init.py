@@ -1,0 +1,126 @@
+"""``forgevla init``: the round-0 global checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from forgevla_cli.cli.common import default_workers, echo_json, info, json_option, workers_option
+from forgevla_cli.config import load_config
+from forgevla_cli.dataset.labels import read_instructions
+from forgevla_cli.errors import UsageError
+from forgevla_cli.models.backbones import parse_backbone
+
+EXAMPLE = """\b
+Examples:
+  forgevla init --instructions tasks.txt --seed-set seed/ --out global/global-0000.pt
+  forgevla init --seed-set seed/ --out global-0000.pt --classifier classifier.pt
+  forgevla init --seed-set seed/ --out global-0000.pt --backbone hf:models/smolvlm --lora-rank 16
+"""
+
+
+@click.command("init", epilog=EXAMPLE)
+@click.option(
+    "--instructions",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="The M instructions, one per line [default: the seed set's].",
+)
+@click.option(
+    "--seed-set",
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Annotated public seed set: normalisation statistics and the task bank U^0.",
+)
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Checkpoint to write.")
+@click.option("--backbone", default="compact", show_default=True, metavar="compact|hf:PATH", help="Policy backbone.")
+@click.option("--lora-rank", type=click.IntRange(min=1), help="LoRA rank of an hf backbone [default: 8].")
+@click.option("--lora-targets", metavar="all-linear|NAME,...", help="Modules LoRA wraps [default: all-linear].")
+@click.option("--camera", help="Camera the policy sees [default: the seed set's first].")
+@click.option("--chunk", type=click.IntRange(min=1), default=8, show_default=True, help="Actions predicted per step.")
+@click.option(
+    "--execute", type=click.IntRange(min=1), default=4, show_default=True, help="Of which a rollout executes."
+)
+@click.option(
+    "--classifier",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Classifier the sites annotate with (its sha256 goes in) [default: [annotate] classifier].",
+)
+@click.option("--random-bank", is_flag=True, help="Random orthonormal bank rows instead of the seed set's latents.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial weights.")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@workers_option("Torch threads")
+@json_option
+def init_command(
+    instructions: Path | None,
+    seed_set: Path,
+    out: Path,
+    backbone: str,
+    lora_rank: int | None,
+    lora_targets: str | None,
+    camera: str | None,
+    chunk: int,
+    execute: int,
+    classifier: Path | None,
+    random_bank: bool,
+    seed: int,
+    force: bool,
+    workers: int | None,
+    as_json: bool,
+) -> None:
+    """Write the initial global checkpoint (round 0) for a federation.
+
+    Fresh policy weights (seeded), the list of parameters sites train and send, the normalisation
+    statistics of the seed set, the task bank U^0 (each task's mean normalised latent on the seed set
+    under the initial model) and the classifier's sha256.
+    """
+    import torch
+
+    from forgevla_cli.dataset.reader import open_dataset
+    from forgevla_cli.federated.aggregate import file_sha256
+    from forgevla_cli.federated.checkpoint import save_checkpoint
+    from forgevla_cli.federated.rounds import init_checkpoint
+
+    if out.exists() and not force:
+        raise UsageError(f"{out}: exists; use --force to replace it")
+    torch.set_num_threads(default_workers(workers))
+    names = read_instructions(instructions) if instructions else open_dataset(seed_set).instructions
+    if not names:
+        raise UsageError(f"{seed_set}: holds no instruction list; pass --instructions FILE")
+    clf = classifier or load_config().get("annotate", "classifier")
+    if clf is not None and not Path(clf).is_file():
+        raise UsageError(f"{clf}: no such classifier file")
+    ckpt = init_checkpoint(
+        list(names),
+        seed_set,
+        parse_backbone(backbone, lora_rank, lora_targets),
+        camera,
+        file_sha256(Path(clf)) if clf else "",
+        random_bank,
+        seed,
+        chunk=chunk,
+        execute=execute,
+    )
+    if force:
+        out.unlink(missing_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, ckpt)
+    summary = {
+        "out": str(out),
+        "round": 0,
+        "instructions": len(names),
+        "trainable_tensors": len(ckpt["trainable"]),
+        "trainable_parameters": int(sum(ckpt["params"][n].numel() for n in ckpt["trainable"])),
+        "bank": list(ckpt["bank"].shape),
+        "bank_source": "random" if random_bank else "seed set",
+        "classifier_sha256": ckpt["classifier_sha256"],
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    if not clf:
+        info("note: no classifier given; classifier_sha256 stays empty")
+    info(
+        f"round 0: {summary['trainable_parameters']:,} trainable parameters in {summary['trainable_tensors']} tensors, "
+        f"bank {summary['bank'][0]} x {summary['bank'][1]} from the {summary['bank_source']} -> {out}"
+    )

@@ -1,0 +1,124 @@
+"""``forgevla local-round``: one site's round of training, written as an update file."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import click
+
+from forgevla_cli.cli.common import default_workers, echo_json, info, json_option, progress, workers_option
+from forgevla_cli.cli.federation import global_checkpoint
+from forgevla_cli.config import load_config
+from forgevla_cli.errors import UsageError
+
+EXAMPLE = """\b
+Examples:
+  forgevla local-round triplets/ --out updates/site-a.pt
+  forgevla local-round triplets/ --global server/global/ --out u.pt --client site-a --epochs 2
+  forgevla local-round triplets/ --out u.pt --alpha-cp 0            # plain FedAvg local training
+  forgevla local-round triplets/ --out u.pt --alpha-cp 0 --prox-mu 0.01   # FedProx
+  forgevla local-round triplets/ --out u.pt --max-steps 20          # a quick check
+
+Reads the global checkpoint from --global (a file, or a folder: its latest global-NNNN.pt) or from
+[federation] global in forgevla.toml; the site id from --client, [federation] client, or the host name.
+"""
+
+COMPACT_LR_ENCODER = 3e-4
+HF_LR_ENCODER = 1e-5
+
+
+@click.command("local-round", epilog=EXAMPLE)
+@click.argument("triplets", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Update file to write.")
+@click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
+@click.option("--client", help="This site's id [default: [federation] client, else the host name].")
+@click.option("--epochs", type=click.IntRange(min=1), default=5, show_default=True, help="Local epochs P.")
+@click.option("--max-steps", type=click.IntRange(min=1), help="Stop after this many optimizer steps.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=32, show_default=True)
+@click.option(
+    "--lr-encoder",
+    type=click.FloatRange(min=0, min_open=True),
+    help=f"Encoder learning rate [default: {COMPACT_LR_ENCODER:g} compact, {HF_LR_ENCODER:g} hf (LoRA)].",
+)
+@click.option("--lr-decoder", type=click.FloatRange(min=0, min_open=True), default=1e-4, show_default=True)
+@click.option("--warmup-steps", type=click.IntRange(min=0), default=20, show_default=True, help="Linear warmup.")
+@click.option("--alpha-cp", type=click.FloatRange(min=0), default=0.2, show_default=True, help="CP loss weight.")
+@click.option("--tau", type=click.FloatRange(min=0, min_open=True), default=0.07, show_default=True)
+@click.option("--prox-mu", type=click.FloatRange(min=0), default=0.0, show_default=True, help="FedProx term.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds batches and augmentation.")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@workers_option("Torch threads")
+@json_option
+def local_round_command(
+    triplets: Path,
+    out: Path,
+    global_path: Path | None,
+    client: str | None,
+    epochs: int,
+    max_steps: int | None,
+    batch_size: int,
+    lr_encoder: float | None,
+    lr_decoder: float,
+    warmup_steps: int,
+    alpha_cp: float,
+    tau: float,
+    prox_mu: float,
+    seed: int,
+    force: bool,
+    workers: int | None,
+    as_json: bool,
+) -> None:
+    """Train the global policy on this site's TRIPLETS for P epochs; write only the deltas.
+
+    loss = task loss (L1 on the normalised action chunk) + alpha_CP * contrastive planning loss against
+    the checkpoint's task bank [+ prox_mu/2 ||theta - theta_global||^2]. The update holds the deltas of
+    the trainable parameters, the per-task mean latents and their counts, never raw data.
+    """
+    import torch
+
+    from forgevla_cli.federated.rounds import local_round, policy_from_checkpoint, site_data
+    from forgevla_cli.federated.update import save_update
+    from forgevla_cli.training.policy import RoundOptions, steps_for
+
+    if out.exists() and not force:
+        raise UsageError(f"{out}: exists; use --force to replace it")
+    torch.set_num_threads(default_workers(workers))
+    path, ckpt, sha = global_checkpoint(global_path)
+    site = client or load_config().get("federation", "client") or socket.gethostname()
+    hf = ckpt["config"]["backbone"].get("kind") == "hf"
+    options = RoundOptions(
+        epochs=epochs,
+        max_steps=max_steps,
+        batch_size=batch_size,
+        lr_encoder=lr_encoder or (HF_LR_ENCODER if hf else COMPACT_LR_ENCODER),
+        lr_decoder=lr_decoder,
+        warmup_steps=warmup_steps,
+        alpha_cp=alpha_cp,
+        tau=tau,
+        prox_mu=prox_mu,
+        seed=seed,
+    )
+    model = policy_from_checkpoint(ckpt)
+    data = site_data(ckpt, triplets, model)
+    info(f"round {ckpt['round']} from {path}: {data.episodes} episodes, {len(data)} samples, client {site}")
+    with progress("local round", "steps") as bar:
+        bar.start(steps_for(len(data), options))
+
+        def on_step(step: int, total: int, loss: float) -> None:
+            bar.advance(1, f"loss {loss:.4f}")
+
+        update, timing = local_round(ckpt, sha, data, options, site, on_step, model)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_update(out, update, force=force)
+    m = update["metrics"]
+    summary = {"out": str(out), "global": str(path), "round": update["round"], "client": site,
+               "num_samples": update["num_samples"], "metrics": m, "timing": timing}  # fmt: skip
+    if as_json:
+        echo_json(summary)
+        return
+    info(
+        f"{int(m['steps'])} steps in {timing['wall_s']:.0f} s ({timing['samples_per_s']:.0f} samples/s): "
+        f"loss {m['loss']:.4f} "
+        f"(task {m['task_loss']:.4f}, cp {m['cp_loss']:.4f}) -> {out}"
+    )

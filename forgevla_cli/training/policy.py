@@ -1,0 +1,250 @@
+"""Policy training: triplets -> in-memory samples, the local-round optimisation (task loss + contrastive
+planning loss [+ FedProx]), and the per-task mean latents a site uploads.
+
+One function trains both the central baseline and a site's local round, so the two differ only in data
+and options.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch.nn import functional as F
+
+from forgevla_cli.dataset.reader import open_dataset
+from forgevla_cli.errors import DatasetError, UsageError
+from forgevla_cli.models.inputs import decode_frame, random_shift
+from forgevla_cli.models.policy import DECODER_PREFIX, VLAPolicy, frames_tensor
+from forgevla_cli.training.losses import contrastive_planning_loss
+
+STD_FLOOR = 1e-2  # dimensions that barely move (a fixed wrist angle) are not blown up by normalisation
+
+
+@dataclass
+class PolicyData:
+    """Every sample of a set of triplets, decoded to the backbone's size and normalised."""
+
+    frames: npt.NDArray[np.uint8]  # N x H x W x 3, the sample's camera frame
+    states: npt.NDArray[np.float32]  # N x S
+    actions: npt.NDArray[np.float32]  # N x chunk x A: the actions from this sample on
+    mask: npt.NDArray[np.bool_]  # N x chunk: False past the episode's end
+    tasks: npt.NDArray[np.int64]  # N: instruction index
+    episodes: int
+
+    def __len__(self) -> int:
+        return int(self.tasks.shape[0])
+
+
+def norm_stats(roots: list[Path]) -> dict[str, list[float]]:
+    """Mean and standard deviation (floored) of states and actions over datasets."""
+    states, actions = [], []
+    for root in roots:
+        for ep in open_dataset(root).episodes():
+            if ep.states is None:
+                raise DatasetError(f"{root}: episode {ep.index} has no state; the policy needs proprioception")
+            states.append(ep.states)
+            actions.append(ep.actions)
+    if not actions:
+        raise DatasetError(f"{', '.join(map(str, roots))}: no episodes")
+    s, a = np.concatenate(states), np.concatenate(actions)
+    return {
+        "state_mean": s.mean(0).tolist(),
+        "state_std": np.maximum(s.std(0), STD_FLOOR).tolist(),
+        "action_mean": a.mean(0).tolist(),
+        "action_std": np.maximum(a.std(0), STD_FLOOR).tolist(),
+    }
+
+
+def load_policy_data(
+    root: Path, instructions: list[str], config: dict[str, Any], norm: dict[str, Any], size: tuple[int, int]
+) -> PolicyData:
+    """Read triplets (episodes with a task from ``instructions``) into memory for training."""
+    ds = open_dataset(root)
+    camera = str(config["camera"])
+    if camera not in ds.cameras:
+        raise DatasetError(f"{root}: has no camera {camera!r} (it has {', '.join(ds.cameras)})")
+    chunk, a_dim, s_dim = int(config["chunk"]), int(config["action_dim"]), int(config["state_dim"])
+    s_mean, s_std = np.asarray(norm["state_mean"], np.float32), np.asarray(norm["state_std"], np.float32)
+    a_mean, a_std = np.asarray(norm["action_mean"], np.float32), np.asarray(norm["action_std"], np.float32)
+    frames, states, actions, masks, tasks = [], [], [], [], []
+    episodes = 0
+    for ep in ds.episodes():
+        if ep.task is None:
+            continue
+        if ep.task not in instructions:
+            raise DatasetError(f"{root}: episode {ep.index} has task {ep.task!r}, not in the checkpoint's instructions")
+        if ep.states is None or ep.states.shape[1] != s_dim or ep.actions.shape[1] != a_dim:
+            got = "no state" if ep.states is None else f"state {ep.states.shape[1]}-D, action {ep.actions.shape[1]}-D"
+            raise DatasetError(f"{root}: episode {ep.index} has {got}; the policy expects {s_dim}-D / {a_dim}-D")
+        n = len(ep)
+        try:
+            frames.append(np.stack([decode_frame(b, size) for b in ep.encoded_images[camera]]))
+        except Exception as err:
+            raise DatasetError(f"{ep.path}: {err}") from err
+        states.append((ep.states - s_mean) / s_std)
+        norm_a = (ep.actions - a_mean) / a_std
+        idx = np.arange(n)[:, None] + np.arange(chunk)[None, :]
+        masks.append(idx < n)
+        actions.append(norm_a[np.minimum(idx, n - 1)])
+        tasks.append(np.full(n, instructions.index(ep.task), dtype=np.int64))
+        episodes += 1
+    if not episodes:
+        raise DatasetError(f"{root}: no annotated episodes (run forgevla annotate first)")
+    return PolicyData(
+        np.concatenate(frames),
+        np.concatenate(states).astype(np.float32),
+        np.concatenate(actions).astype(np.float32),
+        np.concatenate(masks),
+        np.concatenate(tasks),
+        episodes,
+    )
+
+
+@dataclass
+class RoundOptions:
+    """A local round's optimisation (paper Appendix: AdamW without weight decay, warmup, two rates)."""
+
+    epochs: int = 5
+    max_steps: int | None = None
+    batch_size: int = 32
+    lr_encoder: float = 3e-4
+    lr_decoder: float = 1e-4
+    warmup_steps: int = 20
+    alpha_cp: float = 0.2
+    tau: float = 0.07
+    prox_mu: float = 0.0
+    shift: int = 4
+    seed: int = 0
+
+
+def steps_for(data_len: int, options: RoundOptions) -> int:
+    per_epoch = math.ceil(data_len / options.batch_size)
+    total = per_epoch * options.epochs
+    return min(total, options.max_steps) if options.max_steps is not None else total
+
+
+def batch(
+    data: PolicyData, idx: npt.NDArray[np.int64], instructions: list[str]
+) -> tuple[torch.Tensor, torch.Tensor, list[str]]:
+    images = frames_tensor(data.frames[idx][:, None])
+    return images, torch.from_numpy(data.states[idx]), [instructions[t] for t in data.tasks[idx]]
+
+
+def train_round(
+    model: VLAPolicy,
+    data: PolicyData,
+    instructions: list[str],
+    bank: torch.Tensor,
+    options: RoundOptions,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Train ``model`` in place; returns the mean losses and steps, and the timing (kept apart so that
+    an update file depends on the data and seed only).
+
+    loss = L1(predicted chunk, demonstrated chunk) over steps inside the episode
+           + alpha_CP * InfoNCE(z, bank) + prox_mu / 2 * ||theta - theta_start||^2.
+    """
+    if options.alpha_cp > 0 and bank.shape[1] != model.latent_dim:
+        raise UsageError(f"task bank rows are {bank.shape[1]}-D, the policy's latent is {model.latent_dim}-D")
+    gen = torch.Generator().manual_seed(options.seed)
+    rng = np.random.default_rng(options.seed)
+    torch.manual_seed(options.seed)
+    params = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    enc = [p for n, p in params if not n.startswith(DECODER_PREFIX)]
+    dec = [p for n, p in params if n.startswith(DECODER_PREFIX)]
+    opt = torch.optim.AdamW(
+        [{"params": enc, "lr": options.lr_encoder}, {"params": dec, "lr": options.lr_decoder}], weight_decay=0.0
+    )
+    base_lrs = [options.lr_encoder, options.lr_decoder]
+    start = [p.detach().clone() for _, p in params] if options.prox_mu > 0 else []
+    total = steps_for(len(data), options)
+    bank_t = bank.float()
+    sums = {"loss": 0.0, "task_loss": 0.0, "cp_loss": 0.0, "prox_loss": 0.0}
+    step = 0
+    t0 = time.perf_counter()
+    model.train()
+    while step < total:
+        order = rng.permutation(len(data))
+        for i in range(0, len(order), options.batch_size):
+            if step >= total:
+                break
+            idx = order[i : i + options.batch_size]
+            images, states, text = batch(data, idx, instructions)
+            if options.shift:
+                images = random_shift(images, options.shift, gen)
+            pred, z = model(images, states, text)
+            target = torch.from_numpy(data.actions[idx])
+            mask = torch.from_numpy(data.mask[idx]).float()[..., None]
+            task_loss = ((pred - target).abs() * mask).sum() / (mask.sum() * pred.shape[-1])
+            loss = task_loss
+            cp = torch.zeros(())
+            if options.alpha_cp > 0:
+                cp = contrastive_planning_loss(z, bank_t, torch.from_numpy(data.tasks[idx]), options.tau)
+                loss = loss + options.alpha_cp * cp
+            prox = torch.zeros(())
+            if options.prox_mu > 0:
+                prox = torch.stack([((p - s) ** 2).sum() for (_, p), s in zip(params, start, strict=True)]).sum() * 0.5
+                loss = loss + options.prox_mu * prox
+            warm = min(1.0, (step + 1) / max(1, options.warmup_steps))
+            for group, lr in zip(opt.param_groups, base_lrs, strict=True):
+                group["lr"] = lr * warm
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_([p for _, p in params], 1.0)
+            opt.step()
+            step += 1
+            sums["loss"] += float(loss.detach())
+            sums["task_loss"] += float(task_loss.detach())
+            sums["cp_loss"] += float(cp.detach())
+            sums["prox_loss"] += float(prox.detach())
+            if progress is not None:
+                progress(step, total, float(loss.detach()))
+    wall = time.perf_counter() - t0
+    model.eval()
+    out = {k: v / max(1, step) for k, v in sums.items()}
+    out["steps"] = float(step)
+    timing = {"wall_s": wall, "samples_per_s": step * options.batch_size / wall if wall else 0.0}
+    return out, timing
+
+
+def mean_latents(
+    model: VLAPolicy, data: PolicyData, instructions: list[str], batch_size: int = 128
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-task mean of the normalised latents (M x d, zero rows for absent tasks) and counts (M)."""
+    m, d = len(instructions), model.latent_dim
+    sums = torch.zeros(m, d, dtype=torch.float64)
+    counts = torch.zeros(m, dtype=torch.int64)
+    model.eval()
+    with torch.inference_mode():
+        for i in range(0, len(data), batch_size):
+            idx = np.arange(i, min(i + batch_size, len(data)))
+            images, states, text = batch(data, idx, instructions)
+            z = F.normalize(model.latent(images, states, text), dim=-1).double()
+            tasks = torch.from_numpy(data.tasks[idx])
+            sums.index_add_(0, tasks, z)
+            counts += torch.bincount(tasks, minlength=m)
+    protos = torch.where(counts[:, None] > 0, sums / counts.clamp(min=1)[:, None], torch.zeros_like(sums))
+    return protos.float(), counts
+
+
+def action_error(model: VLAPolicy, data: PolicyData, instructions: list[str], batch_size: int = 128) -> float:
+    """Mean L1 error of the predicted chunks in normalised units (the offline action error)."""
+    total, n = 0.0, 0.0
+    model.eval()
+    with torch.inference_mode():
+        for i in range(0, len(data), batch_size):
+            idx = np.arange(i, min(i + batch_size, len(data)))
+            images, states, text = batch(data, idx, instructions)
+            pred, _ = model(images, states, text)
+            mask = torch.from_numpy(data.mask[idx]).float()[..., None]
+            total += float(((pred - torch.from_numpy(data.actions[idx])).abs() * mask).sum())
+            n += float(mask.sum()) * pred.shape[-1]
+    return total / max(n, 1.0)

@@ -1,0 +1,201 @@
+"""A whole federated round through the command line on simulated triplets: init -> two local rounds ->
+aggregate; determinism; every bad update refused with its message; the short forms with forgevla.toml."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from forgevla_cli.federated.aggregate import file_sha256
+from forgevla_cli.federated.checkpoint import load_checkpoint
+from tests.cli.test_cli import run
+
+TASKS = ["touch the red cube", "touch the green cube", "touch the blue cube"]
+QUICK = ("--max-steps", "3", "--batch-size", "8", "-j", "1")
+
+
+@pytest.fixture(scope="module")
+def fed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A seed set and two sites (tabletop-reach, annotated by the simulator), a round-0 checkpoint and two
+    updates."""
+    root = tmp_path_factory.mktemp("fed")
+    for name, tasks, seed in (("seed", "0,1", 7), ("site-a", "0,1", 200), ("site-b", "1,2", 300)):
+        code, _, err = run("-q", "simulate", "--suite", "tabletop-reach", "--tasks", tasks, "-n", "4", "--annotated",
+                           "--seed", str(seed), "--out", root / name, "-j", "1")  # fmt: skip
+        assert code == 0, err
+    (root / "tasks.txt").write_text("\n".join(TASKS) + "\n")
+    code, out, err = run("init", "--instructions", root / "tasks.txt", "--seed-set", root / "seed", "--out",
+                         root / "global" / "global-0000.pt", "-j", "1", "--json")  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["bank_source"] == "seed set"
+    for site in ("a", "b"):
+        code, _, err = run("local-round", root / f"site-{site}", "--global", root / "global", "--out",
+                           root / "updates" / f"{site}.pt", "--client", site, *QUICK)  # fmt: skip
+        assert code == 0, err
+    return root
+
+
+def test_init_checkpoint(fed: Path) -> None:
+    ckpt = load_checkpoint(fed / "global" / "global-0000.pt")
+    assert ckpt["round"] == 0 and ckpt["instructions"] == TASKS
+    assert ckpt["bank"].shape == (3, 128)
+    assert torch.allclose(ckpt["bank"].norm(dim=1), torch.ones(3), atol=1e-5)
+    # the compact policy trains every parameter
+    assert set(ckpt["trainable"]) == {k for k in ckpt["params"]}
+    assert len(ckpt["norm"]["state_mean"]) == 16 and len(ckpt["norm"]["action_std"]) == 7
+
+
+def test_a_whole_round(fed: Path, tmp_path: Path) -> None:
+    glob = tmp_path / "global"
+    shutil.copytree(fed / "global", glob)
+    code, out, err = run("aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global", glob, "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    nxt = load_checkpoint(glob / "global-0001.pt")
+    assert nxt["round"] == 1 and nxt["parent_sha256"] == file_sha256(glob / "global-0000.pt")
+    assert torch.allclose(nxt["bank"].norm(dim=1), torch.ones(3), atol=1e-5)
+    assert report["bank_refreshed"] == [0, 1, 2]
+    assert [c["client"] for c in report["clients"]] == ["a", "b"]
+    assert abs(sum(c["weight"] for c in report["clients"]) - 1.0) < 1e-9
+    assert json.loads((glob / "global-0001.json").read_text())["round"] == 1
+    # the new weights are the old plus sum_j beta_j delta_j
+    base = load_checkpoint(glob / "global-0000.pt")
+    ups = [torch.load(fed / "updates" / f"{s}.pt", weights_only=True) for s in ("a", "b")]
+    name = base["trainable"][0]
+    want = base["params"][name] + sum(c["beta"] * u["delta"][name] for c, u in zip(report["clients"], ups, strict=True))
+    assert torch.allclose(nxt["params"][name], want, atol=1e-6)
+    # a second aggregate never writes over the checkpoint
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", "--global", glob / "global-0000.pt")
+    assert code == 2 and "exists; the server never writes over a checkpoint" in err
+    # the next round's local-round starts from global-0001 (the folder's latest)
+    code, out, err = run("local-round", fed / "site-a", "--global", glob, "--out", tmp_path / "u1.pt", "--client", "a",
+                         *QUICK, "--json")  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["round"] == 1
+
+
+def test_local_round_is_deterministic(fed: Path, tmp_path: Path) -> None:
+    code, _, err = run("local-round", fed / "site-a", "--global", fed / "global", "--out", tmp_path / "again.pt",
+                       "--client", "a", *QUICK)  # fmt: skip
+    assert code == 0, err
+    assert file_sha256(tmp_path / "again.pt") == file_sha256(fed / "updates" / "a.pt")
+
+
+def test_update_contents(fed: Path) -> None:
+    u = torch.load(fed / "updates" / "b.pt", weights_only=True)
+    assert u["client"] == "b" and u["round"] == 0 and u["num_samples"] > 0
+    assert u["base_sha256"] == file_sha256(fed / "global" / "global-0000.pt")
+    assert u["prototype_counts"][0] == 0 and u["prototype_counts"][1:].min() > 0  # site b has tasks 1 and 2
+    assert torch.all(u["prototypes"][0] == 0)
+    assert set(u["delta"]) == set(load_checkpoint(fed / "global" / "global-0000.pt")["trainable"])
+    assert u["metrics"]["steps"] == 3.0 and u["config"]["alpha_cp"] == 0.2
+
+
+def _variant(fed: Path, tmp_path: Path, name: str, change: Any) -> Path:
+    data = torch.load(fed / "updates" / "b.pt", weights_only=True)
+    change(data)
+    path = tmp_path / f"{name}.pt"
+    torch.save(data, path)
+    return path
+
+
+class Pickled:
+    pass
+
+
+def _first(d: dict[str, Any]) -> str:
+    return sorted(d["delta"])[0]
+
+
+BAD: dict[str, tuple[Any, str]] = {
+    "format": (lambda d: d.update(format={"name": "other", "version": 1}), "is a 'other' file, not a forgevla update"),
+    "base": (lambda d: d.update(base_sha256="0" * 64), "base_sha256 does not match"),
+    "round": (lambda d: d.update(round=3), "is for round 3, the global checkpoint is round 0"),
+    "missing": (lambda d: d["delta"].pop(_first(d)), "delta lacks 1 trainable tensor"),
+    "extra": (lambda d: d["delta"].update(intruder=torch.zeros(2)), "not trainable, e.g. intruder"),
+    "shape": (lambda d: d["delta"].update({_first(d): d["delta"][_first(d)][None]}), "has shape (1,"),
+    "dtype": (lambda d: d["delta"].update({_first(d): d["delta"][_first(d)].double()}), "is torch.float64"),
+    "nan": (lambda d: d["delta"][_first(d)].view(-1).__setitem__(0, float("nan")), "holds NaN or Inf"),
+    "inf-proto": (lambda d: d["prototypes"].__setitem__((1, 0), float("inf")), "prototypes hold NaN or Inf"),
+    "zero-samples": (lambda d: d.update(num_samples=0), "num_samples must be a positive integer, not 0"),
+    "float-samples": (lambda d: d.update(num_samples=3.0), "num_samples must be a positive integer, not 3.0"),
+    "proto-shape": (lambda d: d.update(prototypes=torch.zeros(2, 128)), "prototypes must be a float (3, 128)"),
+    "same-client": (lambda d: d.update(client="a"), "client 'a' already sent"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_updates_are_refused_with_one_line(fed: Path, tmp_path: Path, case: str) -> None:
+    change, message = BAD[case]
+    bad = _variant(fed, tmp_path, case, change)
+    glob = fed / "global" / "global-0000.pt"
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", bad, "--global", glob, "--out", tmp_path / "next.pt")
+    assert code == 1, err
+    lines = [x for x in err.splitlines() if x.startswith("ERROR:")]
+    assert len(lines) == 1 and str(bad) in lines[0] and message in lines[0], err
+    assert not (tmp_path / "next.pt").exists()
+
+
+def test_pickles_duplicates_and_skip_invalid(fed: Path, tmp_path: Path) -> None:
+    glob = fed / "global" / "global-0000.pt"
+    a = fed / "updates" / "a.pt"
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": {"name": "forgevla-update", "version": 1}, "x": Pickled()}, pickled)
+    copy = tmp_path / "copy.pt"
+    shutil.copy(a, copy)
+    for args, message in (
+        ((a, pickled), "pickled.pt: not loadable with weights_only=True"),
+        ((a, a), "a.pt: given twice"),
+        ((a, copy), f"copy.pt: the same file as {a}"),
+    ):
+        code, _, err = run("aggregate", *args, "--global", glob, "--out", tmp_path / "next.pt")
+        assert code == 1 and message in err, err
+        assert not (tmp_path / "next.pt").exists()
+    # --skip-invalid aggregates the valid one, lists the other, exits 1
+    code, out, err = run("aggregate", a, pickled, "--global", glob, "--out", tmp_path / "next.pt", "--skip-invalid",
+                         "--json")  # fmt: skip
+    assert code == 1 and (tmp_path / "next.pt").exists()
+    report = json.loads(out)
+    assert [c["client"] for c in report["clients"]] == ["a"] and report["rejected"][0]["file"] == str(pickled)
+    # nothing valid at all
+    code, _, err = run("aggregate", pickled, "--global", glob, "--out", tmp_path / "n2.pt", "--skip-invalid")
+    assert code == 2 and "no valid update to aggregate" in err and not (tmp_path / "n2.pt").exists()
+    # outsized updates: rejected, or clipped
+    code, _, err = run("aggregate", a, "--global", glob, "--out", tmp_path / "n3.pt", "--max-update-norm", "1e-9")
+    assert code == 1 and "exceeds --max-update-norm" in err and not (tmp_path / "n3.pt").exists()
+    code, out, err = run("aggregate", a, "--global", glob, "--out", tmp_path / "n4.pt", "--clip-update-norm", "1e-3",
+                         "--json")  # fmt: skip
+    assert code == 0, err
+    clipped = json.loads(out)["clients"][0]
+    assert clipped["clip_scale"] < 1 and abs(clipped["update_norm"] * clipped["clip_scale"] - 1e-3) < 1e-9
+
+
+def test_fedavg_strategy_is_the_weighted_mean(fed: Path, tmp_path: Path) -> None:
+    glob = fed / "global" / "global-0000.pt"
+    code, out, err = run("aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global", glob, "--out",
+                         tmp_path / "avg.pt", "--strategy", "fedavg", "--json")  # fmt: skip
+    assert code == 0, err
+    for c in json.loads(out)["clients"]:
+        assert c["beta"] == pytest.approx(c["weight"])
+
+
+def test_short_forms_with_forgevla_toml(fed: Path, tmp_path: Path) -> None:
+    server, site = tmp_path / "server", tmp_path / "site"
+    shutil.copytree(fed / "global", server / "global")
+    (server / "forgevla.toml").write_text('[federation]\nglobal = "global"\n')
+    site.mkdir()
+    shutil.copytree(fed / "site-a", site / "triplets")
+    (site / "forgevla.toml").write_text('[federation]\nglobal = "../server/global/global-0000.pt"\nclient = "lab-a"\n')
+    code, _, err = run("local-round", "triplets/", "--out", "update.pt", "--max-steps", "2", "-j", "1", cwd=site)
+    assert code == 0, err
+    assert torch.load(site / "update.pt", weights_only=True)["client"] == "lab-a"
+    (server / "updates").mkdir()
+    shutil.copy(site / "update.pt", server / "updates" / "lab-a.pt")
+    code, _, err = run("aggregate", "updates/lab-a.pt", cwd=server)
+    assert code == 0, err
+    assert (server / "global" / "global-0001.pt").is_file()
