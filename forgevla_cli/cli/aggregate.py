@@ -72,7 +72,13 @@ def aggregate_command(
     aggregation (eq. 6) solved through the N x N Gram matrix; fedavg: the sample-weighted mean. Both
     refresh the bank rows of the tasks the clients uploaded.
     """
-    from forgevla_cli.federated.aggregate import AggregateOptions, aggregate, gather, next_checkpoint_path, outsized
+    from forgevla_cli.federated.aggregate import (
+        AggregateOptions,
+        NothingValid,
+        aggregate,
+        gather,
+        next_checkpoint_path,
+    )
     from forgevla_cli.federated.checkpoint import save_checkpoint
     from forgevla_cli.fsutil import atomic_write_json
 
@@ -83,16 +89,16 @@ def aggregate_command(
     if target.exists():
         raise UsageError(f"{target}: exists; the server never writes over a checkpoint")
     gathered = gather(list(updates), ckpt, sha)
-    if max_update_norm is not None:
-        for u, norm in outsized(gathered.valid, list(ckpt["trainable"]), max_update_norm):
-            gathered.valid.remove(u)
-            gathered.rejected.append((str(u.path), f"{u.path}: update norm {norm:.4g} exceeds --max-update-norm"))
-    for _, reason in gathered.rejected:
-        error_line(reason)
-    if gathered.rejected and not skip_invalid:
-        info(f"{len(gathered.rejected)} of {len(updates)} update(s) invalid; nothing written (--skip-invalid "
-             "aggregates the others)")  # fmt: skip
-        sys.exit(EXIT_FAILURE)
+
+    def refuse(rejected: list[tuple[str, str]]) -> None:
+        for _, reason in rejected:
+            error_line(reason)
+        if rejected and not skip_invalid:
+            info(f"{len(rejected)} of {len(updates)} update(s) invalid; nothing written (--skip-invalid "
+                 "aggregates the others)")  # fmt: skip
+            sys.exit(EXIT_FAILURE)
+
+    refuse(gathered.rejected)
     if not gathered.valid:
         raise UsageError("no valid update to aggregate")
     options = AggregateOptions(
@@ -101,11 +107,20 @@ def aggregate_command(
         eps_ag=eps_ag,
         participation_prob=participation_prob,
         population_samples=population_samples,
+        max_update_norm=max_update_norm,
         clip_update_norm=clip_update_norm,
     )
-    result, report = aggregate(ckpt, sha, gathered.valid, options)
+    try:
+        result, report, screened = aggregate(ckpt, sha, gathered.valid, options)
+    except NothingValid as err:
+        for _, reason in err.rejected:
+            error_line(reason)
+        info("no valid update left; nothing written")
+        sys.exit(EXIT_FAILURE)
+    refuse(screened)
+    rejected = gathered.rejected + screened
     report.update(
-        {"global": str(path), "out": str(target), "rejected": [{"file": f, "reason": r} for f, r in gathered.rejected]}
+        {"global": str(path), "out": str(target), "rejected": [{"file": f, "reason": r} for f, r in rejected]}
     )
     target.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(target, result)
@@ -122,5 +137,5 @@ def aggregate_command(
             f"round {report['round']} ({strategy}, {len(report['clients'])} updates): bank rows refreshed "
             f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {target}"
         )
-    if gathered.rejected:
+    if rejected:
         sys.exit(EXIT_FAILURE)

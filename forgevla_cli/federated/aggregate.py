@@ -1,15 +1,21 @@
 """The server step: validate update files, aggregate them (adaptive aggregation or FedAvg) and refresh
 the task bank, streaming the updates tensor by tensor so memory does not grow with their number.
 
-Two passes over the memory-mapped deltas: the first accumulates the N x N Gram matrix block by block
-(all clients at once), the second forms sum_j beta_j g_j. Between them, an N x N solve
-(:func:`~forgevla_cli.federated.math.adaptive_coefficients`).
+The deltas are memory-mapped and read block by block, all clients at once. The Gram pass accumulates
+the N x N Gram matrix G_ij = g_i . g_j and, from its diagonal per tensor, finds NaN/Inf (so the files are
+read once for both). Then an N x N solve (:func:`~forgevla_cli.federated.math.adaptive_coefficients`)
+gives beta, and the sum pass forms theta + sum_j beta_j g_j. FedAvg knows its coefficients up front and
+does both in one pass. After each tensor its pages are dropped from the process (``madvise``), so what
+is resident is one tensor per client plus one block, whatever N is.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import mmap
 import re
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +26,11 @@ import torch
 
 from forgevla_cli.errors import ForgevlaError, UsageError
 from forgevla_cli.federated import math as fm
-from forgevla_cli.federated.update import UpdateError, ValidUpdate, delta_tensor, load_update, validate_update
+from forgevla_cli.federated.update import UpdateError, ValidUpdate, load_update, open_deltas, validate_update
 
 BLOCK_ELEMENTS = 1 << 22  # elements of all clients' deltas held at once (32 MiB of float64)
 STRATEGIES = ("forgevla", "fedavg")
+DUPLICATE_TOL = 1e-12  # ||g_i - g_j||^2 <= tol * ||g_i||^2: the same deltas
 
 
 @dataclass
@@ -35,7 +42,14 @@ class AggregateOptions:
     population_samples: int | None = None
     max_update_norm: float | None = None
     clip_update_norm: float | None = None
-    skip_invalid: bool = False
+
+
+class NothingValid(UpdateError):
+    """Every update failed the value checks; ``rejected`` holds (path, reason) for each."""
+
+    def __init__(self, rejected: list[tuple[str, str]]) -> None:
+        super().__init__(rejected[0][1] if len(rejected) == 1 else f"none of {len(rejected)} updates is valid")
+        self.rejected = rejected
 
 
 @dataclass
@@ -53,10 +67,10 @@ def file_sha256(path: Path) -> str:
 
 
 def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> Gathered:
-    """Load and validate every update; duplicates (same path, same bytes, same client) are rejected."""
+    """Load and check every update's metadata and tensor layout (no tensor data is read); the same path
+    twice and the same client twice are rejected. Values (NaN/Inf, copies) are checked by the Gram pass."""
     out = Gathered()
     seen_paths: dict[Path, Path] = {}
-    seen_hash: dict[str, Path] = {}
     seen_client: dict[str, Path] = {}
     for path in paths:
         try:
@@ -66,11 +80,7 @@ def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> G
             seen_paths[real] = path
             if not path.is_file():
                 raise UpdateError(f"{path}: no such update file")
-            digest = file_sha256(path)
-            if digest in seen_hash:
-                raise UpdateError(f"{path}: the same file as {seen_hash[digest]}")
-            seen_hash[digest] = path
-            update = validate_update(path, load_update(path), checkpoint, base_sha256)
+            update = validate_update(path, load_update(path), checkpoint, base_sha256, check_values=False)
             if update.client in seen_client:
                 raise UpdateError(f"{path}: client {update.client!r} already sent {seen_client[update.client]}")
             seen_client[update.client] = path
@@ -80,47 +90,110 @@ def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> G
     return out
 
 
-def _blocks(
-    updates: list[ValidUpdate], names: list[str], scales: np.ndarray
-) -> Iterator[tuple[str, slice, torch.Tensor]]:
-    """(name, element slice, N x block float64 matrix of the scaled deltas) over every trainable tensor.
+_LIBC: Any = None
 
-    Each tensor is mapped from every file, consumed block by block and released before the next, so
-    what is resident is one tensor per client plus one block."""
+
+def release_pages(t: torch.Tensor) -> None:
+    """Drop a memory-mapped tensor's pages from this process (Linux ``MADV_DONTNEED``; they stay in the
+    page cache and fault back in if read again), so streaming N files keeps the resident set flat."""
+    global _LIBC
+    if not sys.platform.startswith("linux") or t.numel() == 0:
+        return
+    if _LIBC is None:
+        _LIBC = ctypes.CDLL(None, use_errno=True)
+    page = mmap.PAGESIZE
+    start = t.data_ptr()
+    lo = -(-start // page) * page
+    hi = (start + t.numel() * t.element_size()) // page * page
+    if hi > lo:
+        _LIBC.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 4)  # MADV_DONTNEED
+
+
+@dataclass
+class Pass:
+    """What one streaming pass found."""
+
+    gram: np.ndarray  # N x N, float64
+    nonfinite: dict[int, str]  # client -> first tensor holding NaN/Inf
+    params: dict[str, torch.Tensor] | None  # base + sum_j coeffs_j g_j, when coefficients were given
+
+
+def _tensor_blocks(views: list[torch.Tensor], step: int) -> Iterator[tuple[slice, torch.Tensor]]:
+    size = views[0].numel()
+    for lo in range(0, size, step):
+        sl = slice(lo, min(size, lo + step))
+        yield sl, torch.stack([v[sl] for v in views]).double()
+
+
+def stream(
+    updates: list[ValidUpdate],
+    names: list[str],
+    base: dict[str, torch.Tensor] | None = None,
+    coeffs: np.ndarray | None = None,
+    gram: bool = True,
+) -> Pass:
+    """One pass over the deltas: the Gram matrix (with ``gram``) and, with ``coeffs``, the new parameters
+    base[name] + sum_j coeffs_j g_j (in each parameter's dtype)."""
     n = len(updates)
     step = max(1, BLOCK_ELEMENTS // n)
-    s = torch.from_numpy(scales)[:, None]
+    deltas = [open_deltas(u.path) for u in updates]
+    g = torch.zeros(n, n, dtype=torch.float64)
+    nonfinite: dict[int, str] = {}
+    c = None if coeffs is None else torch.from_numpy(np.asarray(coeffs, dtype=np.float64))
+    out: dict[str, torch.Tensor] | None = None if base is None or c is None else {}
     for name in names:
-        flat = [delta_tensor(u.path, name).reshape(-1) for u in updates]
-        size = flat[0].numel()
-        for lo in range(0, size, step):
-            sl = slice(lo, min(size, lo + step))
-            yield name, sl, torch.stack([f[sl].double() for f in flat]) * s
-        del flat
+        views = [d[name].reshape(-1) for d in deltas]
+        acc = None if out is None else torch.zeros(views[0].numel(), dtype=torch.float64)
+        if gram:
+            tensor_gram = torch.zeros(n, n, dtype=torch.float64)
+        for sl, block in _tensor_blocks(views, step):
+            if gram:
+                tensor_gram += block @ block.T
+            if acc is not None and c is not None:
+                acc[sl] = c @ block
+        if gram:
+            diag = torch.diagonal(tensor_gram)
+            for i in torch.nonzero(~torch.isfinite(diag)).flatten().tolist():
+                nonfinite.setdefault(int(i), name)
+            g += tensor_gram
+        if out is not None and acc is not None and base is not None:
+            ref = base[name]
+            out[name] = (ref.reshape(-1).double() + acc).view(ref.shape).to(ref.dtype)
+            release_pages(ref)
+        for v in views:
+            release_pages(v)
+        del views
+    return Pass(g.numpy(), nonfinite, out)
 
 
-def gram_matrix(updates: list[ValidUpdate], names: list[str], scales: np.ndarray | None = None) -> np.ndarray:
-    """G_ij = g_i . g_j over the trainable tensors (``scales`` multiply each client's update)."""
-    n = len(updates)
-    sc = np.ones(n) if scales is None else scales
-    gram = torch.zeros(n, n, dtype=torch.float64)
-    for _, _, block in _blocks(updates, names, sc):
-        gram += block @ block.T
-    return gram.numpy()
+def gram_matrix(updates: list[ValidUpdate], names: list[str]) -> np.ndarray:
+    """G_ij = g_i . g_j over the trainable tensors (one streaming pass)."""
+    return stream(updates, names).gram
 
 
-def weighted_sum(
-    updates: list[ValidUpdate], names: list[str], coeffs: np.ndarray, params: dict[str, torch.Tensor]
-) -> dict[str, torch.Tensor]:
-    """sum_j coeffs_j g_j, tensor by tensor, in each parameter's dtype."""
-    c = torch.from_numpy(np.asarray(coeffs, dtype=np.float64))
-    out: dict[str, torch.Tensor] = {}
-    for name in names:
-        acc = torch.zeros(params[name].numel(), dtype=torch.float64)
-        for _, sl, block in _blocks(updates, [name], np.ones(len(updates))):
-            acc[sl] = c @ block
-        out[name] = acc.view(params[name].shape).to(params[name].dtype)
-    return out
+def screen(updates: list[ValidUpdate], found: Pass, max_norm: float | None) -> tuple[list[int], list[tuple[str, str]]]:
+    """Indices of the updates that pass the value checks, and (path, reason) for the others: NaN/Inf,
+    norm over ``max_norm``, deltas identical to an earlier update's (a copy, whatever its client id)."""
+    gram = found.gram
+    keep: list[int] = []
+    rejected: list[tuple[str, str]] = []
+    for i, u in enumerate(updates):
+        if i in found.nonfinite:
+            rejected.append((str(u.path), f"{u.path}: delta {found.nonfinite[i]} holds NaN or Inf"))
+            continue
+        norm = float(np.sqrt(max(gram[i, i], 0.0)))
+        if max_norm is not None and norm > max_norm:
+            rejected.append((str(u.path), f"{u.path}: update norm {norm:.4g} exceeds --max-update-norm {max_norm:g}"))
+            continue
+        copy = next(
+            (j for j in keep if gram[i, i] + gram[j, j] - 2 * gram[i, j] <= DUPLICATE_TOL * max(gram[i, i], 1e-300)),
+            None,
+        )
+        if copy is not None:
+            rejected.append((str(u.path), f"{u.path}: the same deltas as {updates[copy].path} (a copy)"))
+            continue
+        keep.append(i)
+    return keep, rejected
 
 
 def next_checkpoint_path(current: Path, round_index: int) -> Path:
@@ -145,35 +218,50 @@ def resolve_global(path: Path) -> Path:
 
 def aggregate(
     checkpoint: dict[str, Any], base_sha256: str, updates: list[ValidUpdate], options: AggregateOptions
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The next global checkpoint and the report, from validated updates (at least one)."""
+) -> tuple[dict[str, Any], dict[str, Any], list[tuple[str, str]]]:
+    """The next global checkpoint, the report, and the updates the value checks rejected (left out).
+
+    Raises :class:`NothingValid` when no update is left."""
     if options.strategy not in STRATEGIES:
         raise UsageError(f"unknown strategy {options.strategy!r} (known: {', '.join(STRATEGIES)})")
     if not updates:
         raise UsageError("no valid update to aggregate")
     names = list(checkpoint["trainable"])
     params = checkpoint["params"]
-    n = len(updates)
-    raw_gram = gram_matrix(updates, names)
+
+    def weights_of(ups: list[ValidUpdate]) -> np.ndarray:
+        samples = [u.num_samples for u in ups]
+        return fm.sample_weights(samples, options.participation_prob, options.population_samples)
+
+    fused = options.strategy == "fedavg" and options.clip_update_norm is None
+    first = stream(updates, names, params, weights_of(updates) if fused else None)
+    keep, rejected = screen(updates, first, options.max_update_norm)
+    if not keep:
+        raise NothingValid(rejected)
+    ups = [updates[i] for i in keep]
+    raw_gram = first.gram[np.ix_(keep, keep)]
     norms = np.sqrt(np.maximum(np.diag(raw_gram), 0.0))
-    scales = np.ones(n)
+    scales = np.ones(len(ups))
     if options.clip_update_norm is not None:
-        scales = np.where(norms > options.clip_update_norm, options.clip_update_norm / np.maximum(norms, 1e-300), 1.0)
+        clip = options.clip_update_norm
+        scales = np.where(norms > clip, clip / np.maximum(norms, 1e-300), 1.0)
     gram = raw_gram * np.outer(scales, scales)
-    weights = fm.sample_weights(
-        [u.num_samples for u in updates], options.participation_prob, options.population_samples
-    )
+    weights = weights_of(ups)
     eps = fm.scaled_eps(gram, options.eps_ag)
     if options.strategy == "forgevla":
         beta = fm.adaptive_coefficients(gram, weights, options.alpha_ag, eps)
     else:
         beta = weights.copy()
-    step = weighted_sum(updates, names, beta * scales, params)
-    new_params = {k: v.clone() for k, v in params.items()}
-    for name in names:
-        new_params[name] = (params[name].double() + step[name].double()).to(params[name].dtype)
-    protos = np.stack([u.prototypes.double().numpy() for u in updates])
-    counts = np.stack([u.counts.numpy() for u in updates])
+    if fused and len(keep) == len(updates) and first.params is not None:
+        step_params = first.params
+    else:
+        second = stream(ups, names, params, beta * scales, gram=False).params
+        assert second is not None
+        step_params = second
+    new_params = {k: v for k, v in params.items()}
+    new_params.update(step_params)
+    protos = np.stack([u.prototypes.double().numpy() for u in ups])
+    counts = np.stack([u.counts.numpy() for u in ups])
     bank, refreshed = fm.refresh_bank(checkpoint["bank"].double().numpy(), protos, counts)
     result = dict(checkpoint)
     result.update(
@@ -206,20 +294,10 @@ def aggregate(
                 "projection_result": float(proj_res[i]),
                 "metrics": {k: v for k, v in u.metrics.items() if isinstance(v, int | float | str)},
             }
-            for i, u in enumerate(updates)
+            for i, u in enumerate(ups)
         ],
         "result_norm": float(np.sqrt(max(float(beta @ gram @ beta), 0.0))),
         "fedavg_norm": float(np.sqrt(max(float(weights @ gram @ weights), 0.0))),
         "bank_refreshed": refreshed,
     }
-    return result, report
-
-
-def outsized(updates: list[ValidUpdate], names: list[str], limit: float) -> list[tuple[ValidUpdate, float]]:
-    """Updates whose norm exceeds ``limit`` (one pass per update over its own tensors)."""
-    out = []
-    for u in updates:
-        norm = float(np.sqrt(gram_matrix([u], names)[0, 0]))
-        if norm > limit:
-            out.append((u, norm))
-    return out
+    return result, report, rejected

@@ -53,7 +53,7 @@ def load_update(path: Path) -> dict[str, Any]:
 @dataclass
 class ValidUpdate:
     """An update that passed validation. Its deltas are not held: the aggregator maps them from the file
-    one tensor at a time (:func:`delta_tensor`), so memory does not grow with the number of updates."""
+    (:func:`open_deltas`) and streams them, so memory does not grow with the number of updates."""
 
     path: Path
     client: str
@@ -63,19 +63,24 @@ class ValidUpdate:
     metrics: dict[str, Any]
 
 
-def delta_tensor(path: Path, name: str) -> torch.Tensor:
-    """One delta tensor, memory-mapped from a validated update file (the mapping goes with the tensor)."""
+def open_deltas(path: Path) -> dict[str, torch.Tensor]:
+    """The delta tensors of a validated update file, memory-mapped (nothing is read until used)."""
     data = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    tensor: torch.Tensor = data["delta"][name]
-    return tensor
+    deltas: dict[str, torch.Tensor] = data["delta"]
+    return deltas
 
 
 def _finite(t: torch.Tensor) -> bool:
     return bool(torch.isfinite(t).all()) if t.is_floating_point() else True
 
 
-def validate_update(path: Path, data: dict[str, Any], checkpoint: dict[str, Any], base_sha256: str) -> ValidUpdate:
-    """Everything :mod:`forgevla_cli.federated.aggregate` relies on, checked; :class:`UpdateError` otherwise."""
+def validate_update(
+    path: Path, data: dict[str, Any], checkpoint: dict[str, Any], base_sha256: str, check_values: bool = True
+) -> ValidUpdate:
+    """Everything :mod:`forgevla_cli.federated.aggregate` relies on, checked; :class:`UpdateError` otherwise.
+
+    ``check_values=False`` leaves the NaN/Inf scan of the deltas to the caller (the aggregator does it
+    within its streaming pass, so that the files are read once)."""
 
     def bad(problem: str) -> UpdateError:
         return UpdateError(f"{path}: {problem}")
@@ -109,7 +114,7 @@ def validate_update(path: Path, data: dict[str, Any], checkpoint: dict[str, Any]
             raise bad(f"delta {name} has shape {tuple(t.shape)}, expected {tuple(ref.shape)}")
         if t.dtype != ref.dtype:
             raise bad(f"delta {name} is {t.dtype}, expected {ref.dtype}")
-        if not _finite(t):
+        if check_values and not _finite(t):
             raise bad(f"delta {name} holds NaN or Inf")
     bank = checkpoint["bank"]
     protos, counts = data["prototypes"], data["prototype_counts"]

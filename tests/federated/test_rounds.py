@@ -121,6 +121,7 @@ BAD: dict[str, tuple[Any, str]] = {
     "shape": (lambda d: d["delta"].update({_first(d): d["delta"][_first(d)][None]}), "has shape (1,"),
     "dtype": (lambda d: d["delta"].update({_first(d): d["delta"][_first(d)].double()}), "is torch.float64"),
     "nan": (lambda d: d["delta"][_first(d)].view(-1).__setitem__(0, float("nan")), "holds NaN or Inf"),
+    "inf": (lambda d: d["delta"][sorted(d["delta"])[-1]].view(-1).__setitem__(-1, float("inf")), "holds NaN or Inf"),
     "inf-proto": (lambda d: d["prototypes"].__setitem__((1, 0), float("inf")), "prototypes hold NaN or Inf"),
     "zero-samples": (lambda d: d.update(num_samples=0), "num_samples must be a positive integer, not 0"),
     "float-samples": (lambda d: d.update(num_samples=3.0), "num_samples must be a positive integer, not 3.0"),
@@ -148,10 +149,15 @@ def test_pickles_duplicates_and_skip_invalid(fed: Path, tmp_path: Path) -> None:
     torch.save({"format": {"name": "forgevla-update", "version": 1}, "x": Pickled()}, pickled)
     copy = tmp_path / "copy.pt"
     shutil.copy(a, copy)
+    relabelled = tmp_path / "relabelled.pt"
+    data = torch.load(a, weights_only=True)
+    data["client"] = "c"
+    torch.save(data, relabelled)
     for args, message in (
         ((a, pickled), "pickled.pt: not loadable with weights_only=True"),
         ((a, a), "a.pt: given twice"),
-        ((a, copy), f"copy.pt: the same file as {a}"),
+        ((a, copy), f"copy.pt: client 'a' already sent {a}"),
+        ((a, relabelled), f"relabelled.pt: the same deltas as {a} (a copy)"),
     ):
         code, _, err = run("aggregate", *args, "--global", glob, "--out", tmp_path / "next.pt")
         assert code == 1 and message in err, err
