@@ -170,6 +170,20 @@ def prefetch(items: Iterator[T], depth: int) -> Iterator[T]:
         thread.join()
 
 
+def link_or_copy(src: Path, folder: Path) -> Path:
+    """A new name in ``folder`` for ``src``'s bytes: a hard link where the file system allows (data files
+    are only ever replaced, never modified in place, so sharing the inode is safe), else a copy."""
+    fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=folder)
+    os.close(fd)
+    target = Path(tmp)
+    try:
+        target.unlink()
+        os.link(src, target)
+    except OSError:
+        shutil.copyfile(src, target)
+    return target
+
+
 def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> Iterator[SourceWork]:
     """Episodes of an input dataset grouped by source; data files are copied into the staging folder."""
     ds = open_dataset(root)
@@ -191,9 +205,7 @@ def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> 
         for i, row in zip(indices, rows, strict=True):
             ep = ds.episode(i)
             staging.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=staging)
-            os.close(fd)
-            shutil.copyfile(ds.root / row["data_file"], tmp)
+            tmp = link_or_copy(ds.root / row["data_file"], staging)
             staged = StagedEpisode(
                 path=Path(tmp),
                 length=int(row["length"]),

@@ -1,0 +1,105 @@
+"""The VLA policy: shapes, trainable sets on both backbones, checkpoint round trip, and that training
+makes it follow the instruction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forgevla_cli.federated.rounds import fresh_checkpoint, policy_from_checkpoint, random_bank
+from forgevla_cli.models.backbones import parse_backbone
+from forgevla_cli.models.policy import (
+    DECODER_PREFIX,
+    CheckpointPolicy,
+    build_policy,
+    load_params,
+    policy_config,
+    stored_params,
+    trainable_names,
+)
+from forgevla_cli.training.policy import PolicyData, RoundOptions, action_error, mean_latents, train_round
+from tests.models.test_classifier import _tiny_vlm
+
+SMALL = {**parse_backbone("compact"), "dim": 32, "layers": 1, "heads": 2}
+NORM = {"state_mean": [0.0] * 4, "state_std": [1.0] * 4, "action_mean": [0.0] * 3, "action_std": [1.0] * 3}
+
+
+def test_compact_policy_shapes_and_trainable_set() -> None:
+    model = build_policy(policy_config(SMALL, 4, 3, "cam", chunk=5))
+    actions, z = model(torch.rand(2, 1, 3, 64, 64), torch.randn(2, 4), ["touch the red cube", "go"])
+    assert actions.shape == (2, 5, 3) and z.shape == (2, 32)
+    names = trainable_names(model)
+    assert names == sorted(n for n, _ in model.named_parameters())  # compact: everything trains
+    assert any(n.startswith(DECODER_PREFIX) for n in names) and any(n.startswith("backbone.") for n in names)
+
+
+def test_hf_policy_trains_lora_and_heads_only(tmp_path: Path) -> None:
+    folder = _tiny_vlm(tmp_path / "tiny-llava")
+    config = policy_config(parse_backbone(f"hf:{folder}", lora_rank=4), 4, 3, "cam", chunk=2)
+    model = build_policy(config)
+    names = trainable_names(model)
+    assert all("lora_" in n or not n.startswith("backbone.") for n in names)
+    assert any(n.startswith("state_proj") for n in names) and any(n.startswith(DECODER_PREFIX) for n in names)
+    actions, z = model(torch.rand(2, 1, 3, 64, 64), torch.randn(2, 4), ["a", "b"])
+    assert actions.shape == (2, 2, 3) and z.shape == (2, 48)
+    actions.sum().backward()
+    assert all(p.grad is not None for n, p in model.named_parameters() if n in set(names))
+    # the checkpoint holds the trainable weights (and buffers), not the frozen base
+    params = stored_params(model)
+    assert set(names) <= set(params) and not any(n.startswith("backbone.model.base_model") and "lora_" not in n
+                                                  for n in params if n in dict(model.named_parameters()))  # fmt: skip
+    again = build_policy(model_config := dict(config, backbone=model.backbone.config))
+    load_params(again, params)
+    model.eval()
+    again.eval()
+    frames, state = torch.rand(1, 1, 3, 64, 64), torch.randn(1, 4)
+    assert torch.allclose(again(frames, state, ["a"])[0], model(frames, state, ["a"])[0], atol=1e-5)
+    assert model_config["backbone"]["fingerprint"]
+
+
+def test_checkpoint_policy_predicts_denormalised_chunks() -> None:
+    norm = dict(NORM, action_mean=[1.0, 2.0, 3.0], action_std=[0.0001] * 3)
+    ckpt = fresh_checkpoint(["go left", "go right"], policy_config(SMALL, 4, 3, "cam", chunk=6, execute=2), norm)
+    policy = CheckpointPolicy(ckpt)
+
+    class Task:
+        instruction = "go left"
+
+    policy.reset(Task(), np.random.default_rng(0))
+    chunk = policy.predict(np.zeros((64, 64, 3), np.uint8), np.zeros(4, np.float32))
+    assert chunk.shape == (6, 3) and np.allclose(chunk, [1.0, 2.0, 3.0], atol=0.01)
+
+
+def _two_task_data(n: int = 64) -> PolicyData:
+    """The same frames and states for both tasks; only the instruction tells which way to move."""
+    rng = np.random.default_rng(0)
+    tasks = np.arange(n) % 2
+    actions = np.where(tasks[:, None, None] == 0, 1.0, -1.0) * np.ones((n, 4, 3)) + rng.normal(0, 0.05, (n, 4, 3))
+    return PolicyData(
+        frames=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
+        states=rng.normal(size=(n, 4)).astype(np.float32),
+        actions=actions.astype(np.float32),
+        mask=np.ones((n, 4), bool),
+        tasks=tasks.astype(np.int64),
+        episodes=n,
+    )
+
+
+def test_training_makes_the_policy_follow_the_instruction() -> None:
+    torch.manual_seed(0)
+    instructions = ["move left", "move right"]
+    ckpt = fresh_checkpoint(instructions, policy_config(SMALL, 4, 3, "cam", chunk=4), NORM)
+    model = policy_from_checkpoint(ckpt)
+    data = _two_task_data()
+    before = action_error(model, data, instructions)
+    metrics, timing = train_round(model, data, instructions, random_bank(2, 32, 0),
+                                  RoundOptions(epochs=30, batch_size=16, lr_encoder=1e-3, lr_decoder=1e-3))  # fmt: skip
+    assert metrics["steps"] == 120 and timing["samples_per_s"] > 0
+    after = action_error(model, data, instructions)
+    assert before > 0.5 and after < 0.2, (before, after)
+    protos, counts = mean_latents(model, data, instructions)
+    assert counts.tolist() == [32, 32] and protos.shape == (2, 32)
+    # the two tasks' latents have moved apart (the CP loss pulls each towards its own bank row)
+    assert float(torch.nn.functional.cosine_similarity(protos[0], protos[1], dim=0)) < 0.9
