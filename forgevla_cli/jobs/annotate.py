@@ -19,6 +19,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -374,7 +375,11 @@ def annotate(
             )
     labeler = EpisodeLabeler(classifier, options.batch_size)
     camera = classifier.camera
-    with DatasetWriter(out, fingerprint, fps=fps or ingest_options.rate, instructions=classifier.instructions) as w:
+    pool = ThreadPoolExecutor(max(1, torch.get_num_threads()), thread_name_prefix="annotate-decode")
+    with (
+        pool,
+        DatasetWriter(out, fingerprint, fps=fps or ingest_options.rate, instructions=classifier.instructions) as w,
+    ):
         rejected = _read_rejected(out)
         # a source is done when the manifest has it, or when every episode of it was rejected
         done = set(w.sources) | {r["source_sha256"] for r in rejected if r.get("source_complete")}
@@ -400,7 +405,10 @@ def annotate(
             good = [s for s in good if s.error is None]
             flat = [p for s in good for p in s.episodes]
             t0 = time.perf_counter()
-            results = labeler.label([p.prepared or labeler.prepare(p.frames, p.actions) for p in flat])
+            # decode on every core, then classify on every core: overlapping the two on a small machine
+            # only makes the model's threads wait for each other
+            ready = list(pool.map(lambda p: p.prepared or labeler.prepare(p.frames, p.actions), flat))
+            results = labeler.label(ready)
             report.classify_s += time.perf_counter() - t0
             by_id = {id(p): r for p, r in zip(flat, results, strict=True)}
             batch = []
@@ -460,16 +468,9 @@ def annotate(
             queue.clear()
             return not stop
 
-        def prepared() -> Iterator[SourceWork]:
-            for work in sources():
-                for p in work.episodes:
-                    if len(p.actions) >= classifier.window:
-                        p.prepared = labeler.prepare(p.frames, p.actions)
-                yield work
-
         queued = 0
-        # reading, copying and decoding run in a thread, ahead of the forward passes of the main thread
-        for work in prefetch(prepared(), PREFETCH):
+        # reading and linking run in a thread, ahead of the main thread's decoding and forward passes
+        for work in prefetch(sources(), PREFETCH):
             queue.append(work)
             queued += sum(len(p.actions) for p in work.episodes)
             if work.error is not None or queued >= FLUSH_SAMPLES:

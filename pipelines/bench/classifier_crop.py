@@ -1,6 +1,7 @@
 """Experiment: the instruction classifier on end-effector-centred crops (layout out of view).
 
-Reads the data of `pipelines/bench/classifier.py` (run it first), crops every frame to CROP x CROP pixels
+On `tabletop-goal-shuffled` (a new arrangement every episode). Reads the data of
+`pipelines/bench/classifier.py --suite tabletop-goal-shuffled` (run it first), crops every frame to CROP x CROP pixels
 around the end effector, which it locates by projecting the logged eef position (state[9:12]) with the
 simulator's camera matrix (an oracle: logs from a real robot would need the camera calibration), and
 trains/scores the unchanged compact classifier on the crops. Not a test; not part of the toolkit yet.
@@ -38,7 +39,7 @@ def cropper(crop: int) -> Callable[[EpisodeRecord], list[bytes]]:
 
     from forgevla_cli.sim.suites import get_suite
 
-    env = get_suite("tabletop-goal").make_env()
+    env = get_suite("tabletop-goal-shuffled").make_env()
     env.reset()
     matrix = get_camera_transform_matrix(env.sim, "taskview", 128, 128)
 
@@ -64,7 +65,7 @@ def main() -> None:
     import torch
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--work", type=Path, default=Path("build/bench/classifier"))
+    ap.add_argument("--work", type=Path, default=Path("build/bench/classifier-tabletop-goal-shuffled"))
     ap.add_argument("--fraction", type=float, default=0.5)
     ap.add_argument("--one-per-task", action="store_true")
     ap.add_argument("--crop", type=int, default=40)
