@@ -31,7 +31,7 @@ def load_format_file(
     try:
         data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as err:  # torch raises many kinds for a foreign, damaged or pickled file
-        if "Weights only load failed" in str(err):
+        if "Unsupported global" in str(err):  # a pickled object, refused by the weights-only unpickler
             raise error(
                 f"{path}: not loadable with weights_only=True (it holds pickled objects, not only tensors and plain "
                 "values); refused"
