@@ -108,7 +108,7 @@ class Evil:
 def test_pickled_or_foreign_files_are_refused(tmp_path: Path) -> None:
     evil = tmp_path / "evil.pt"
     torch.save({"format": {"name": "forgevla-classifier", "version": 1}, "x": Evil()}, evil)
-    with pytest.raises(ClassifierFileError, match="not a forgevla classifier"):
+    with pytest.raises(ClassifierFileError, match="not loadable with weights_only=True"):
         load_classifier(evil)
     raw = tmp_path / "raw.pt"
     raw.write_bytes(pickle.dumps({"a": 1}))
@@ -116,7 +116,7 @@ def test_pickled_or_foreign_files_are_refused(tmp_path: Path) -> None:
         load_classifier(raw)
     other = tmp_path / "global.pt"
     torch.save({"format": {"name": "forgevla-global", "version": 1}}, other)
-    with pytest.raises(ClassifierFileError, match="not a classifier"):
+    with pytest.raises(ClassifierFileError, match="not a forgevla classifier"):
         load_classifier(other)
     newer = tmp_path / "v9.pt"
     payload = _payload()
