@@ -115,7 +115,7 @@ class GoalExpert:
 
 def expert_for(suite_name: str, noise: float = 0.0) -> ReachExpert | GoalExpert:
     """The scripted expert of a suite."""
-    if suite_name == "tabletop-reach":
+    if suite_name.startswith("tabletop-reach"):
         return ReachExpert(noise)
     if suite_name.startswith("tabletop-goal"):
         return GoalExpert(noise)

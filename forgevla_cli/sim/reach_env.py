@@ -1,7 +1,9 @@
-"""The ``tabletop-reach`` scene: ten large coloured objects (five colours, cube or ball) at random slots.
+"""The ``tabletop-reach`` scenes: ten large coloured objects (five colours, cube or ball) on the table.
 
-Every episode places all ten objects, shuffled over jittered slots, so the first frame never tells the
-task; only the instruction ("touch the red ball") does. A close camera sees the whole workspace.
+``TabletopReach`` keeps one arrangement (jittered every episode), as LIBERO-Goal keeps one scene: every
+task starts from the same frame, so only the instruction ("touch the red ball") tells the task.
+``TabletopReachShuffled`` deals the objects over the slots in a new order every episode, so the policy
+must also find the named object in the image. A close camera sees the whole workspace.
 """
 
 from __future__ import annotations
@@ -11,7 +13,17 @@ from typing import Any
 import numpy as np
 from robosuite.models.objects import BallObject, BoxObject
 
-from forgevla_cli.sim.reach_layout import COLOURS, HALF, JITTER, OBJECTS, SLOTS_X, SLOTS_Y, TOUCH_XY, TOUCH_Z
+from forgevla_cli.sim.reach_layout import (
+    COLOURS,
+    FIXED_ORDER,
+    HALF,
+    JITTER,
+    OBJECTS,
+    SLOTS_X,
+    SLOTS_Y,
+    TOUCH_XY,
+    TOUCH_Z,
+)
 from forgevla_cli.sim.tabletop import TabletopEnv
 
 
@@ -19,6 +31,8 @@ class TabletopReach(TabletopEnv):
     """Panda at a table with ten objects; ``target`` (an index into :data:`OBJECTS`) is set per episode."""
 
     jitter = JITTER
+    shuffle = False
+    fixed_order = FIXED_ORDER
 
     def __init__(self, fast_render: bool = True, **kwargs: Any) -> None:
         self.target = 0
@@ -55,3 +69,9 @@ class TabletopReach(TabletopEnv):
         top = self.object_positions()[self.target] + np.array([0.0, 0.0, HALF])
         gap = self.eef_pos() - top
         return bool(np.linalg.norm(gap[:2]) < TOUCH_XY and -0.01 < gap[2] < TOUCH_Z)
+
+
+class TabletopReachShuffled(TabletopReach):
+    """The same objects dealt over the slots in a fresh order every episode."""
+
+    shuffle = True

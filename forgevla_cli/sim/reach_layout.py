@@ -15,5 +15,8 @@ HALF = 0.03
 SLOTS_X = (-0.09, 0.07)
 SLOTS_Y = (-0.24, -0.12, 0.0, 0.12, 0.24)
 JITTER = 0.02
+# The fixed arrangement: slot k (x-major over SLOTS_X x SLOTS_Y) of each object in OBJECTS order, chosen so
+# that a cube and the ball of its colour are never neighbours.
+FIXED_ORDER = (0, 6, 2, 8, 4, 7, 3, 9, 5, 1)
 TOUCH_XY = 0.025
 TOUCH_Z = 0.02

@@ -113,10 +113,22 @@ def register(suite: Suite) -> None:
 register(
     Suite(
         name="tabletop-reach",
-        description="Ten large coloured objects (five colours, cube or ball) shuffled over the table every "
-        "episode; touch the named one. Short horizons; learnable from pixels on a CPU.",
+        description="Ten large coloured objects (five colours, cube or ball) in one arrangement (jittered "
+        "every episode); touch the named one. Short horizons; learnable from pixels on a CPU.",
         tasks=_reach_tasks(),
         make_env=_maker("reach_env", "TabletopReach"),
+        camera="taskview",
+    )
+)
+
+
+register(
+    Suite(
+        name="tabletop-reach-shuffled",
+        description="tabletop-reach with the objects dealt over the slots in a new order every episode: "
+        "the policy must find the named object in the image.",
+        tasks=_reach_tasks(),
+        make_env=_maker("reach_env", "TabletopReachShuffled"),
         camera="taskview",
     )
 )
