@@ -65,9 +65,10 @@ def make_data(work: Path, n_max: int) -> None:
         g = torch.Generator().manual_seed(0)
         params = {k: torch.randn(SIDE, SIDE, generator=g) * 0.02 for k in names}
         bank = torch.nn.functional.normalize(torch.randn(16, 128, generator=g), dim=1)
-        save_checkpoint(glob, {"format": dict(FORMAT), "round": 0, "config": {}, "instructions": [str(i) for i in range(16)],
-                               "params": params, "trainable": names, "bank": bank, "norm": {},
-                               "classifier_sha256": "", "parent_sha256": ""})  # fmt: skip
+        ckpt = {"format": dict(FORMAT), "round": 0, "config": {}, "instructions": [str(i) for i in range(16)],
+                "params": params, "trainable": names, "bank": bank, "norm": {}, "classifier_sha256": "",
+                "parent_sha256": ""}  # fmt: skip
+        save_checkpoint(glob, ckpt)
     sha = file_sha256(glob)
     for i in range(n_max):
         path = work / f"update-{i:02d}.pt"
