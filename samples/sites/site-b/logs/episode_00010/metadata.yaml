@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 1000000000
+    nanoseconds: 1250000000
   files:
   - duration:
-      nanoseconds: 1000000000
-    message_count: 74
+      nanoseconds: 1250000000
+    message_count: 91
     path: episode_00010.db3
     starting_time:
       nanoseconds_since_epoch: 1767226600000000000
-  message_count: 74
+  message_count: 91
   relative_file_paths:
   - episode_00010.db3
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1767226600000000000
   storage_identifier: sqlite3
   topics_with_message_count:
-  - message_count: 11
+  - message_count: 13
     topic_metadata:
       name: /camera/taskview/image_raw/compressed
       offered_qos_profiles: []
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CompressedImage
       type_description_hash: 
         RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a
-  - message_count: 21
+  - message_count: 26
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []
@@ -35,7 +35,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 21
+  - message_count: 26
     topic_metadata:
       name: /eef_pose
       offered_qos_profiles: []
@@ -43,7 +43,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 21
+  - message_count: 26
     topic_metadata:
       name: /action
       offered_qos_profiles: []
