@@ -5,12 +5,13 @@ The deltas are memory-mapped and read block by block, all clients at once. The G
 the N x N Gram matrix G_ij = g_i . g_j and, from its diagonal per tensor, finds NaN/Inf (so the files are
 read once for both). Then an N x N solve (:func:`~forgevla_cli.federated.math.adaptive_coefficients`)
 gives beta, and the sum pass forms theta + sum_j beta_j g_j. FedAvg knows its coefficients up front and
-does both in one pass. After each tensor its pages are dropped from the process (``madvise``), so what
-is resident is one tensor per client plus one block, whatever N is.
+does both in one pass. After each block its pages are dropped from the process (``madvise``), so what
+is resident is one block of every client plus the new parameters, whatever N is.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import mmap
@@ -28,7 +29,7 @@ from forgevla_cli.errors import ForgevlaError, UsageError
 from forgevla_cli.federated import math as fm
 from forgevla_cli.federated.update import UpdateError, ValidUpdate, load_update, open_deltas, validate_update
 
-BLOCK_ELEMENTS = 1 << 22  # elements of all clients' deltas held at once (32 MiB of float64)
+BLOCK_ELEMENTS = 1 << 20  # elements of all clients' deltas held at once (8 MiB of float64)
 STRATEGIES = ("forgevla", "fedavg")
 DUPLICATE_TOL = 1e-12  # ||g_i - g_j||^2 <= tol * ||g_i||^2: the same deltas
 
@@ -93,20 +94,32 @@ def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> G
 _LIBC: Any = None
 
 
+def _libc() -> Any:
+    global _LIBC
+    if _LIBC is None:
+        _LIBC = ctypes.CDLL(None, use_errno=True)
+    return _LIBC
+
+
+def return_freed_memory() -> None:
+    """Serve allocations over 1 MiB with their own mappings (glibc ``M_MMAP_THRESHOLD``), so the block
+    temporaries of the passes go back to the system when freed instead of growing the heap."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(AttributeError, OSError):
+            _libc().mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD
+
+
 def release_pages(t: torch.Tensor) -> None:
     """Drop a memory-mapped tensor's pages from this process (Linux ``MADV_DONTNEED``; they stay in the
     page cache and fault back in if read again), so streaming N files keeps the resident set flat."""
-    global _LIBC
     if not sys.platform.startswith("linux") or t.numel() == 0:
         return
-    if _LIBC is None:
-        _LIBC = ctypes.CDLL(None, use_errno=True)
     page = mmap.PAGESIZE
     start = t.data_ptr()
     lo = -(-start // page) * page
     hi = (start + t.numel() * t.element_size()) // page * page
     if hi > lo:
-        _LIBC.madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 4)  # MADV_DONTNEED
+        _libc().madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 4)  # MADV_DONTNEED
 
 
 @dataclass
@@ -143,22 +156,27 @@ def stream(
     out: dict[str, torch.Tensor] | None = None if base is None or c is None else {}
     for name in names:
         views = [d[name].reshape(-1) for d in deltas]
-        acc = None if out is None else torch.zeros(views[0].numel(), dtype=torch.float64)
+        ref = None if out is None or base is None else base[name]
+        flat_ref = None if ref is None else ref.reshape(-1)
+        new = None if ref is None else torch.empty(ref.numel(), dtype=ref.dtype)
         if gram:
             tensor_gram = torch.zeros(n, n, dtype=torch.float64)
         for sl, block in _tensor_blocks(views, step):
             if gram:
                 tensor_gram += block @ block.T
-            if acc is not None and c is not None:
-                acc[sl] = c @ block
+            if new is not None and flat_ref is not None and c is not None:
+                new[sl] = (flat_ref[sl].double() + c @ block).to(new.dtype)
+                release_pages(flat_ref[sl])
+            del block
+            for v in views:
+                release_pages(v[sl])
         if gram:
             diag = torch.diagonal(tensor_gram)
             for i in torch.nonzero(~torch.isfinite(diag)).flatten().tolist():
                 nonfinite.setdefault(int(i), name)
             g += tensor_gram
-        if out is not None and acc is not None and base is not None:
-            ref = base[name]
-            out[name] = (ref.reshape(-1).double() + acc).view(ref.shape).to(ref.dtype)
+        if out is not None and new is not None and ref is not None:
+            out[name] = new.view(ref.shape)
             release_pages(ref)
         for v in views:
             release_pages(v)
@@ -228,6 +246,7 @@ def aggregate(
         raise UsageError("no valid update to aggregate")
     names = list(checkpoint["trainable"])
     params = checkpoint["params"]
+    return_freed_memory()
 
     def weights_of(ups: list[ValidUpdate]) -> np.ndarray:
         samples = [u.num_samples for u in ups]

@@ -8,7 +8,8 @@ back-to-back rounds (each command a fresh process, files warm in the page cache)
   fedavg   - `forgevla aggregate --strategy fedavg` (the same, the sum fused into the Gram pass);
   numpy    - the floor a Flower user has: load every update into memory, convert to numpy, weighted
              mean layer by layer as `flwr.server.strategy.aggregate.aggregate` does, add, torch.save.
-Wall time includes process start and imports for all three; peak RSS is the process's ru_maxrss.
+Wall time includes process start and imports for all three; peak RSS is the process's ru_maxrss (which
+includes the ~270 MiB of Python + torch + forgevla's imports: the table's "x model" counts them too).
 Not a test.
 
     python pipelines/bench/aggregate.py [--work build/bench/aggregate] [--clients 2,4,8,16] [--repeats 3]
@@ -101,12 +102,18 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("build/bench/aggregate"))
     ap.add_argument("--clients", default="2,4,8,16")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--make-data", type=int, metavar="N", help=argparse.SUPPRESS)
     args = ap.parse_args()
     work = args.work.resolve()
+    if args.make_data:
+        make_data(work, args.make_data)
+        return
     counts = [int(x) for x in args.clients.split(",")]
     machine = f"{platform.machine()} {platform.processor() or ''}".strip()
     print(f"# {machine}, {os.cpu_count()} cores, Python {platform.python_version()}", flush=True)
-    make_data(work, max(counts))
+    # in a child process: a parent that held the data would lend its resident set to every child's
+    # ru_maxrss (fork/vfork accounting), and this process measures its children's peaks
+    subprocess.run([sys.executable, __file__, "--work", str(work), "--make-data", str(max(counts))], check=True)
     model_mib = (work / "global-0000.pt").stat().st_size / 2**20
     print(f"model: {TENSORS * SIDE * SIDE / 1e6:.0f} M float32 parameters, {model_mib:.0f} MiB", flush=True)
     out = work / "out"
