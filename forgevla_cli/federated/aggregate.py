@@ -30,6 +30,7 @@ from forgevla_cli.federated import math as fm
 from forgevla_cli.federated.update import UpdateError, ValidUpdate, load_update, open_deltas, validate_update
 
 BLOCK_ELEMENTS = 1 << 20  # elements of all clients' deltas held at once (8 MiB of float64)
+SUM_BLOCK = 1 << 16  # elements per accumulator block of the sum pass (512 KiB of float64: stays in cache)
 STRATEGIES = ("forgevla", "fedavg")
 DUPLICATE_TOL = 1e-12  # ||g_i - g_j||^2 <= tol * ||g_i||^2: the same deltas
 
@@ -138,6 +139,24 @@ def _tensor_blocks(views: list[torch.Tensor], step: int) -> Iterator[tuple[slice
         yield sl, torch.stack([v[sl] for v in views]).double()
 
 
+def _weighted_sum_into(
+    new: torch.Tensor, ref: torch.Tensor, views: list[torch.Tensor], coeffs: list[float], step: int
+) -> None:
+    """new = ref + sum_j coeffs_j views_j, block by block: each client's slice is read once and added into
+    a float64 accumulator that stays in cache (no N x block copy), then its pages are released."""
+    for lo in range(0, ref.numel(), step):
+        sl = slice(lo, min(ref.numel(), lo + step))
+        acc = ref[sl].double()
+        for v, cj in zip(views, coeffs, strict=True):
+            acc.add_(v[sl].double(), alpha=cj)
+            release_pages(v[sl])
+        new[sl] = acc.to(new.dtype)
+        release_pages(ref[sl])
+    release_pages(ref)
+    for v in views:
+        release_pages(v)
+
+
 def stream(
     updates: list[ValidUpdate],
     names: list[str],
@@ -153,28 +172,33 @@ def stream(
     g = torch.zeros(n, n, dtype=torch.float64)
     nonfinite: dict[int, str] = {}
     c = None if coeffs is None else torch.from_numpy(np.asarray(coeffs, dtype=np.float64))
+    coeffs_list = [] if coeffs is None else [float(x) for x in np.asarray(coeffs, dtype=np.float64)]
     out: dict[str, torch.Tensor] | None = None if base is None or c is None else {}
     for name in names:
         views = [d[name].reshape(-1) for d in deltas]
         ref = None if out is None or base is None else base[name]
         flat_ref = None if ref is None else ref.reshape(-1)
         new = None if ref is None else torch.empty(ref.numel(), dtype=ref.dtype)
-        if gram:
-            tensor_gram = torch.zeros(n, n, dtype=torch.float64)
+        if not gram:
+            if new is not None and flat_ref is not None and c is not None:
+                _weighted_sum_into(new, flat_ref, views, coeffs_list, SUM_BLOCK)
+            if out is not None and new is not None and ref is not None:
+                out[name] = new.view(ref.shape)
+            del views
+            continue
+        tensor_gram = torch.zeros(n, n, dtype=torch.float64)
         for sl, block in _tensor_blocks(views, step):
-            if gram:
-                tensor_gram += block @ block.T
+            tensor_gram += block @ block.T
             if new is not None and flat_ref is not None and c is not None:
                 new[sl] = (flat_ref[sl].double() + c @ block).to(new.dtype)
                 release_pages(flat_ref[sl])
             del block
             for v in views:
                 release_pages(v[sl])
-        if gram:
-            diag = torch.diagonal(tensor_gram)
-            for i in torch.nonzero(~torch.isfinite(diag)).flatten().tolist():
-                nonfinite.setdefault(int(i), name)
-            g += tensor_gram
+        diag = torch.diagonal(tensor_gram)
+        for i in torch.nonzero(~torch.isfinite(diag)).flatten().tolist():
+            nonfinite.setdefault(int(i), name)
+        g += tensor_gram
         if out is not None and new is not None and ref is not None:
             out[name] = new.view(ref.shape)
             release_pages(ref)
