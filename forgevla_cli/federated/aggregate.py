@@ -4,9 +4,9 @@ the task bank, streaming the updates tensor by tensor so memory does not grow wi
 The deltas are memory-mapped and read block by block, all clients at once. The Gram pass accumulates
 the N x N Gram matrix G_ij = g_i . g_j and, from its diagonal per tensor, finds NaN/Inf (so the files are
 read once for both). Then an N x N solve (:func:`~forgevla_cli.federated.math.adaptive_coefficients`)
-gives beta, and the sum pass forms theta + sum_j beta_j g_j. FedAvg knows its coefficients up front and
-does both in one pass. After each block its pages are dropped from the process (``madvise``), so what
-is resident is one block of every client plus the new parameters, whatever N is.
+gives beta (FedAvg: beta = w), and the sum pass forms theta + sum_j beta_j g_j. After each block its
+pages are dropped from the process (``madvise``), so what is resident is one block of every client plus
+the new parameters, whatever N is.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from forgevla_cli.federated.update import UpdateError, ValidUpdate, load_update,
 BLOCK_ELEMENTS = 1 << 20  # elements of all clients' deltas held at once (8 MiB of float64)
 SUM_BLOCK = 1 << 16  # elements per accumulator block of the sum pass (512 KiB of float64: stays in cache)
 STRATEGIES = ("forgevla", "fedavg")
-DUPLICATE_TOL = 1e-12  # ||g_i - g_j||^2 <= tol * ||g_i||^2: the same deltas
+DUPLICATE_TOL = 1e-6  # ||g_i - g_j||^2 <= tol * ||g_i||^2: the same deltas (within float32 products)
 
 
 @dataclass
@@ -128,7 +128,7 @@ class Pass:
     """What one streaming pass found."""
 
     gram: np.ndarray  # N x N, float64
-    nonfinite: dict[int, str]  # client -> first tensor holding NaN/Inf
+    nonfinite: dict[int, str]  # client -> what is wrong with its first tensor holding NaN/Inf
     params: dict[str, torch.Tensor] | None  # base + sum_j coeffs_j g_j, when coefficients were given
 
 
@@ -136,7 +136,7 @@ def _tensor_blocks(views: list[torch.Tensor], step: int) -> Iterator[tuple[slice
     size = views[0].numel()
     for lo in range(0, size, step):
         sl = slice(lo, min(size, lo + step))
-        yield sl, torch.stack([v[sl] for v in views]).double()
+        yield sl, torch.stack([v[sl] for v in views])
 
 
 def _weighted_sum_into(
@@ -164,44 +164,43 @@ def stream(
     coeffs: np.ndarray | None = None,
     gram: bool = True,
 ) -> Pass:
-    """One pass over the deltas: the Gram matrix (with ``gram``) and, with ``coeffs``, the new parameters
-    base[name] + sum_j coeffs_j g_j (in each parameter's dtype)."""
+    """One pass over the deltas: the Gram matrix (``gram``), or the new parameters
+    base[name] + sum_j coeffs_j g_j in each parameter's dtype (``base`` and ``coeffs``)."""
     n = len(updates)
     step = max(1, BLOCK_ELEMENTS // n)
     deltas = [open_deltas(u.path) for u in updates]
     g = torch.zeros(n, n, dtype=torch.float64)
     nonfinite: dict[int, str] = {}
-    c = None if coeffs is None else torch.from_numpy(np.asarray(coeffs, dtype=np.float64))
-    coeffs_list = [] if coeffs is None else [float(x) for x in np.asarray(coeffs, dtype=np.float64)]
-    out: dict[str, torch.Tensor] | None = None if base is None or c is None else {}
+    out: dict[str, torch.Tensor] | None = None
+    if not gram:
+        if base is None or coeffs is None:
+            raise ValueError("the sum pass needs base parameters and coefficients")
+        out = {}
+        c = [float(x) for x in np.asarray(coeffs, dtype=np.float64)]
     for name in names:
         views = [d[name].reshape(-1) for d in deltas]
-        ref = None if out is None or base is None else base[name]
-        flat_ref = None if ref is None else ref.reshape(-1)
-        new = None if ref is None else torch.empty(ref.numel(), dtype=ref.dtype)
-        if not gram:
-            if new is not None and flat_ref is not None and c is not None:
-                _weighted_sum_into(new, flat_ref, views, coeffs_list, SUM_BLOCK)
-            if out is not None and new is not None and ref is not None:
-                out[name] = new.view(ref.shape)
+        if out is not None and base is not None:
+            ref = base[name]
+            new = torch.empty(ref.numel(), dtype=ref.dtype)
+            _weighted_sum_into(new, ref.reshape(-1), views, c, SUM_BLOCK)
+            out[name] = new.view(ref.shape)
             del views
             continue
         tensor_gram = torch.zeros(n, n, dtype=torch.float64)
         for sl, block in _tensor_blocks(views, step):
-            tensor_gram += block @ block.T
-            if new is not None and flat_ref is not None and c is not None:
-                new[sl] = (flat_ref[sl].double() + c @ block).to(new.dtype)
-                release_pages(flat_ref[sl])
+            # float32 products (BLAS), summed in float64 across blocks: ~1e-7 relative, plenty for the
+            # N x N solve, and no float64 copy of the deltas
+            tensor_gram += (block @ block.T).double()
             del block
             for v in views:
                 release_pages(v[sl])
         diag = torch.diagonal(tensor_gram)
         for i in torch.nonzero(~torch.isfinite(diag)).flatten().tolist():
-            nonfinite.setdefault(int(i), name)
+            # NaN/Inf in the data, or finite values whose float32 squares overflow
+            finite = bool(torch.isfinite(views[int(i)]).all())
+            problem = "is too large (its squared norm overflows float32)" if finite else "holds NaN or Inf"
+            nonfinite.setdefault(int(i), f"delta {name} {problem}")
         g += tensor_gram
-        if out is not None and new is not None and ref is not None:
-            out[name] = new.view(ref.shape)
-            release_pages(ref)
         for v in views:
             release_pages(v)
         del views
@@ -221,7 +220,7 @@ def screen(updates: list[ValidUpdate], found: Pass, max_norm: float | None) -> t
     rejected: list[tuple[str, str]] = []
     for i, u in enumerate(updates):
         if i in found.nonfinite:
-            rejected.append((str(u.path), f"{u.path}: delta {found.nonfinite[i]} holds NaN or Inf"))
+            rejected.append((str(u.path), f"{u.path}: {found.nonfinite[i]}"))
             continue
         norm = float(np.sqrt(max(gram[i, i], 0.0)))
         if max_norm is not None and norm > max_norm:
@@ -276,8 +275,7 @@ def aggregate(
         samples = [u.num_samples for u in ups]
         return fm.sample_weights(samples, options.participation_prob, options.population_samples)
 
-    fused = options.strategy == "fedavg" and options.clip_update_norm is None
-    first = stream(updates, names, params, weights_of(updates) if fused else None)
+    first = stream(updates, names)
     keep, rejected = screen(updates, first, options.max_update_norm)
     if not keep:
         raise NothingValid(rejected)
@@ -295,12 +293,8 @@ def aggregate(
         beta = fm.adaptive_coefficients(gram, weights, options.alpha_ag, eps)
     else:
         beta = weights.copy()
-    if fused and len(keep) == len(updates) and first.params is not None:
-        step_params = first.params
-    else:
-        second = stream(ups, names, params, beta * scales, gram=False).params
-        assert second is not None
-        step_params = second
+    step_params = stream(ups, names, params, beta * scales, gram=False).params
+    assert step_params is not None
     new_params = {k: v for k, v in params.items()}
     new_params.update(step_params)
     protos = np.stack([u.prototypes.double().numpy() for u in ups])

@@ -87,7 +87,10 @@ def main() -> None:
     ap.add_argument("--suite", default="tabletop-reach")
     ap.add_argument("--work", type=Path, help="default build/bench/policy-SUITE")
     ap.add_argument("--epochs", type=int, default=30)
-    ap.add_argument("--lr", type=float, default=1e-3, help="encoder and decoder learning rate (central)")
+    ap.add_argument("--lr", type=float, default=1e-3, help="encoder learning rate (central)")
+    ap.add_argument("--lr-decoder", type=float, help="decoder learning rate [default: --lr]")
+    ap.add_argument("--warmup", type=int, default=200, help="warmup steps")
+    ap.add_argument("--tag", default="central", help="name of the trained checkpoint")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--alpha-cp", type=float, default=0.2)
     ap.add_argument("--episodes-per-task", type=int, default=5, help="rollouts per task")
@@ -121,8 +124,9 @@ def main() -> None:
     held = site_data(ckpt, work / "held-out", model)
     print(f"demos: {data.episodes} episodes, {len(data)} samples; held-out {held.episodes} episodes", flush=True)
     if not args.speed_only:
-        opts = RoundOptions(epochs=args.epochs, batch_size=args.batch_size, lr_encoder=args.lr, lr_decoder=args.lr,
-                            warmup_steps=200, alpha_cp=args.alpha_cp)  # fmt: skip
+        opts = RoundOptions(epochs=args.epochs, batch_size=args.batch_size, lr_encoder=args.lr,
+                            lr_decoder=args.lr_decoder or args.lr, warmup_steps=args.warmup,
+                            alpha_cp=args.alpha_cp)  # fmt: skip
         last = [0.0]
 
         def progress(step: int, total: int, loss: float) -> None:
@@ -133,7 +137,7 @@ def main() -> None:
         metrics, timing = train_round(model, data, instructions, ckpt["bank"], opts, progress)
         trained = dict(ckpt)
         trained["params"] = stored_params(model)
-        out = work / "central.pt"
+        out = work / f"{args.tag}.pt"
         out.unlink(missing_ok=True)
         save_checkpoint(out, trained)
         row = {
