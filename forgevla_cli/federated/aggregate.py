@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import hashlib
 import mmap
 import re
 import sys
@@ -28,6 +27,7 @@ import torch
 from forgevla_cli.errors import ForgevlaError, UsageError
 from forgevla_cli.federated import math as fm
 from forgevla_cli.federated.update import UpdateError, ValidUpdate, load_update, open_deltas, validate_update
+from forgevla_cli.fsutil import hash_files
 
 BLOCK_ELEMENTS = 1 << 20  # elements of all clients' deltas held at once (8 MiB of float64)
 SUM_BLOCK = 1 << 16  # elements per accumulator block of the sum pass (512 KiB of float64: stays in cache)
@@ -61,11 +61,8 @@ class Gathered:
 
 
 def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """sha256 of a file's bytes (what ``base_sha256`` and ``parent_sha256`` hold)."""
+    return hash_files([path], with_names=False)
 
 
 def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> Gathered:
