@@ -17,8 +17,37 @@ Shell completion (bash; use zsh_source / fish_source for zsh / fish):
 """
 
 
+COMMANDS = {
+    "inspect": "inspect:inspect_command",
+    "ingest": "ingest:ingest_command",
+    "suites": "suites:suites_command",
+    "simulate": "simulate:simulate_command",
+    "evaluate": "evaluate:evaluate_command",
+    "train-classifier": "train_classifier:train_classifier_command",
+    "annotate": "annotate:annotate_command",
+    "init": "init:init_command",
+    "local-round": "local_round:local_round_command",
+    "aggregate": "aggregate:aggregate_command",
+}
+"""Subcommand -> ``module:attribute`` under ``forgevla_cli.cli``, imported only when the command runs
+(click's lazy-loading pattern), so ``forgevla aggregate`` does not pay for the simulator's or the log
+readers' imports."""
+
+
 class ForgevlaGroup(click.Group):
-    """Maps library errors to one ``ERROR:`` line and their exit code."""
+    """Loads subcommands lazily; maps library errors to one ``ERROR:`` line and their exit code."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *COMMANDS})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in COMMANDS and cmd_name not in self.commands:
+            import importlib
+
+            module, attr = COMMANDS[cmd_name].split(":")
+            command = getattr(importlib.import_module(f"forgevla_cli.cli.{module}"), attr)
+            self.add_command(command, cmd_name)
+        return super().get_command(ctx, cmd_name)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -57,30 +86,3 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
       forgevla evaluate expert --suite tabletop-reach --episodes-per-task 20
     """
     ctx.obj = AppState(debug=debug, quiet=quiet)
-
-
-def _register() -> None:
-    from forgevla_cli.cli.aggregate import aggregate_command
-    from forgevla_cli.cli.annotate import annotate_command
-    from forgevla_cli.cli.evaluate import evaluate_command
-    from forgevla_cli.cli.ingest import ingest_command
-    from forgevla_cli.cli.init import init_command
-    from forgevla_cli.cli.inspect import inspect_command
-    from forgevla_cli.cli.local_round import local_round_command
-    from forgevla_cli.cli.simulate import simulate_command
-    from forgevla_cli.cli.suites import suites_command
-    from forgevla_cli.cli.train_classifier import train_classifier_command
-
-    main.add_command(inspect_command)
-    main.add_command(ingest_command)
-    main.add_command(suites_command)
-    main.add_command(simulate_command)
-    main.add_command(evaluate_command)
-    main.add_command(train_classifier_command)
-    main.add_command(annotate_command)
-    main.add_command(init_command)
-    main.add_command(local_round_command)
-    main.add_command(aggregate_command)
-
-
-_register()
