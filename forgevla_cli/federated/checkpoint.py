@@ -1,16 +1,23 @@
 """The global checkpoint file ``global-NNNN.pt``: a dict of tensors and plain values, validated on load.
 
 Read with ``torch.load(weights_only=True, mmap=True)`` only: nothing but tensors and plain values is
-ever unpickled.
+ever unpickled. Its sha256 (what updates name as ``base_sha256``) is computed while it is written and
+kept beside it in ``global-NNNN.pt.sha256`` with the file's size and mtime, so that the server and the
+sites do not re-read a multi-gigabyte checkpoint every round; a file whose size or mtime changed is
+hashed again.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
+import os
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from forgevla_cli.errors import ForgevlaError
-from forgevla_cli.fsutil import atomic_file
+from forgevla_cli.fsutil import atomic_file, atomic_write_json, hash_files
 from forgevla_cli.torchfiles import load_format_file
 
 FORMAT = {"name": "forgevla-global", "version": 1}
@@ -29,11 +36,54 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return data
 
 
-def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> None:
-    """Write atomically (temp file beside it, fsync, rename); refuses to overwrite."""
+class _Hashing:
+    """A write-only file wrapper that hashes what passes through (torch.save writes into it)."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self.f = f
+        self.digest = hashlib.sha256()
+
+    def write(self, data: bytes) -> int:
+        self.digest.update(data)
+        return self.f.write(data)
+
+    def flush(self) -> None:
+        self.f.flush()
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _stamp(path: Path) -> dict[str, int]:
+    st = os.stat(path)
+    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def checkpoint_sha256(path: Path) -> str:
+    """The file's sha256, from its sidecar when size and mtime still match, else computed (and recorded)."""
+    side = _sidecar(path)
+    try:
+        cached = json.loads(side.read_text(encoding="utf-8"))
+        if cached.get("stat") == _stamp(path) and isinstance(cached.get("sha256"), str):
+            return str(cached["sha256"])
+    except (OSError, ValueError, AttributeError):
+        pass
+    digest = hash_files([path], with_names=False)
+    with contextlib.suppress(OSError):  # a read-only folder: hash again next time
+        atomic_write_json(side, {"sha256": digest, "stat": _stamp(path)})
+    return digest
+
+
+def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> str:
+    """Write atomically (temp file beside it, fsync, rename); refuses to overwrite. Returns the sha256."""
     import torch
 
     if path.exists():
         raise CheckpointError(f"{path}: exists; refusing to overwrite")
     with atomic_file(path) as f:
-        torch.save(checkpoint, f)
+        hashing = _Hashing(f)
+        torch.save(checkpoint, hashing)  # type: ignore[arg-type]
+    digest = hashing.digest.hexdigest()
+    atomic_write_json(_sidecar(path), {"sha256": digest, "stat": _stamp(path)})
+    return digest

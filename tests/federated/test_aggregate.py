@@ -83,3 +83,17 @@ def test_released_pages_read_back_the_same(tmp_path: Path) -> None:
     assert float(mapped.sum()) == float(t.sum())
     agg.release_pages(mapped)
     assert torch.equal(mapped, t)
+
+
+def test_checkpoint_hash_is_kept_beside_it_and_redone_when_the_file_changes(tmp_path: Path) -> None:
+    import os
+
+    from forgevla_cli.federated.checkpoint import checkpoint_sha256, save_checkpoint
+
+    path = tmp_path / "global-0000.pt"
+    digest = save_checkpoint(path, {"x": torch.arange(5)})
+    assert digest == agg.file_sha256(path) == checkpoint_sha256(path)
+    assert (tmp_path / "global-0000.pt.sha256").is_file()
+    torch.save({"x": torch.arange(6)}, path)  # replaced behind our back: other size and mtime
+    os.utime(path, ns=(1, 1))
+    assert checkpoint_sha256(path) == agg.file_sha256(path) != digest
