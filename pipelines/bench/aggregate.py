@@ -137,8 +137,13 @@ def main() -> None:
                 runs[name].append(measure(cmd))
         t = {k: statistics.median(w for w, _ in v) for k, v in runs.items()}
         m = {k: max(r for _, r in v) for k, v in runs.items()}
-        print(f"| {n} | {t['forgevla']:.2f} | {t['fedavg']:.2f} | {t['numpy']:.2f} | {t['forgevla'] / t['fedavg']:.2f} "
-              f"| {t['fedavg'] / t['numpy']:.2f} | {m['forgevla']:.0f} / {m['fedavg']:.0f} / {m['numpy']:.0f} | "
+        # ratios of the runs made back to back in each repeat, then their median and range
+        r1 = [a[0] / b[0] for a, b in zip(runs["forgevla"], runs["fedavg"], strict=True)]
+        r2 = [a[0] / b[0] for a, b in zip(runs["fedavg"], runs["numpy"], strict=True)]
+        q1 = f"{statistics.median(r1):.2f} ({min(r1):.2f}-{max(r1):.2f})"
+        q2 = f"{statistics.median(r2):.2f} ({min(r2):.2f}-{max(r2):.2f})"
+        print(f"| {n} | {t['forgevla']:.2f} | {t['fedavg']:.2f} | {t['numpy']:.2f} | {q1} "
+              f"| {q2} | {m['forgevla']:.0f} / {m['fedavg']:.0f} / {m['numpy']:.0f} | "
               f"{m['forgevla'] / model_mib:.1f} / {m['fedavg'] / model_mib:.1f} / {m['numpy'] / model_mib:.1f} |",
               flush=True)  # fmt: skip
     shutil.rmtree(out, ignore_errors=True)
