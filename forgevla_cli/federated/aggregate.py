@@ -120,15 +120,6 @@ def release_pages(t: torch.Tensor) -> None:
         _libc().madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 4)  # MADV_DONTNEED
 
 
-@dataclass
-class Pass:
-    """What one streaming pass found."""
-
-    gram: np.ndarray  # N x N, float64
-    nonfinite: dict[int, str]  # client -> what is wrong with its first tensor holding NaN/Inf
-    params: dict[str, torch.Tensor] | None  # base + sum_j coeffs_j g_j, when coefficients were given
-
-
 def _tensor_blocks(views: list[torch.Tensor], step: int) -> Iterator[tuple[slice, torch.Tensor]]:
     size = views[0].numel()
     for lo in range(0, size, step):
@@ -154,70 +145,58 @@ def _weighted_sum_into(
         release_pages(v)
 
 
-def stream(
-    updates: list[ValidUpdate],
-    names: list[str],
-    base: dict[str, torch.Tensor] | None = None,
-    coeffs: np.ndarray | None = None,
-    gram: bool = True,
-) -> Pass:
-    """One pass over the deltas: the Gram matrix (``gram``), or the new parameters
-    base[name] + sum_j coeffs_j g_j in each parameter's dtype (``base`` and ``coeffs``)."""
+def gram_pass(updates: list[ValidUpdate], names: list[str]) -> tuple[np.ndarray, dict[int, str]]:
+    """G_ij = g_i . g_j over the trainable tensors, and for each client whose deltas hold NaN/Inf (or
+    overflow) what is wrong with its first such tensor."""
     n = len(updates)
     step = max(1, BLOCK_ELEMENTS // n)
     deltas = [open_deltas(u.path) for u in updates]
-    g = torch.zeros(n, n, dtype=torch.float64)
+    gram = torch.zeros(n, n, dtype=torch.float64)
     nonfinite: dict[int, str] = {}
-    out: dict[str, torch.Tensor] | None = None
-    if not gram:
-        if base is None or coeffs is None:
-            raise ValueError("the sum pass needs base parameters and coefficients")
-        out = {}
-        c = [float(x) for x in np.asarray(coeffs, dtype=np.float64)]
     for name in names:
         views = [d[name].reshape(-1) for d in deltas]
-        if out is not None and base is not None:
-            ref = base[name]
-            new = torch.empty(ref.numel(), dtype=ref.dtype)
-            _weighted_sum_into(new, ref.reshape(-1), views, c, SUM_BLOCK)
-            out[name] = new.view(ref.shape)
-            del views
-            continue
         tensor_gram = torch.zeros(n, n, dtype=torch.float64)
         for sl, block in _tensor_blocks(views, step):
             # float32 products (BLAS), summed in float64 across blocks: ~1e-7 relative, plenty for the
             # N x N solve, and no float64 copy of the deltas
             tensor_gram += (block @ block.T).double()
-            del block
             for v in views:
                 release_pages(v[sl])
-        diag = torch.diagonal(tensor_gram)
-        for i in torch.nonzero(~torch.isfinite(diag)).flatten().tolist():
-            # NaN/Inf in the data, or finite values whose float32 squares overflow
-            finite = bool(torch.isfinite(views[int(i)]).all())
+        for i in torch.nonzero(~torch.isfinite(torch.diagonal(tensor_gram))).flatten().tolist():
+            finite = bool(torch.isfinite(views[i]).all())  # else finite values whose squares overflow
             problem = "is too large (its squared norm overflows float32)" if finite else "holds NaN or Inf"
-            nonfinite.setdefault(int(i), f"delta {name} {problem}")
-        g += tensor_gram
+            nonfinite.setdefault(i, f"delta {name} {problem}")
+        gram += tensor_gram
         for v in views:
             release_pages(v)
-        del views
-    return Pass(g.numpy(), nonfinite, out)
+    return gram.numpy(), nonfinite
 
 
-def gram_matrix(updates: list[ValidUpdate], names: list[str]) -> np.ndarray:
-    """G_ij = g_i . g_j over the trainable tensors (one streaming pass)."""
-    return stream(updates, names).gram
+def sum_pass(
+    updates: list[ValidUpdate], names: list[str], base: dict[str, torch.Tensor], coeffs: np.ndarray
+) -> dict[str, torch.Tensor]:
+    """base[name] + sum_j coeffs_j g_j for every trainable tensor, in each parameter's dtype."""
+    deltas = [open_deltas(u.path) for u in updates]
+    c = [float(x) for x in np.asarray(coeffs, dtype=np.float64)]
+    out: dict[str, torch.Tensor] = {}
+    for name in names:
+        ref = base[name]
+        new = torch.empty(ref.numel(), dtype=ref.dtype)
+        _weighted_sum_into(new, ref.reshape(-1), [d[name].reshape(-1) for d in deltas], c, SUM_BLOCK)
+        out[name] = new.view(ref.shape)
+    return out
 
 
-def screen(updates: list[ValidUpdate], found: Pass, max_norm: float | None) -> tuple[list[int], list[tuple[str, str]]]:
+def screen(
+    updates: list[ValidUpdate], gram: np.ndarray, nonfinite: dict[int, str], max_norm: float | None
+) -> tuple[list[int], list[tuple[str, str]]]:
     """Indices of the updates that pass the value checks, and (path, reason) for the others: NaN/Inf,
     norm over ``max_norm``, deltas identical to an earlier update's (a copy, whatever its client id)."""
-    gram = found.gram
     keep: list[int] = []
     rejected: list[tuple[str, str]] = []
     for i, u in enumerate(updates):
-        if i in found.nonfinite:
-            rejected.append((str(u.path), f"{u.path}: {found.nonfinite[i]}"))
+        if i in nonfinite:
+            rejected.append((str(u.path), f"{u.path}: {nonfinite[i]}"))
             continue
         norm = float(np.sqrt(max(gram[i, i], 0.0)))
         if max_norm is not None and norm > max_norm:
@@ -272,12 +251,12 @@ def aggregate(
         samples = [u.num_samples for u in ups]
         return fm.sample_weights(samples, options.participation_prob, options.population_samples)
 
-    first = stream(updates, names)
-    keep, rejected = screen(updates, first, options.max_update_norm)
+    full_gram, nonfinite = gram_pass(updates, names)
+    keep, rejected = screen(updates, full_gram, nonfinite, options.max_update_norm)
     if not keep:
         raise NothingValid(rejected)
     ups = [updates[i] for i in keep]
-    raw_gram = first.gram[np.ix_(keep, keep)]
+    raw_gram = full_gram[np.ix_(keep, keep)]
     norms = np.sqrt(np.maximum(np.diag(raw_gram), 0.0))
     scales = np.ones(len(ups))
     if options.clip_update_norm is not None:
@@ -290,10 +269,7 @@ def aggregate(
         beta = fm.adaptive_coefficients(gram, weights, options.alpha_ag, eps)
     else:
         beta = weights.copy()
-    step_params = stream(ups, names, params, beta * scales, gram=False).params
-    assert step_params is not None
-    new_params = {k: v for k, v in params.items()}
-    new_params.update(step_params)
+    new_params = {**params, **sum_pass(ups, names, params, beta * scales)}
     protos = np.stack([u.prototypes.double().numpy() for u in ups])
     counts = np.stack([u.counts.numpy() for u in ups])
     bank, refreshed = fm.refresh_bank(checkpoint["bank"].double().numpy(), protos, counts)

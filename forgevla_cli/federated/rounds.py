@@ -9,7 +9,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch.nn import functional as F
 
@@ -155,15 +154,3 @@ def local_round(
         "config": {k: v for k, v in asdict(options).items() if v is not None},
     }
     return update, timing
-
-
-def apply_delta(checkpoint: dict[str, Any], delta: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The parameters a single client would end its round with (for tests and evaluation)."""
-    out = {k: v.clone() for k, v in checkpoint["params"].items()}
-    for name, d in delta.items():
-        out[name] = out[name] + d
-    return out
-
-
-def counts_per_task(data: PolicyData, m: int) -> list[int]:
-    return np.bincount(data.tasks, minlength=m).tolist()

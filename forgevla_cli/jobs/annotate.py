@@ -66,7 +66,6 @@ class Pending:
     sha256: str
     frames: list[bytes]
     actions: npt.NDArray[np.float32]
-    prepared: tuple[EpisodeInputs, list[int]] | None = None
 
 
 @dataclass
@@ -407,7 +406,7 @@ def annotate(
             t0 = time.perf_counter()
             # decode on every core, then classify on every core: overlapping the two on a small machine
             # only makes the model's threads wait for each other
-            ready = list(pool.map(lambda p: p.prepared or labeler.prepare(p.frames, p.actions), flat))
+            ready = list(pool.map(lambda p: labeler.prepare(p.frames, p.actions), flat))
             results = labeler.label(ready)
             report.classify_s += time.perf_counter() - t0
             by_id = {id(p): r for p, r in zip(flat, results, strict=True)}

@@ -110,51 +110,31 @@ def register(suite: Suite) -> None:
     SUITES[suite.name] = suite
 
 
-register(
-    Suite(
-        name="tabletop-reach",
-        description="Ten large coloured objects (five colours, cube or ball) in one arrangement (jittered "
-        "every episode); touch the named one. Short horizons; learnable from pixels on a CPU.",
-        tasks=_reach_tasks(),
-        make_env=_maker("reach_env", "TabletopReach"),
-        camera="taskview",
-    )
+def register_scene(name: str, description: str, shuffled: str, tasks: tuple[Task, ...], module: str, cls: str) -> None:
+    """A scene with one arrangement (``name``) and its shuffled variant (``name-shuffled``, class ``clsShuffled``)."""
+    register(Suite(name, description, tasks, _maker(module, cls), camera="taskview"))
+    register(Suite(f"{name}-shuffled", shuffled, tasks, _maker(module, f"{cls}Shuffled"), camera="taskview"))
+
+
+register_scene(
+    "tabletop-reach",
+    "Ten large coloured objects (five colours, cube or ball) in one arrangement (jittered every episode); "
+    "touch the named one. Short horizons; learnable from pixels on a CPU.",
+    "tabletop-reach with the objects dealt over the slots in a new order every episode: the policy must "
+    "find the named object in the image.",
+    _reach_tasks(),
+    "reach_env",
+    "TabletopReach",
 )
-
-
-register(
-    Suite(
-        name="tabletop-reach-shuffled",
-        description="tabletop-reach with the objects dealt over the slots in a new order every episode: "
-        "the policy must find the named object in the image.",
-        tasks=_reach_tasks(),
-        make_env=_maker("reach_env", "TabletopReachShuffled"),
-        camera="taskview",
-    )
-)
-
-
-register(
-    Suite(
-        name="tabletop-goal",
-        description="Four coloured blocks and four coloured pads in one arrangement (jittered every episode); "
-        "put the named block on the named pad. Sixteen goals in one scene, as in LIBERO-Goal.",
-        tasks=_goal_tasks(),
-        make_env=_maker("goal_env", "TabletopGoal"),
-        camera="taskview",
-    )
-)
-
-
-register(
-    Suite(
-        name="tabletop-goal-shuffled",
-        description="tabletop-goal with the blocks and pads dealt over the slots in a new order every "
-        "episode: the layout no longer tells where each object is (harder than LIBERO-Goal).",
-        tasks=_goal_tasks(),
-        make_env=_maker("goal_env", "TabletopGoalShuffled"),
-        camera="taskview",
-    )
+register_scene(
+    "tabletop-goal",
+    "Four coloured blocks and four coloured pads in one arrangement (jittered every episode); put the named "
+    "block on the named pad. Sixteen goals in one scene, as in LIBERO-Goal.",
+    "tabletop-goal with the blocks and pads dealt over the slots in a new order every episode: the layout "
+    "no longer tells where each object is (harder than LIBERO-Goal).",
+    _goal_tasks(),
+    "goal_env",
+    "TabletopGoal",
 )
 
 

@@ -25,7 +25,6 @@ import os
 import platform
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from benchutil import forgevla
+
 PAPER = {"0.9": 98.3, "0.5": 98.0, "0.2": 92.3, "0.1": 83.6, "odpt": 76.7}
 TOML = """[ingest]
 cameras = ["/camera/taskview/image_raw/compressed:taskview"]
@@ -42,14 +43,6 @@ actions = ["/action"]
 states = ["/joint_states:position", "/eef_pose"]
 rate = 20
 """
-
-
-def forgevla(*args: str, cwd: Path) -> str:
-    cmd = [sys.executable, "-m", "forgevla_cli", "-q", *args]
-    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-800:]}")
-    return proc.stdout
 
 
 def make_data(work: Path, suite: str) -> None:
