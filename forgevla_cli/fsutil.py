@@ -62,3 +62,31 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_json(path: Path, value: Any) -> None:
     atomic_write_bytes(path, (json.dumps(value, indent=2) + "\n").encode())
+
+
+class FolderBusy(OSError):
+    """Another process holds the folder's lock."""
+
+
+@contextmanager
+def folder_lock(folder: Path, name: str = ".forgevla.lock") -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` (an flock on ``folder/name``, released by the kernel when the
+    process dies, so a killed run never leaves a stale lock) or raise :class:`FolderBusy` at once."""
+    import fcntl
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / name, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as err:
+            f.seek(0)
+            holder = f.read().strip() or "?"
+            raise FolderBusy(f"{folder}: another forgevla process (pid {holder}) holds its lock; refused") from err
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

@@ -73,3 +73,60 @@ def plot_curves(curves: list[dict[str, Any]], path: Path, keys: tuple[str, ...],
         handles, names = handles + h2, names + n2
     ax.legend(handles, names, fontsize=8, loc="center right")
     _save(fig, path)
+
+
+def plot_matrix(matrix: list[list[float]], labels: list[str], path: Path, title: str) -> None:
+    """A square matrix of values (e.g. distances between task means), one row/column per label."""
+    plt = _figure()
+    m = len(labels)
+    side = max(4.0, 0.4 * m + 2)
+    fig, ax = plt.subplots(figsize=(side + 1.5, side))
+    image = ax.imshow(matrix, cmap="viridis", vmin=0)
+    fig.colorbar(image, ax=ax, fraction=0.046)
+    ax.set_xticks(range(m), [str(i) for i in range(m)])
+    ax.set_yticks(range(m), [f"{s[:30]} ({i})" for i, s in enumerate(labels)], fontsize=7)
+    ax.set_title(title)
+    _save(fig, path)
+
+
+def plot_embedding(xy: Any, tasks: Any, labels: list[str], path: Path, title: str) -> None:
+    """A 2-D embedding (t-SNE) of samples, coloured by task."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    cmap = plt.get_cmap("tab20")
+    for k in sorted(set(int(t) for t in tasks)):
+        sel = tasks == k
+        ax.scatter(xy[sel, 0], xy[sel, 1], s=6, color=cmap(k % 20), label=f"{k}: {labels[k][:28]}")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(title)
+    ax.legend(fontsize=6, markerscale=2, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    _save(fig, path)
+
+
+def plot_bars(values: dict[str, float], path: Path, ylabel: str, title: str) -> None:
+    """One bar per name (e.g. success rate per method)."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.8 * len(values) + 1.5), 3.5))
+    names = list(values)
+    ax.bar(range(len(names)), [values[n] for n in names], color="tab:blue")
+    ax.set_xticks(range(len(names)), names, rotation=30, ha="right")
+    for i, n in enumerate(names):
+        ax.text(i, values[n], f"{values[n]:.2f}", ha="center", va="bottom", fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    _save(fig, path)
+
+
+def plot_lines(series: dict[str, list[tuple[float, float]]], path: Path, xlabel: str, ylabel: str, title: str) -> None:
+    """One line per name over (x, y) points (e.g. the mean local loss per round, per method)."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, points in series.items():
+        if points:
+            ax.plot([p[0] for p in points], [p[1] for p in points], marker=".", label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    _save(fig, path)

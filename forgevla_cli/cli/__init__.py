@@ -28,6 +28,8 @@ COMMANDS = {
     "init": "init:init_command",
     "local-round": "local_round:local_round_command",
     "aggregate": "aggregate:aggregate_command",
+    "diagnose": "diagnose:diagnose_command",
+    "experiment": "experiment:experiment_command",
 }
 """Subcommand -> ``module:attribute`` under ``forgevla_cli.cli``, imported only when the command runs
 (click's lazy-loading pattern), so ``forgevla aggregate`` does not pay for the simulator's or the log

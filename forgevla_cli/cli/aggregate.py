@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info, json_option
 from forgevla_cli.cli.federation import global_checkpoint
 from forgevla_cli.errors import EXIT_FAILURE, UsageError
+from forgevla_cli.fsutil import FolderBusy, folder_lock
+
+if TYPE_CHECKING:
+    from forgevla_cli.federated.aggregate import AggregateOptions
+
+SERVER_LOCK = ".forgevla-server.lock"
+"""Held by the server step in the checkpoint folder: two aggregations at once are refused."""
 
 EXAMPLE = """\b
 Examples:
@@ -72,20 +80,42 @@ def aggregate_command(
     aggregation (eq. 6) solved through the N x N Gram matrix; fedavg: the sample-weighted mean. Both
     refresh the bank rows of the tasks the clients uploaded.
     """
-    from forgevla_cli.federated.aggregate import (
-        AggregateOptions,
-        NothingValid,
-        aggregate,
-        gather,
-        next_checkpoint_path,
-    )
-    from forgevla_cli.federated.checkpoint import save_checkpoint
-    from forgevla_cli.fsutil import atomic_write_json
+    from forgevla_cli.federated.aggregate import AggregateOptions, next_checkpoint_path
 
     if population_samples is not None and participation_prob is None:
         raise UsageError("--population-samples needs --participation-prob")
+    options = AggregateOptions(
+        strategy=strategy,
+        alpha_ag=alpha_ag,
+        eps_ag=eps_ag,
+        participation_prob=participation_prob,
+        population_samples=population_samples,
+        max_update_norm=max_update_norm,
+        clip_update_norm=clip_update_norm,
+    )
     path, ckpt, sha = global_checkpoint(global_path)
     target = out or next_checkpoint_path(path, int(ckpt["round"]))
+    try:
+        with folder_lock(target.parent, SERVER_LOCK):
+            _aggregate(updates, path, ckpt, sha, target, skip_invalid, as_json, options)
+    except FolderBusy as err:
+        raise UsageError(str(err)) from err
+
+
+def _aggregate(
+    updates: tuple[Path, ...],
+    path: Path,
+    ckpt: dict[str, Any],
+    sha: str,
+    target: Path,
+    skip_invalid: bool,
+    as_json: bool,
+    options: AggregateOptions,
+) -> None:
+    from forgevla_cli.federated.aggregate import NothingValid, aggregate, gather
+    from forgevla_cli.federated.checkpoint import save_checkpoint
+    from forgevla_cli.fsutil import atomic_write_json
+
     if target.exists():
         raise UsageError(f"{target}: exists; the server never writes over a checkpoint")
     gathered = gather(list(updates), ckpt, sha)
@@ -101,15 +131,6 @@ def aggregate_command(
     refuse(gathered.rejected)
     if not gathered.valid:
         raise UsageError("no valid update to aggregate")
-    options = AggregateOptions(
-        strategy=strategy,
-        alpha_ag=alpha_ag,
-        eps_ag=eps_ag,
-        participation_prob=participation_prob,
-        population_samples=population_samples,
-        max_update_norm=max_update_norm,
-        clip_update_norm=clip_update_norm,
-    )
     try:
         result, report, screened = aggregate(ckpt, sha, gathered.valid, options)
     except NothingValid as err:
@@ -134,7 +155,7 @@ def aggregate_command(
                 f"|g|={c['update_norm']:.4g} proj fedavg {c['projection_fedavg']:.3f} -> {c['projection_result']:.3f}"
             )
         info(
-            f"round {report['round']} ({strategy}, {len(report['clients'])} updates): bank rows refreshed "
+            f"round {report['round']} ({options.strategy}, {len(report['clients'])} updates): bank rows refreshed "
             f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {target}"
         )
     if rejected:

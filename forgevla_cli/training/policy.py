@@ -108,6 +108,18 @@ def load_policy_data(
     )
 
 
+def concat_data(parts: list[PolicyData]) -> PolicyData:
+    """Several sites' samples as one set (the centralized baseline trains on their union)."""
+    return PolicyData(
+        np.concatenate([p.frames for p in parts]),
+        np.concatenate([p.states for p in parts]),
+        np.concatenate([p.actions for p in parts]),
+        np.concatenate([p.mask for p in parts]),
+        np.concatenate([p.tasks for p in parts]),
+        sum(p.episodes for p in parts),
+    )
+
+
 @dataclass
 class RoundOptions:
     """A local round's optimisation (paper Appendix: AdamW without weight decay, warmup, two rates)."""
@@ -233,6 +245,20 @@ def mean_latents(
             counts += torch.bincount(tasks, minlength=m)
     protos = torch.where(counts[:, None] > 0, sums / counts.clamp(min=1)[:, None], torch.zeros_like(sums))
     return protos.float(), counts
+
+
+def sample_latents(
+    model: VLAPolicy, data: PolicyData, instructions: list[str], batch_size: int = 128
+) -> npt.NDArray[np.float32]:
+    """Every sample's normalised latent z (N x d), for the collapse diagnostics."""
+    out = []
+    model.eval()
+    with torch.inference_mode():
+        for i in range(0, len(data), batch_size):
+            idx = np.arange(i, min(i + batch_size, len(data)))
+            images, states, text = batch(data, idx, instructions)
+            out.append(F.normalize(model.latent(images, states, text), dim=-1).numpy())
+    return np.concatenate(out).astype(np.float32)
 
 
 def action_error(model: VLAPolicy, data: PolicyData, instructions: list[str], batch_size: int = 128) -> float:

@@ -1,0 +1,1 @@
+"""Looking inside trained models: feature-collapse diagnostics of the policy's latents."""

@@ -1,0 +1,187 @@
+"""The experiment's TOML file: data, partition, federation, methods, evaluation."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.errors import UsageError
+
+BASE_METHODS = ("centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only")
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the grid: how sites train locally and how the server aggregates."""
+
+    name: str
+    alpha_cp: float  # contrastive planning loss weight (0: none)
+    strategy: str  # "forgevla" (adaptive aggregation) or "fedavg"
+    prox_mu: float = 0.0
+    centralized: bool = False
+
+    @property
+    def cp(self) -> bool:
+        return self.alpha_cp > 0
+
+    @property
+    def ag(self) -> bool:
+        return self.strategy == "forgevla"
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    suite: str
+    seed: int = 0
+    tasks: tuple[int, ...] = ()  # a subset of the suite's tasks (default: all)
+    # data: a pool of episodes per task from `forgevla simulate`, a fraction kept as the public seed set
+    episodes_per_task: int = 20
+    seed_fraction: float = 0.1
+    held_out_per_task: int = 2
+    sim_format: str = "ros2-mcap"
+    # partition: task-level non-i.i.d., s tasks per client
+    clients: int = 10
+    tasks_per_client: int = 3
+    # federation: E rounds x P local epochs
+    rounds: int = 10
+    local_epochs: int = 3
+    max_steps: int | None = None
+    batch_size: int = 32
+    lr_encoder: float = 3e-4
+    lr_decoder: float = 1e-4
+    warmup_steps: int = 20
+    alpha_cp: float = 0.2
+    tau: float = 0.07
+    alpha_ag: float = 0.1
+    eps_ag: float = 1e-8
+    # methods
+    methods: tuple[str, ...] = BASE_METHODS
+    fedprox_mu: tuple[float, ...] = (0.01, 0.1)
+    # evaluation
+    rollouts: bool = True
+    eval_episodes_per_task: int = 5
+    ks: tuple[int, ...] = (1, 3, 5)
+    diagnose: bool = True
+    tsne: bool = True
+    tsne_points: int = 1500
+    workers: int = 2
+    policy: dict[str, Any] = field(default_factory=dict)
+
+    def grid(self) -> list[Method]:
+        """The methods to run, FedProx once per mu."""
+        out: list[Method] = []
+        for name in self.methods:
+            if name == "centralized":
+                out.append(Method(name, 0.0, "fedavg", centralized=True))
+            elif name == "fedavg":
+                out.append(Method(name, 0.0, "fedavg"))
+            elif name == "fedprox":
+                out += [Method(f"fedprox-{mu:g}", 0.0, "fedavg", prox_mu=mu) for mu in self.fedprox_mu]
+            elif name == "forgevla":
+                out.append(Method(name, self.alpha_cp, "forgevla"))
+            elif name == "cp-only":
+                out.append(Method(name, self.alpha_cp, "fedavg"))
+            elif name == "ag-only":
+                out.append(Method(name, 0.0, "forgevla"))
+        return out
+
+
+# TOML table -> the fields it may set
+TABLES = {
+    "": ("suite", "seed", "tasks"),
+    "data": ("episodes_per_task", "seed_fraction", "held_out_per_task", "sim_format"),
+    "partition": ("clients", "tasks_per_client"),
+    "federation": (
+        "rounds",
+        "local_epochs",
+        "max_steps",
+        "batch_size",
+        "lr_encoder",
+        "lr_decoder",
+        "warmup_steps",
+        "alpha_cp",
+        "tau",
+        "alpha_ag",
+        "eps_ag",
+    ),
+    "methods": ("methods", "fedprox_mu"),
+    "evaluate": ("rollouts", "eval_episodes_per_task", "ks", "diagnose", "tsne", "tsne_points", "workers"),
+    "policy": (),
+}
+RENAMES = {("methods", "run"): "methods", ("evaluate", "episodes_per_task"): "eval_episodes_per_task"}
+
+
+def load_experiment(path: Path) -> ExperimentConfig:
+    """Parse and check CONFIG.toml; unknown keys and impossible grids are one clear error."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise UsageError(f"{path}: cannot read: {err.strerror or err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise UsageError(f"{path}: not valid TOML: {err}") from err
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            if key not in TABLES:
+                raise UsageError(f"{path}: unknown table [{key}] (known: {', '.join(t for t in TABLES if t)})")
+            if key == "policy":
+                values["policy"] = dict(value)
+                continue
+            for k, v in value.items():
+                name = RENAMES.get((key, k)) or str(k)
+                if name not in TABLES[key] and (key, k) not in RENAMES:
+                    raise UsageError(f"{path}: unknown key {k!r} in [{key}]")
+                values[name] = tuple(v) if isinstance(v, list) else v
+        elif key in TABLES[""]:
+            values[key] = tuple(value) if isinstance(value, list) else value
+        else:
+            raise UsageError(f"{path}: unknown key {key!r}")
+    if "suite" not in values:
+        raise UsageError(f'{path}: needs suite = "NAME" (see `forgevla suites`)')
+    cfg = ExperimentConfig(**values)
+    check(cfg, path)
+    return cfg
+
+
+def check(cfg: ExperimentConfig, path: Path) -> None:
+    from forgevla_cli.sim.suites import get_suite
+
+    try:
+        suite = get_suite(cfg.suite)
+        for t in cfg.tasks:
+            suite.task(t)
+    except Exception as err:
+        raise UsageError(f"{path}: {err}") from err
+    m = len(task_list(cfg))
+    unknown = [n for n in cfg.methods if n not in BASE_METHODS]
+    if unknown:
+        raise UsageError(f"{path}: unknown method(s) {', '.join(unknown)} (known: {', '.join(BASE_METHODS)})")
+    if not 0 < cfg.seed_fraction < 1:
+        raise UsageError(f"{path}: seed_fraction must be in (0, 1)")
+    if not 1 <= cfg.tasks_per_client <= m:
+        raise UsageError(f"{path}: tasks_per_client must be 1..{m} (the suite has {m} tasks)")
+    if cfg.clients * cfg.tasks_per_client < m:
+        raise UsageError(f"{path}: {cfg.clients} clients x {cfg.tasks_per_client} tasks cannot cover the {m} tasks")
+    from forgevla_cli.experiment.partition import partition, split_counts
+
+    pool = cfg.episodes_per_task - seed_episodes(cfg)
+    holders = max(len([c for c in partition(m, cfg.clients, cfg.tasks_per_client) if t in c]) for t in range(m))
+    if min(split_counts(pool, holders)) < 1:
+        raise UsageError(f"{path}: {pool} client episodes per task cannot be split over {holders} clients")
+    for name in ("rounds", "local_epochs", "batch_size", "clients", "eval_episodes_per_task", "workers"):
+        if getattr(cfg, name) < 1:
+            raise UsageError(f"{path}: {name} must be at least 1")
+
+
+def task_list(cfg: ExperimentConfig) -> list[int]:
+    """The suite's task indices the experiment uses."""
+    from forgevla_cli.sim.suites import get_suite
+
+    return list(cfg.tasks) if cfg.tasks else [t.index for t in get_suite(cfg.suite).tasks]
+
+
+def seed_episodes(cfg: ExperimentConfig) -> int:
+    """Episodes per task in the public seed set: round(p x pool), at least one."""
+    return max(1, round(cfg.seed_fraction * cfg.episodes_per_task))

@@ -1,0 +1,160 @@
+"""results.json, a Markdown table shaped like the paper's Tables 2, 3 and 5, the claims, and the plots."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.experiment.config import ExperimentConfig
+from forgevla_cli.fsutil import atomic_write_bytes, atomic_write_json
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def _num(v: float | None, digits: int = 4) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def score(result: dict[str, Any]) -> tuple[str, float]:
+    """What the claims compare: rollout success where rollouts ran, else minus the offline action error."""
+    if result.get("success_rate") is not None:
+        return "success rate", float(result["success_rate"])
+    return "-action error", -float(result["action_error"])
+
+
+def claims(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's claims, each checked on these results (missing methods: not checked)."""
+    out: list[dict[str, Any]] = []
+
+    def s(name: str) -> float | None:
+        return score(results[name])[1] if name in results else None
+
+    def margin(name: str) -> float | None:
+        v = results.get(name, {}).get("margin")
+        return None if v is None else float(v)
+
+    def check(text: str, names: list[str], holds: bool | None, values: dict[str, float | None]) -> None:
+        out.append({"claim": text, "holds": holds, "values": values, "methods": names})
+
+    fedprox = sorted(n for n in results if n.startswith("fedprox"))
+    names = ["centralized", "forgevla", "fedavg"]
+    vals = {n: s(n) for n in [*names, *fedprox]}
+    if all(vals[n] is not None for n in names):
+        c, f, a = (float(vals[n] or 0) for n in names)
+        holds = c >= f > a and all(a > float(vals[p] or 0) for p in fedprox)
+        check("centralized >= forgevla > fedavg > fedprox", [*names, *fedprox], holds, vals)
+    abl = ["fedavg", "cp-only", "ag-only", "forgevla"]
+    vals = {n: s(n) for n in abl}
+    if all(v is not None for v in vals.values()):
+        none, cp, ag, both = (float(vals[n] or 0) for n in abl)
+        check("ablation: none < cp-only, ag-only < both", abl, none < cp < both and none < ag < both, vals)
+    mvals = {n: margin(n) for n in ["centralized", "fedavg", *fedprox, "forgevla"]}
+    if all(mvals.get(n) is not None for n in ["centralized", "fedavg", "forgevla"]):
+        c, a, f = (float(mvals[n] or 0) for n in ["centralized", "fedavg", "forgevla"])
+        fp = [float(mvals[p] or 0) for p in fedprox if mvals.get(p) is not None]
+        check(
+            "collapse: margin of fedavg, fedprox < centralized",
+            ["centralized", "fedavg", *fedprox],
+            a < c and all(p < c for p in fp),
+            mvals,
+        )
+        check("collapse reduced by forgevla: margin forgevla > fedavg", ["forgevla", "fedavg"], f > a, mvals)
+    return out
+
+
+def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked: list[dict[str, Any]]) -> str:
+    ks = [str(k) for k in cfg.ks]
+    lines = [
+        f"# Experiment on `{cfg.suite}`",
+        "",
+        f"N = {cfg.clients} clients, s = {cfg.tasks_per_client} tasks per client, E = {cfg.rounds} rounds x "
+        f"P = {cfg.local_epochs} local epochs; {cfg.episodes_per_task} expert episodes per task "
+        f"(seed-set fraction p = {cfg.seed_fraction:g}), {cfg.held_out_per_task} held-out per task; "
+        f"rollouts: {cfg.eval_episodes_per_task} per task" + ("" if cfg.rollouts else " (not run)") + ".",
+        "",
+        "## Methods (Table 2)",
+        "",
+        "| Method | # Params (M) | # Trainable (M) | Success (%) | "
+        + " | ".join(f"Pass@{k} (%)" for k in ks)
+        + " | Action error | Margin | Train (min) |",
+        "|---" * (7 + len(ks)) + "|",
+    ]
+    for name, r in results.items():
+        pk = r.get("pass_at_k") or {}
+        lines.append(
+            f"| {name} | {r['params'] / 1e6:.2f} | {r['trainable_params'] / 1e6:.2f} | {_pct(r.get('success_rate'))} | "
+            + " | ".join(_pct(pk.get(k)) for k in ks)
+            + f" | {_num(r.get('action_error'))} | {_num(r.get('margin'), 2)} | {r['train_s'] / 60:.1f} |"
+        )
+    prox = [n for n in results if n.startswith("fedprox")]
+    if prox:
+        lines += ["", "## FedProx (Table 3)", "", "| Method | mu | Success (%) | Action error |", "|---|---|---|---|"]
+        for name in ["fedavg", *prox, "forgevla"]:
+            if name in results:
+                r = results[name]
+                lines.append(
+                    f"| {name} | {r['prox_mu']:g} | {_pct(r.get('success_rate'))} | {_num(r.get('action_error'))} |"
+                )
+    abl = [n for n in ["fedavg", "cp-only", "ag-only", "forgevla"] if n in results]
+    if abl:
+        head = "| CP loss | Adaptive aggregation | Method | Success (%) | Action error | Margin |"
+        lines += ["", "## Ablation (Table 5)", "", head, "|---|---|---|---|---|---|"]
+        for name in abl:
+            r = results[name]
+            marks = f"| {'yes' if r['cp'] else ''} | {'yes' if r['ag'] else ''} | {name} | "
+            lines.append(
+                marks + f"{_pct(r.get('success_rate'))} | {_num(r.get('action_error'))} | {_num(r.get('margin'), 2)} |"
+            )
+    if checked:
+        lines += ["", "## Claims", ""]
+        for c in checked:
+            verdict = "holds" if c["holds"] else "does NOT hold"
+            vals = ", ".join(f"{k} {_num(v, 3)}" for k, v in c["values"].items())
+            lines.append(f"- {c['claim']}: **{verdict}** ({vals})")
+    lines += [
+        "",
+        "Action error: mean L1 of the predicted action chunk on held-out episodes, in normalised units. "
+        "Margin: mean distance to the nearest other task's mean latent / mean within-task spread "
+        "(`forgevla diagnose`); larger = less collapse.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_report(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    from forgevla_cli.plots import plot_bars, plot_lines
+
+    checked = claims(results)
+    summary = {"config": asdict(cfg), "methods": results, "claims": checked}
+    atomic_write_json(out / "results.json", summary)
+    atomic_write_bytes(out / "RESULTS.md", markdown(cfg, results, checked).encode())
+    if results:
+        if all(r.get("success_rate") is not None for r in results.values()):
+            plot_bars(
+                {n: r["success_rate"] for n, r in results.items()},
+                out / "plots" / "success.png",
+                "success rate",
+                f"{cfg.suite}: rollout success per method",
+            )
+        plot_bars(
+            {n: r["action_error"] for n, r in results.items()},
+            out / "plots" / "action-error.png",
+            "action error (normalised L1)",
+            f"{cfg.suite}: held-out action error",
+        )
+        if all(r.get("margin") is not None for r in results.values()):
+            plot_bars(
+                {n: r["margin"] for n, r in results.items()},
+                out / "plots" / "margin.png",
+                "margin",
+                f"{cfg.suite}: task margin of the latents",
+            )
+        series = {n: [(x["round"], x["task_loss"]) for x in r["rounds"]] for n, r in results.items()}
+        plot_lines(
+            series, out / "plots" / "loss.png", "round", "mean local task loss", f"{cfg.suite}: losses per round"
+        )
+    return summary

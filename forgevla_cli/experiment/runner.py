@@ -1,0 +1,339 @@
+"""Runs the grid: data once, one initial checkpoint, then per method E rounds and the evaluation.
+
+Every artefact is a file written atomically (datasets, update files, checkpoints, per-method results),
+and each step starts by looking for its output, so a killed run continues where it stopped. The rounds
+go through the same library functions as `forgevla local-round` and `forgevla aggregate`, through real
+update files."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.errors import UsageError
+from forgevla_cli.experiment.config import ExperimentConfig, Method, seed_episodes, task_list
+from forgevla_cli.experiment.partition import client_plan, task_sequence
+from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
+
+LOCK = ".forgevla-experiment.lock"
+
+
+def _seeds(cfg: ExperimentConfig) -> dict[str, int]:
+    """`forgevla simulate` seeds: disjoint episode seeds for the seed set, held-out set and each client."""
+    base = 100 * cfg.seed
+    return {
+        "seed-set": base + 1,
+        "held-out": base + 2,
+        **{f"client-{c:02d}": base + 10 + c for c in range(cfg.clients)},
+    }
+
+
+class Experiment:
+    def __init__(self, cfg: ExperimentConfig, out: Path, log: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self.out = out
+        self._log = log
+        self._t0 = time.perf_counter()
+        self._data: dict[str, Any] = {}
+
+    # -- plumbing -------------------------------------------------------------------------------------
+    def log(self, message: str) -> None:
+        line = f"[{time.perf_counter() - self._t0:7.0f}s] {message}"
+        if self._log is not None:
+            self._log(line)
+        with (self.out / "experiment.log").open("a") as f:
+            f.write(time.strftime("%Y-%m-%d %H:%M:%S ") + message + "\n")
+
+    @property
+    def clients(self) -> list[str]:
+        return [f"client-{c:02d}" for c in range(self.cfg.clients)]
+
+    def run(self, only: tuple[str, ...] = ()) -> dict[str, Any]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        try:
+            with folder_lock(self.out, LOCK):
+                return self._run(only)
+        except FolderBusy as err:
+            raise UsageError(str(err)) from err
+
+    def _run(self, only: tuple[str, ...]) -> dict[str, Any]:
+        self._check_config()
+        self.make_data()
+        init = self.make_init()
+        grid = [m for m in self.cfg.grid() if not only or m.name in only or m.name.split("-")[0] in only]
+        for method in grid:
+            self.run_method(method, init)
+        from forgevla_cli.experiment.report import write_report
+
+        results = {
+            m.name: json.loads((self.method_dir(m) / "result.json").read_text())
+            for m in self.cfg.grid()
+            if (self.method_dir(m) / "result.json").exists()
+        }
+        summary = write_report(self.cfg, self.out, results)
+        self.log(f"done: {self.out / 'results.json'}, {self.out / 'RESULTS.md'}")
+        return summary
+
+    def _check_config(self) -> None:
+        path = self.out / "config.json"
+        mine = asdict(self.cfg)
+        mine = json.loads(json.dumps(mine))
+        if path.exists():
+            theirs = json.loads(path.read_text())
+            if theirs != mine:
+                diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+                raise UsageError(
+                    f"{self.out}: holds an experiment with another config ({', '.join(diff)}); use another --out"
+                )
+        else:
+            atomic_write_json(path, mine)
+
+    # -- data -----------------------------------------------------------------------------------------
+    def make_data(self) -> None:
+        from forgevla_cli.dataset.format import EPISODES
+        from forgevla_cli.jobs.simulate import SimulateOptions, simulate
+
+        cfg = self.cfg
+        tasks = task_list(cfg)
+        seeds = _seeds(cfg)
+        per_client_task = cfg.episodes_per_task - seed_episodes(cfg)
+        # the partition runs over positions in the task list; simulate wants the suite's indices
+        plans = [
+            {tasks[i]: n for i, n in plan.items()}
+            for plan in client_plan(len(tasks), cfg.clients, cfg.tasks_per_client, per_client_task)
+        ]
+        jobs: list[tuple[str, tuple[int, ...]]] = [
+            ("seed-set", tuple(tasks) * seed_episodes(cfg)),
+            ("held-out", tuple(tasks) * cfg.held_out_per_task),
+        ]
+        jobs += [(name, task_sequence(plan)) for name, plan in zip(self.clients, plans, strict=True)]
+        partition = {
+            name: {str(t): n for t, n in sorted(plan.items())} for name, plan in zip(self.clients, plans, strict=True)
+        }
+        atomic_write_json(self.out / "partition.json", partition)
+        for name, seq in jobs:
+            folder = self.out / "data" / name
+            if (folder / EPISODES).exists() and _episodes(folder) >= len(seq):
+                continue
+            self.log(f"simulate {name}: {len(seq)} expert episodes of tasks {sorted(set(seq))}")
+            report = simulate(
+                SimulateOptions(cfg.suite, seq, len(seq), folder, seed=seeds[name], annotated=True), cfg.workers
+            ).to_dict()
+            if report["episodes_failed"]:
+                raise UsageError(f"{folder}: {report['episodes_failed']} simulated episode(s) failed")
+
+    def make_init(self) -> Path:
+        from forgevla_cli.federated.checkpoint import save_checkpoint
+        from forgevla_cli.federated.rounds import init_checkpoint
+        from forgevla_cli.models.backbones import parse_backbone
+        from forgevla_cli.sim.suites import get_suite
+
+        path = self.out / "init" / "global-0000.pt"
+        if not path.exists():
+            instructions = [t.instruction for t in get_suite(self.cfg.suite).tasks]
+            ckpt = init_checkpoint(
+                instructions,
+                self.out / "data" / "seed-set",
+                parse_backbone("compact"),
+                seed=self.cfg.seed,
+                **self.cfg.policy,
+            )
+            save_checkpoint(path, ckpt)
+            self.log(f"init: {path}")
+        return path
+
+    def data(self, name: str, ckpt: dict[str, Any]) -> Any:
+        """A dataset's samples, decoded once per run (every method starts from the same normalisation)."""
+        from forgevla_cli.federated.rounds import policy_from_checkpoint, site_data
+
+        if name not in self._data:
+            self._data[name] = site_data(ckpt, self.out / "data" / name, policy_from_checkpoint(ckpt))
+        return self._data[name]
+
+    # -- methods --------------------------------------------------------------------------------------
+    def method_dir(self, method: Method) -> Path:
+        return self.out / "methods" / method.name
+
+    def run_method(self, method: Method, init: Path) -> None:
+        from forgevla_cli.federated.checkpoint import load_checkpoint, save_checkpoint
+
+        folder = self.method_dir(method)
+        if (folder / "result.json").exists():
+            self.log(f"{method.name}: done earlier")
+            return
+        start = folder / "global" / "global-0000.pt"
+        if not start.exists():
+            save_checkpoint(start, load_checkpoint(init))
+        t0 = time.perf_counter()
+        for r in range(self.cfg.rounds):
+            nxt = folder / "global" / f"global-{r + 1:04d}.pt"
+            if nxt.exists():
+                continue
+            if method.centralized:
+                self.central_round(method, folder, r)
+            else:
+                self.federated_round(method, folder, r)
+        train_s = time.perf_counter() - t0
+        self.evaluate(method, folder, train_s)
+
+    def _options(self, method: Method, seed: int) -> Any:
+        from forgevla_cli.training.policy import RoundOptions
+
+        c = self.cfg
+        return RoundOptions(
+            epochs=c.local_epochs,
+            max_steps=c.max_steps,
+            batch_size=c.batch_size,
+            lr_encoder=c.lr_encoder,
+            lr_decoder=c.lr_decoder,
+            warmup_steps=c.warmup_steps,
+            alpha_cp=method.alpha_cp,
+            tau=c.tau,
+            prox_mu=method.prox_mu,
+            seed=seed,
+        )
+
+    def federated_round(self, method: Method, folder: Path, r: int) -> None:
+        from forgevla_cli.federated.aggregate import AggregateOptions, NothingValid, aggregate, gather
+        from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
+        from forgevla_cli.federated.rounds import local_round
+        from forgevla_cli.federated.update import save_update
+
+        path = folder / "global" / f"global-{r:04d}.pt"
+        ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
+        updates = folder / "updates" / f"{r:04d}"
+        t0 = time.perf_counter()
+        files = []
+        for c, name in enumerate(self.clients):
+            file = updates / f"{name}.pt"
+            files.append(file)
+            if file.exists():
+                continue
+            seed = self.cfg.seed * 100_000 + 1000 * r + c
+            update, _ = local_round(ckpt, sha, self.data(name, ckpt), self._options(method, seed), name)
+            save_update(file, update)
+        gathered = gather(files, ckpt, sha)
+        for bad, reason in gathered.rejected:
+            self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
+        options = AggregateOptions(strategy=method.strategy, alpha_ag=self.cfg.alpha_ag, eps_ag=self.cfg.eps_ag)
+        try:
+            result, report, screened = aggregate(ckpt, sha, gathered.valid, options)
+        except NothingValid as err:
+            raise UsageError(f"{method.name} round {r + 1}: no valid update") from err
+        for bad, reason in screened:
+            self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
+        target = folder / "global" / f"global-{r + 1:04d}.pt"
+        save_checkpoint(target, result)
+        atomic_write_json(target.with_suffix(".json"), report)
+        loss = _mean_metric(report, "task_loss")
+        self.log(
+            f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
+        )
+
+    def central_round(self, method: Method, folder: Path, r: int) -> None:
+        from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
+        from forgevla_cli.federated.rounds import policy_from_checkpoint
+        from forgevla_cli.models.policy import stored_params
+        from forgevla_cli.training.policy import concat_data, train_round
+
+        path = folder / "global" / f"global-{r:04d}.pt"
+        ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
+        if "union" not in self._data:
+            self._data["union"] = concat_data([self.data(n, ckpt) for n in self.clients])
+        data = self._data["union"]
+        t0 = time.perf_counter()
+        model = policy_from_checkpoint(ckpt)
+        options = self._options(method, self.cfg.seed * 100_000 + 1000 * r)
+        metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options)
+        result = {**ckpt, "round": r + 1, "params": stored_params(model), "parent_sha256": sha}
+        target = folder / "global" / f"global-{r + 1:04d}.pt"
+        save_checkpoint(target, result)
+        report = {
+            "round": r + 1,
+            "strategy": "centralized",
+            "clients": [{"client": "all", "num_samples": len(data), "metrics": metrics}],
+        }
+        atomic_write_json(target.with_suffix(".json"), report)
+        self.log(
+            f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {metrics['task_loss']:.4f} "
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
+
+    # -- evaluation -----------------------------------------------------------------------------------
+    def evaluate(self, method: Method, folder: Path, train_s: float) -> None:
+        from forgevla_cli.analysis.diagnose import diagnose
+        from forgevla_cli.federated.checkpoint import load_checkpoint
+        from forgevla_cli.federated.rounds import policy_from_checkpoint
+        from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
+        from forgevla_cli.training.policy import action_error
+
+        cfg = self.cfg
+        final = folder / "global" / f"global-{cfg.rounds:04d}.pt"
+        ckpt = load_checkpoint(final)
+        model = policy_from_checkpoint(ckpt)
+        result: dict[str, Any] = {
+            "method": method.name,
+            "cp": method.cp,
+            "ag": method.ag,
+            "prox_mu": method.prox_mu,
+            "centralized": method.centralized,
+            "checkpoint": str(final.relative_to(self.out)),
+            "train_s": round(train_s, 1),
+            "params": sum(p.numel() for p in model.parameters()),
+            "trainable_params": sum(p.numel() for p in model.parameters() if p.requires_grad),
+        }
+        held = self.data("held-out", ckpt)
+        result["action_error"] = action_error(model, held, list(ckpt["instructions"]))
+        rounds = []
+        for r in range(1, cfg.rounds + 1):
+            report = json.loads((folder / "global" / f"global-{r:04d}.json").read_text())
+            rounds.append({"round": r, **{k: _mean_metric(report, k) for k in ("loss", "task_loss", "cp_loss")}})
+        result["rounds"] = rounds
+        if cfg.diagnose:
+            self.log(f"{method.name}: diagnostics on the held-out set")
+            report = diagnose(
+                ckpt,
+                self.out / "data" / "held-out",
+                folder / "diagnose",
+                cfg.tsne_points,
+                cfg.tsne,
+                method.name,
+                cfg.seed,
+            )
+            result["margin"] = report["margin"]
+            result["mean_nearest_distance"] = report["mean_nearest_distance"]
+            result["mean_spread"] = report["mean_spread"]
+        if cfg.rollouts:
+            self.log(f"{method.name}: rollouts, {cfg.eval_episodes_per_task} per task")
+            tasks = tuple(task_list(cfg))
+            ev = evaluate(str(final), EvalOptions(cfg.suite, tasks, cfg.eval_episodes_per_task, 0, cfg.ks), cfg.workers)
+            atomic_write_json(folder / "eval.json", ev)
+            result["success_rate"] = ev["success_rate"]
+            result["pass_at_k"] = ev["pass_at_k"]
+            result["per_task_success"] = [t["successes"] / t["episodes"] for t in ev["per_task"]]
+        atomic_write_json(folder / "result.json", result)
+        sr = f", success {result['success_rate']:.2f}" if "success_rate" in result else ""
+        mg = f", margin {result['margin']:.2f}" if "margin" in result else ""
+        self.log(f"{method.name}: action error {result['action_error']:.4f}{mg}{sr}")
+
+
+def _episodes(folder: Path) -> int:
+    from forgevla_cli.dataset.reader import open_dataset
+
+    return len(open_dataset(folder))
+
+
+def _mean_metric(report: dict[str, Any], key: str) -> float:
+    """Sample-weighted mean of a metric over the round's clients."""
+    rows = [(c["num_samples"], c["metrics"].get(key)) for c in report["clients"] if c["metrics"].get(key) is not None]
+    n = sum(w for w, _ in rows)
+    return sum(w * v for w, v in rows) / n if n else float("nan")
+
+
+def stderr_log(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
