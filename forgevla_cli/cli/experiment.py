@@ -33,8 +33,15 @@ CONFIG.toml (every key but suite has a default):
 @click.argument("config", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", "-o", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
 @click.option("--only", help="Comma-separated methods to run now (the others later, or never).")
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Torch threads for training (one per core is fastest only on an otherwise idle machine).",
+)
 @json_option
-def experiment_command(config: Path, out: Path, only: str | None, as_json: bool) -> None:
+def experiment_command(config: Path, out: Path, only: str | None, threads: int, as_json: bool) -> None:
     """Run the paper's protocol from CONFIG: simulated data, a public seed set, a task-level non-i.i.d.
     split over N clients, E rounds x P local epochs per method, and the evaluation of each final model.
 
@@ -51,7 +58,7 @@ def experiment_command(config: Path, out: Path, only: str | None, as_json: bool)
     from forgevla_cli.experiment.runner import Experiment, stderr_log
 
     cfg = load_experiment(config)
-    torch.set_num_threads(cfg.workers)
+    torch.set_num_threads(threads)
     methods = tuple(m.strip() for m in only.split(",")) if only else ()
     log = None if state().quiet else stderr_log
     summary = Experiment(cfg, out, log).run(methods)

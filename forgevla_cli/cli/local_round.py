@@ -19,6 +19,7 @@ Examples:
   forgevla local-round triplets/ --out u.pt --alpha-cp 0            # plain FedAvg local training
   forgevla local-round triplets/ --out u.pt --alpha-cp 0 --prox-mu 0.01   # FedProx
   forgevla local-round triplets/ --out u.pt --max-steps 20          # a quick check
+  forgevla local-round triplets/ --out 'outbox/round-{round}/{client}.pt' --skip-existing
 
 Reads the global checkpoint from --global (a file, or a folder: its latest global-NNNN.pt) or from
 [federation] global in forgevla.toml; the site id from --client, [federation] client, or the host name.
@@ -30,7 +31,13 @@ HF_LR_ENCODER = 1e-5
 
 @click.command("local-round", epilog=EXAMPLE)
 @click.argument("triplets", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Update file to write.")
+@click.option(
+    "--out",
+    "-o",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Update file to write; {round} (the global round, 4 digits) and {client} are filled in.",
+)
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--client", help="This site's id [default: [federation] client, else the host name].")
 @click.option("--epochs", type=click.IntRange(min=1), default=5, show_default=True, help="Local epochs P.")
@@ -48,6 +55,7 @@ HF_LR_ENCODER = 1e-5
 @click.option("--prox-mu", type=click.FloatRange(min=0), default=0.0, show_default=True, help="FedProx term.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds batches and augmentation.")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@click.option("--skip-existing", is_flag=True, help="Do nothing (exit 0) if OUT exists: this round is done.")
 @workers_option("Torch threads")
 @json_option
 def local_round_command(
@@ -66,6 +74,7 @@ def local_round_command(
     prox_mu: float,
     seed: int,
     force: bool,
+    skip_existing: bool,
     workers: int | None,
     as_json: bool,
 ) -> None:
@@ -81,11 +90,22 @@ def local_round_command(
     from forgevla_cli.federated.update import save_update
     from forgevla_cli.training.policy import RoundOptions, steps_for
 
-    if out.exists() and not force:
-        raise UsageError(f"{out}: exists; use --force to replace it")
     torch.set_num_threads(default_workers(workers))
     path, ckpt, sha = global_checkpoint(global_path)
     site = client or load_config().get("federation", "client") or socket.gethostname()
+    try:
+        out = Path(str(out).format(round=f"{int(ckpt['round']):04d}", client=site))
+    except (KeyError, IndexError, ValueError) as err:
+        raise UsageError(f"--out {out}: only {{round}} and {{client}} can be filled in ({err})") from err
+    if out.exists() and skip_existing and not force:
+        info(f"{out}: exists; round {ckpt['round']} of {site} is done")
+        if as_json:
+            echo_json(
+                {"out": str(out), "global": str(path), "round": int(ckpt["round"]), "client": site, "skipped": True}
+            )
+        return
+    if out.exists() and not force:
+        raise UsageError(f"{out}: exists; use --force to replace it")
     hf = ckpt["config"]["backbone"].get("kind") == "hf"
     options = RoundOptions(
         epochs=epochs,

@@ -21,6 +21,8 @@ from forgevla_cli.experiment.partition import client_plan, task_sequence
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
 LOCK = ".forgevla-experiment.lock"
+RESULT_NEUTRAL = {"workers"}
+"""Config keys a resumed run may change (they set parallelism, not what is computed)."""
 
 
 def _seeds(cfg: ExperimentConfig) -> dict[str, int]:
@@ -81,11 +83,12 @@ class Experiment:
 
     def _check_config(self) -> None:
         path = self.out / "config.json"
-        mine = asdict(self.cfg)
-        mine = json.loads(json.dumps(mine))
+        mine = json.loads(json.dumps(asdict(self.cfg)))
         if path.exists():
             theirs = json.loads(path.read_text())
-            if theirs != mine:
+            if {k: v for k, v in theirs.items() if k not in RESULT_NEUTRAL} != {
+                k: v for k, v in mine.items() if k not in RESULT_NEUTRAL
+            }:
                 diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
                 raise UsageError(
                     f"{self.out}: holds an experiment with another config ({', '.join(diff)}); use another --out"

@@ -1,0 +1,138 @@
+"""The experiment driver on a tiny grid: killed mid-run, a re-run continues and gives what an uninterrupted
+run gives; a changed config is refused; two runs on one folder at once are refused."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from forgevla_cli.fsutil import hash_files
+from tests.cli.test_cli import run
+
+TINY = """\
+suite = "tabletop-reach"
+seed = 3
+tasks = [0, 1]
+[data]
+episodes_per_task = 2
+seed_fraction = 0.5
+held_out_per_task = 1
+[partition]
+clients = 2
+tasks_per_client = 1
+[federation]
+rounds = 3
+local_epochs = 1
+max_steps = 2
+batch_size = 8
+[methods]
+run = ["centralized", "fedavg", "forgevla"]
+[evaluate]
+rollouts = {rollouts}
+episodes_per_task = 1
+ks = [1]
+tsne = false
+workers = 1
+"""
+
+
+def start(config: Path, out: Path) -> subprocess.Popen[str]:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, "-m", "forgevla_cli", "-q", "experiment", str(config), "--out", str(out)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def wait_for(path: Path, proc: subprocess.Popen[str], timeout: float = 300) -> None:
+    end = time.monotonic() + timeout
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < end, f"{path} did not appear"
+        time.sleep(0.02)
+
+
+def checkpoints(out: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(out)): hash_files([p], with_names=False) for p in sorted(out.glob("methods/*/global/*.pt"))
+    }
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("exp")
+    (root / "tiny.toml").write_text(TINY.format(rollouts="true"))
+    code, out, err = run("experiment", root / "tiny.toml", "--out", root / "run")
+    assert code == 0, err
+    assert "## Ablation (Table 5)" in out
+    return root
+
+
+def test_results_of_a_run(uninterrupted: Path) -> None:
+    out = uninterrupted / "run"
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["methods"]) == ["centralized", "fedavg", "forgevla"]
+    for name, r in results["methods"].items():
+        assert 0.0 <= r["success_rate"] <= 1.0 and set(r["pass_at_k"]) == {"1"}, name
+        assert r["action_error"] > 0 and r["margin"] > 0 and len(r["rounds"]) == 3
+        assert (out / "methods" / name / "global" / "global-0003.pt").is_file()
+        assert (out / "methods" / name / "diagnose" / "distances.png").is_file()
+    assert results["methods"]["forgevla"]["cp"] and results["methods"]["forgevla"]["ag"]
+    assert not results["methods"]["fedavg"]["cp"] and not results["methods"]["fedavg"]["ag"]
+    partition = json.loads((out / "partition.json").read_text())
+    assert partition == {"client-00": {"0": 1}, "client-01": {"1": 1}}
+    for plot in ("success.png", "loss.png", "margin.png", "action-error.png"):
+        assert (out / "plots" / plot).is_file()
+    assert "| forgevla |" in (out / "RESULTS.md").read_text()
+
+
+def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY.format(rollouts="true"))
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted / "run" / "data", out / "data")  # the same simulated data, without re-simulating
+    proc = start(config, out)
+    marker = out / "methods" / "fedavg" / "global" / "global-0001.pt"
+    try:
+        wait_for(marker, proc)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    assert not (out / "results.json").exists(), "the run ended before it was killed"
+    kept = checkpoints(out)
+    # another run on the folder while one holds it is refused
+    proc = start(config, out)
+    try:
+        wait_for(out / "methods" / "fedavg" / "global" / "global-0002.pt", proc)
+        code, _, err = run("experiment", config, "--out", out)
+        assert code == 2 and "holds its lock; refused" in err
+    finally:
+        assert proc.wait(timeout=300) == 0, proc.communicate()[1]
+    done = checkpoints(out)
+    assert all(done[k] == v for k, v in kept.items())  # nothing done before the kill was redone differently
+    assert done == checkpoints(uninterrupted / "run")  # and the result is the uninterrupted run's
+    ours = json.loads((out / "results.json").read_text())["methods"]
+    theirs = json.loads((uninterrupted / "run" / "results.json").read_text())["methods"]
+    for name in theirs:
+        assert ours[name]["action_error"] == pytest.approx(theirs[name]["action_error"], abs=1e-6)
+        assert ours[name]["success_rate"] == theirs[name]["success_rate"]
+
+
+def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
+    other = tmp_path / "other.toml"
+    other.write_text(TINY.format(rollouts="true").replace("rounds = 3", "rounds = 4"))
+    code, _, err = run("experiment", other, "--out", uninterrupted / "run")
+    assert code == 2 and "another config (rounds)" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.format(rollouts="true").replace("[partition]", "[partition]\nclient = 3"))
+    code, _, err = run("experiment", bad, "--out", tmp_path / "x")
+    assert code == 2 and "unknown key 'client' in [partition]" in err and not (tmp_path / "x").exists()
+    bad.write_text('suite = "tabletop-reach"\n[methods]\nrun = ["fedsgd"]\n')
+    code, _, err = run("experiment", bad, "--out", tmp_path / "x")
+    assert code == 2 and "unknown method(s) fedsgd" in err
