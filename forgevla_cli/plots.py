@@ -93,10 +93,14 @@ def plot_embedding(xy: Any, tasks: Any, labels: list[str], path: Path, title: st
     """A 2-D embedding (t-SNE) of samples, coloured by task."""
     plt = _figure()
     fig, ax = plt.subplots(figsize=(6.5, 5))
-    cmap = plt.get_cmap("tab20")
-    for k in sorted(set(int(t) for t in tasks)):
+    present = sorted(set(int(t) for t in tasks))
+    if len(present) <= 10:
+        colours = [plt.get_cmap("tab10")(i) for i in range(10)]
+    else:  # tab20's pairs are two shades of one hue: take the dark ones first
+        colours = [plt.get_cmap("tab20")(i) for i in [*range(0, 20, 2), *range(1, 20, 2)]]
+    for i, k in enumerate(present):
         sel = tasks == k
-        ax.scatter(xy[sel, 0], xy[sel, 1], s=6, color=cmap(k % 20), label=f"{k}: {labels[k][:28]}")
+        ax.scatter(xy[sel, 0], xy[sel, 1], s=6, color=colours[i % len(colours)], label=f"{k}: {labels[k][:28]}")
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(title)

@@ -20,49 +20,52 @@ def _num(v: float | None, digits: int = 4) -> str:
 
 
 def score(result: dict[str, Any]) -> tuple[str, float]:
-    """What the claims compare: rollout success where rollouts ran, else minus the offline action error."""
+    """What the success claims compare (higher is better): rollout success where rollouts ran, else minus
+    the held-out action error."""
     if result.get("success_rate") is not None:
         return "success rate", float(result["success_rate"])
-    return "-action error", -float(result["action_error"])
+    return "held-out action error, lower is better", -float(result["action_error"])
 
 
 def claims(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """The paper's claims, each checked on these results (missing methods: not checked)."""
+    """The paper's claims, each checked on these results (a claim whose methods did not run: left out)."""
     out: list[dict[str, Any]] = []
-
-    def s(name: str) -> float | None:
-        return score(results[name])[1] if name in results else None
-
-    def margin(name: str) -> float | None:
-        v = results.get(name, {}).get("margin")
-        return None if v is None else float(v)
-
-    def check(text: str, names: list[str], holds: bool | None, values: dict[str, float | None]) -> None:
-        out.append({"claim": text, "holds": holds, "values": values, "methods": names})
-
     fedprox = sorted(n for n in results if n.startswith("fedprox"))
-    names = ["centralized", "forgevla", "fedavg"]
-    vals = {n: s(n) for n in [*names, *fedprox]}
-    if all(vals[n] is not None for n in names):
-        c, f, a = (float(vals[n] or 0) for n in names)
-        holds = c >= f > a and all(a > float(vals[p] or 0) for p in fedprox)
-        check("centralized >= forgevla > fedavg > fedprox", [*names, *fedprox], holds, vals)
+
+    def shown(names: list[str]) -> dict[str, float]:
+        label = score(results[names[0]])[0]
+        key = "success_rate" if label == "success rate" else "action_error"
+        return {n: float(results[n][key]) for n in names}
+
+    def s(name: str) -> float:
+        return score(results[name])[1]
+
+    order = ["centralized", "forgevla", "fedavg"]
+    if all(n in results for n in order):
+        c, f, a = (s(n) for n in order)
+        holds = c >= f > a and all(a > s(p) for p in fedprox)
+        text = "centralized >= forgevla > fedavg" + (" > fedprox" if fedprox else "")
+        label = score(results["fedavg"])[0]
+        out.append({"claim": f"{text} ({label})", "holds": holds, "values": shown([*order, *fedprox])})
     abl = ["fedavg", "cp-only", "ag-only", "forgevla"]
-    vals = {n: s(n) for n in abl}
-    if all(v is not None for v in vals.values()):
-        none, cp, ag, both = (float(vals[n] or 0) for n in abl)
-        check("ablation: none < cp-only, ag-only < both", abl, none < cp < both and none < ag < both, vals)
-    mvals = {n: margin(n) for n in ["centralized", "fedavg", *fedprox, "forgevla"]}
-    if all(mvals.get(n) is not None for n in ["centralized", "fedavg", "forgevla"]):
-        c, a, f = (float(mvals[n] or 0) for n in ["centralized", "fedavg", "forgevla"])
-        fp = [float(mvals[p] or 0) for p in fedprox if mvals.get(p) is not None]
-        check(
-            "collapse: margin of fedavg, fedprox < centralized",
-            ["centralized", "fedavg", *fedprox],
-            a < c and all(p < c for p in fp),
-            mvals,
+    if all(n in results for n in abl):
+        none, cp, ag, both = (s(n) for n in abl)
+        label = score(results["fedavg"])[0]
+        out.append({"claim": f"ablation: none < cp-only, ag-only < both ({label})",
+                    "holds": none < cp < both and none < ag < both, "values": shown(abl)})  # fmt: skip
+    names = ["centralized", "fedavg", *fedprox, "forgevla"]
+    if all(results.get(n, {}).get("margin") is not None for n in ["centralized", "fedavg", "forgevla"]):
+        m = {n: float(results[n]["margin"]) for n in names if results.get(n, {}).get("margin") is not None}
+        fp = [m[p] for p in fedprox if p in m]
+        out.append(
+            {
+                "claim": "collapse: margin of fedavg" + (", fedprox" if fp else "") + " < centralized",
+                "holds": m["fedavg"] < m["centralized"] and all(p < m["centralized"] for p in fp),
+                "values": m,
+            }
         )
-        check("collapse reduced by forgevla: margin forgevla > fedavg", ["forgevla", "fedavg"], f > a, mvals)
+        out.append({"claim": "collapse reduced by forgevla: margin forgevla > fedavg",
+                    "holds": m["forgevla"] > m["fedavg"], "values": m})  # fmt: skip
     return out
 
 
