@@ -67,7 +67,15 @@ class Experiment:
         self._check_config()
         self.make_data()
         init = self.make_init()
-        grid = [m for m in self.cfg.grid() if not only or m.name in only or m.name.split("-")[0] in only]
+        known = {m.name for m in self.cfg.grid()} | set(self.cfg.methods)
+        unknown = sorted(set(only) - known)
+        if unknown:
+            raise UsageError(f"--only {', '.join(unknown)}: not in this experiment (it has {', '.join(sorted(known))})")
+        grid = [
+            m
+            for m in self.cfg.grid()
+            if not only or m.name in only or (m.name.startswith("fedprox-") and "fedprox" in only)
+        ]
         for method in grid:
             self.run_method(method, init)
         from forgevla_cli.experiment.report import write_report
