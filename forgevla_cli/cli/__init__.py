@@ -28,6 +28,7 @@ COMMANDS = {
     "init": "init:init_command",
     "local-round": "local_round:local_round_command",
     "aggregate": "aggregate:aggregate_command",
+    "flower": "flower:flower",
 }
 """Subcommand -> ``module:attribute`` under ``forgevla_cli.cli``, imported only when the command runs
 (click's lazy-loading pattern), so ``forgevla aggregate`` does not pay for the simulator's or the log
@@ -79,6 +80,7 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
       forgevla init --seed-set seed/ --out global/global-0000.pt
       forgevla local-round triplets/ --out updates/site-a.pt
       forgevla aggregate updates/*.pt
+      forgevla flower app flower-app/ --global global/     # the same on Flower
     \b
     Simulation (benchmarks, sample archives, scoring):
       forgevla suites

@@ -24,8 +24,8 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 [federation] global in forgevla.toml; the site id from --client, [federation] client, or the host name.
 """
 
-COMPACT_LR_ENCODER = 3e-4
-HF_LR_ENCODER = 1e-5
+COMPACT_LR_ENCODER = 3e-4  # the defaults of forgevla_cli.federated.rounds.default_lr_encoder (kept here for
+HF_LR_ENCODER = 1e-5  # the help text, which must not import torch)
 
 
 @click.command("local-round", epilog=EXAMPLE)
@@ -77,7 +77,7 @@ def local_round_command(
     """
     import torch
 
-    from forgevla_cli.federated.rounds import local_round, policy_from_checkpoint, site_data
+    from forgevla_cli.federated.rounds import default_lr_encoder, local_round, policy_from_checkpoint, site_data
     from forgevla_cli.federated.update import save_update
     from forgevla_cli.training.policy import RoundOptions, steps_for
 
@@ -86,12 +86,11 @@ def local_round_command(
     torch.set_num_threads(default_workers(workers))
     path, ckpt, sha = global_checkpoint(global_path)
     site = client or load_config().get("federation", "client") or socket.gethostname()
-    hf = ckpt["config"]["backbone"].get("kind") == "hf"
     options = RoundOptions(
         epochs=epochs,
         max_steps=max_steps,
         batch_size=batch_size,
-        lr_encoder=lr_encoder or (HF_LR_ENCODER if hf else COMPACT_LR_ENCODER),
+        lr_encoder=lr_encoder or default_lr_encoder(ckpt),
         lr_decoder=lr_decoder,
         warmup_steps=warmup_steps,
         alpha_cp=alpha_cp,

@@ -33,6 +33,14 @@ from forgevla_cli.training.policy import (
     train_round,
 )
 
+COMPACT_LR_ENCODER = 3e-4
+HF_LR_ENCODER = 1e-5  # LoRA on a pretrained VLM
+
+
+def default_lr_encoder(checkpoint: dict[str, Any]) -> float:
+    """The encoder learning rate a local round uses unless told: lower for an hf backbone's LoRA."""
+    return HF_LR_ENCODER if checkpoint["config"]["backbone"].get("kind") == "hf" else COMPACT_LR_ENCODER
+
 
 def random_bank(m: int, d: int, seed: int) -> torch.Tensor:
     """M unit rows, orthonormal when M <= d (QR of a Gaussian matrix)."""

@@ -1,0 +1,1 @@
+"""Bridges to other federated-learning engines, built on the library functions the CLI uses."""

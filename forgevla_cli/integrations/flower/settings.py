@@ -1,0 +1,171 @@
+"""The Flower run config (``[tool.flwr.app.config]``) and node config (``--node-config``), as typed
+settings with the defaults of ``forgevla local-round`` and ``forgevla aggregate``.
+
+Flower config values are flat TOML scalars, so an unset optional number is written as 0 (no step limit,
+no norm limit, the backbone's default learning rate, the population estimated).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.errors import ConfigError
+
+RUN_DEFAULTS: dict[str, bool | int | float | str] = {
+    "num-server-rounds": 3,
+    "global": "",  # the global checkpoint, or its folder (the latest global-NNNN.pt); absolute
+    "updates": "",  # where the replies are kept as update files [default: flower-updates/ beside global]
+    "fraction-train": 1.0,
+    "min-nodes": 2,  # a round waits for this many connected sites
+    "min-train-nodes": 1,
+    "population-samples": 0,  # samples of all sites under client sampling; 0: estimated (sum n_i / p)
+    "round-timeout": 3600.0,
+    # forgevla aggregate
+    "strategy": "forgevla",
+    "alpha-ag": 0.1,
+    "eps-ag": 1e-8,
+    "max-update-norm": 0.0,
+    "clip-update-norm": 0.0,
+    # forgevla local-round
+    "epochs": 5,
+    "max-steps": 0,
+    "batch-size": 32,
+    "lr-encoder": 0.0,
+    "lr-decoder": 1e-4,
+    "warmup-steps": 20,
+    "alpha-cp": 0.2,
+    "tau": 0.07,
+    "prox-mu": 0.0,
+    "seed": 0,
+}
+"""Every run config key with its default (what ``forgevla flower app`` writes into the pyproject)."""
+
+NODE_KEYS = ("triplets", "global", "client", "threads")
+
+
+def _get(config: Mapping[str, Any], key: str, kind: type, where: str) -> Any:
+    value = config.get(key, RUN_DEFAULTS.get(key))
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ConfigError(f"{where}: {key} must be {kind.__name__}, not {value!r}")
+    return value
+
+
+def _positive(value: float, key: str, where: str, allow_zero: bool = False) -> None:
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ConfigError(f"{where}: {key} must be {'>= 0' if allow_zero else '> 0'}, not {value!r}")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What the ServerApp needs: rounds, sampling, where the checkpoints and update files go, and the
+    options of the two steps (sent to the sites with every round, so that all train alike)."""
+
+    rounds: int
+    global_path: Path
+    updates: Path | None
+    fraction_train: float
+    min_nodes: int
+    min_train_nodes: int
+    population_samples: int | None
+    round_timeout: float
+    strategy: str
+    alpha_ag: float
+    eps_ag: float
+    max_update_norm: float | None
+    clip_update_norm: float | None
+    epochs: int
+    max_steps: int | None
+    batch_size: int
+    lr_encoder: float | None
+    lr_decoder: float
+    warmup_steps: int
+    alpha_cp: float
+    tau: float
+    prox_mu: float
+    seed: int
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any], where: str = "run config") -> RunSettings:
+        unknown = sorted(set(config) - set(RUN_DEFAULTS))
+        if unknown:
+            raise ConfigError(f"{where}: unknown key {unknown[0]!r}")
+        f = {k: _get(config, k, type(v), where) for k, v in RUN_DEFAULTS.items()}
+        if not f["global"]:
+            raise ConfigError(f"{where}: global must name the global checkpoint (or its folder)")
+        for key in ("num-server-rounds", "min-nodes", "epochs", "batch-size", "round-timeout"):
+            _positive(f[key], key, where)
+        for key in ("min-train-nodes", "population-samples", "max-steps", "warmup-steps", "alpha-cp", "prox-mu"):
+            _positive(f[key], key, where, allow_zero=True)
+        for key in ("alpha-ag", "tau", "lr-decoder"):
+            _positive(f[key], key, where)
+        for key in ("eps-ag", "max-update-norm", "clip-update-norm", "lr-encoder"):
+            _positive(f[key], key, where, allow_zero=True)
+        if not 0 < f["fraction-train"] <= 1:
+            raise ConfigError(f"{where}: fraction-train must be in (0, 1], not {f['fraction-train']!r}")
+        if f["strategy"] not in ("forgevla", "fedavg"):
+            raise ConfigError(f"{where}: strategy must be forgevla or fedavg, not {f['strategy']!r}")
+
+        def opt(key: str) -> Any:
+            return f[key] or None
+
+        return cls(
+            rounds=f["num-server-rounds"],
+            global_path=Path(f["global"]).expanduser(),
+            updates=Path(f["updates"]).expanduser() if f["updates"] else None,
+            fraction_train=f["fraction-train"],
+            min_nodes=f["min-nodes"],
+            min_train_nodes=f["min-train-nodes"],
+            population_samples=opt("population-samples"),
+            round_timeout=f["round-timeout"],
+            strategy=f["strategy"],
+            alpha_ag=f["alpha-ag"],
+            eps_ag=f["eps-ag"],
+            max_update_norm=opt("max-update-norm"),
+            clip_update_norm=opt("clip-update-norm"),
+            epochs=f["epochs"],
+            max_steps=opt("max-steps"),
+            batch_size=f["batch-size"],
+            lr_encoder=opt("lr-encoder"),
+            lr_decoder=f["lr-decoder"],
+            warmup_steps=f["warmup-steps"],
+            alpha_cp=f["alpha-cp"],
+            tau=f["tau"],
+            prox_mu=f["prox-mu"],
+            seed=f["seed"],
+        )
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """One site: its triplets, its copy of a global checkpoint of the federation (the parts that do not
+    travel: model config, instructions, normalisation, frozen tensors), its id and torch threads."""
+
+    triplets: Path
+    global_path: Path
+    client: str
+    threads: int
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any], where: str = "node config") -> NodeSettings:
+        def text(key: str, default: str | None = None) -> str:
+            value = config.get(key, default)
+            if not isinstance(value, str) or not value.strip():
+                raise ConfigError(f"{where}: {key} must be set, e.g. --node-config \"{key}='/path'\"")
+            return value.strip()
+
+        threads = config.get("threads", 0)
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 0:
+            raise ConfigError(f"{where}: threads must be a non-negative integer, not {threads!r}")
+        return cls(
+            triplets=Path(text("triplets")).expanduser(),
+            global_path=Path(text("global")).expanduser(),
+            client=text("client", socket.gethostname()),
+            threads=threads or os.cpu_count() or 1,
+        )
