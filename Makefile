@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml constraints.txt
 	fi
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt torch==2.13.0
-	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev,hf]'
+	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev,hf,flower]'
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps robosuite==1.5.2
 	$(PY) -c "import torch; assert torch.__version__.startswith('2.13.0') and not torch.version.cuda, torch.__version__"
 	touch $(STAMP)

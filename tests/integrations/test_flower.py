@@ -371,6 +371,9 @@ def test_deployment_equals_the_file_workflow(fed: Path, files: Path, tmp_path: P
         diff = assert_same_global(glob / f"global-{r:04d}.pt", files / f"global-{r:04d}.pt")
         print(f"round {r}: max |flower - files| = {diff:.3g}")
     assert load_checkpoint(target)["parent_sha256"] == load_checkpoint(files / target.name)["parent_sha256"]
+    # a checkpoint like any other: `forgevla evaluate` reads it
+    code, out, err = run("-q", "evaluate", target, "--offline", fed / "site-a", "--out", tmp_path / "e.json", "--json")
+    assert code == 0 and json.loads(out), err
     for site in SITES:
         text = logs[f"site-{site}"].read_text(errors="replace")
         assert "Traceback" not in text, text[-3000:]
