@@ -100,7 +100,7 @@ def plot_embedding(xy: Any, tasks: Any, labels: list[str], path: Path, title: st
         colours = [plt.get_cmap("tab20")(i) for i in [*range(0, 20, 2), *range(1, 20, 2)]]
     for i, k in enumerate(present):
         sel = tasks == k
-        ax.scatter(xy[sel, 0], xy[sel, 1], s=6, color=colours[i % len(colours)], label=f"{k}: {labels[k][:28]}")
+        ax.scatter(xy[sel, 0], xy[sel, 1], s=6, color=colours[i % len(colours)], label=f"{k}: {labels[k][:40]}")
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(title)

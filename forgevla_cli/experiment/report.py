@@ -66,6 +66,17 @@ def claims(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         )
         out.append({"claim": "collapse reduced by forgevla: margin forgevla > fedavg",
                     "holds": m["forgevla"] > m["fedavg"], "values": m})  # fmt: skip
+        d = {n: float(results[n]["mean_nearest_distance"]) for n in m}
+        dp = [d[p] for p in fedprox if p in d]
+        out.append(
+            {
+                "claim": "collapse: task distance of fedavg" + (", fedprox" if dp else "") + " < centralized",
+                "holds": d["fedavg"] < d["centralized"] and all(p < d["centralized"] for p in dp),
+                "values": d,
+            }
+        )
+        out.append({"claim": "collapse reduced by forgevla: task distance forgevla > fedavg",
+                    "holds": d["forgevla"] > d["fedavg"], "values": d})  # fmt: skip
     return out
 
 
@@ -83,15 +94,16 @@ def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked:
         "",
         "| Method | # Params (M) | # Trainable (M) | Success (%) | "
         + " | ".join(f"Pass@{k} (%)" for k in ks)
-        + " | Action error | Margin | Train (min) |",
-        "|---" * (7 + len(ks)) + "|",
+        + " | Action error | Task distance | Margin | Train (min) |",
+        "|---" * (8 + len(ks)) + "|",
     ]
     for name, r in results.items():
         pk = r.get("pass_at_k") or {}
         lines.append(
             f"| {name} | {r['params'] / 1e6:.2f} | {r['trainable_params'] / 1e6:.2f} | {_pct(r.get('success_rate'))} | "
             + " | ".join(_pct(pk.get(k)) for k in ks)
-            + f" | {_num(r.get('action_error'))} | {_num(r.get('margin'), 2)} | {r['train_s'] / 60:.1f} |"
+            + f" | {_num(r.get('action_error'))} | {_num(r.get('mean_nearest_distance'))} | {_num(r.get('margin'), 2)}"
+            + f" | {r['train_s'] / 60:.1f} |"
         )
     prox = [n for n in results if n.startswith("fedprox")]
     if prox:
@@ -121,8 +133,10 @@ def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked:
     lines += [
         "",
         "Action error: mean L1 of the predicted action chunk on held-out episodes, in normalised units. "
-        "Margin: mean distance to the nearest other task's mean latent / mean within-task spread "
-        "(`forgevla diagnose`); larger = less collapse.",
+        "Task distance: mean cosine distance from each task's mean latent to the nearest other task's; "
+        "margin: that over the mean within-task spread (`forgevla diagnose`). Larger = less collapse; a model "
+        "whose latents ignore the frame and state has almost no spread, so its margin can be large while its "
+        "tasks sit together: read both.",
         "",
     ]
     return "\n".join(lines)
