@@ -75,7 +75,6 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
       forgevla inspect logs/
       forgevla ingest logs/ --out episodes/
     \b
-    \b
     The federation (sites annotate and train; the server aggregates):
       forgevla train-classifier seed/ --out classifier.pt
       forgevla annotate logs/ --out triplets/
@@ -83,6 +82,10 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
       forgevla local-round triplets/ --out updates/site-a.pt
       forgevla aggregate updates/*.pt
       forgevla flower app flower-app/ --global global/     # the same on Flower
+      forgevla diagnose global/ held-out/ --out diag/      # feature collapse
+    \b
+    The paper's experiment on a simulated suite, every method, resumable:
+      forgevla experiment pipelines/experiments/tabletop-reach.toml --out exp/
     \b
     Simulation (benchmarks, sample archives, scoring):
       forgevla suites
