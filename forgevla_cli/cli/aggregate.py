@@ -144,8 +144,10 @@ def _aggregate(
         {"global": str(path), "out": str(target), "rejected": [{"file": f, "reason": r} for f, r in rejected]}
     )
     target.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(target, result)
+    # the report first: the checkpoint marks the round done, so a kill in between leaves no checkpoint
+    # without its report (a re-run rewrites the report)
     atomic_write_json(target.with_suffix(".json"), report)
+    save_checkpoint(target, result)
     if as_json:
         echo_json(report)
     else:

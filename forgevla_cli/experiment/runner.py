@@ -239,8 +239,9 @@ class Experiment:
         for bad, reason in screened:
             self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
         target = folder / "global" / f"global-{r + 1:04d}.pt"
-        save_checkpoint(target, result)
+        # the report first: the checkpoint marks the round done, so a kill in between redoes the round
         atomic_write_json(target.with_suffix(".json"), report)
+        save_checkpoint(target, result)
         loss = _mean_metric(report, "task_loss")
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
@@ -263,13 +264,13 @@ class Experiment:
         metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options)
         result = {**ckpt, "round": r + 1, "params": stored_params(model), "parent_sha256": sha}
         target = folder / "global" / f"global-{r + 1:04d}.pt"
-        save_checkpoint(target, result)
         report = {
             "round": r + 1,
             "strategy": "centralized",
             "clients": [{"client": "all", "num_samples": len(data), "metrics": metrics}],
         }
-        atomic_write_json(target.with_suffix(".json"), report)
+        atomic_write_json(target.with_suffix(".json"), report)  # first: the checkpoint marks the round done
+        save_checkpoint(target, result)
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {metrics['task_loss']:.4f} "
             f"({time.perf_counter() - t0:.0f} s)"

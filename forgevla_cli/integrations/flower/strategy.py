@@ -209,8 +209,8 @@ class ForgevlaStrategy(FedAvg):
                 + [{"file": "", "reason": r} for r in dropped],
             }
         )
+        atomic_write_json(target.with_suffix(".json"), report)  # first: the checkpoint marks the round done
         sha = save_checkpoint(target, result)
-        atomic_write_json(target.with_suffix(".json"), report)
         self.path, self.checkpoint, self.sha256 = target, load_checkpoint(target), sha
         self.written.append(target)
         clients = report["clients"]
