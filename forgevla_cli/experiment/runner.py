@@ -21,8 +21,9 @@ from forgevla_cli.experiment.partition import client_plan, task_sequence
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
 LOCK = ".forgevla-experiment.lock"
-RESULT_NEUTRAL = {"workers"}
-"""Config keys a resumed run may change (they set parallelism, not what is computed)."""
+RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu"}
+"""Config keys a resumed run may change: parallelism, and which methods run (adding one to a finished
+grid does not change the others' results)."""
 
 
 def _seeds(cfg: ExperimentConfig) -> dict[str, int]:
