@@ -31,7 +31,7 @@ server="$(cd "${args[0]}" 2>/dev/null && pwd)" || die "${args[0]}: no such serve
 sites=("${args[@]:1}")
 latest() { local c=("$server"/global/global-[0-9][0-9][0-9][0-9].pt); local r="${c[-1]##*/global-}"; echo $((10#${r%.pt})); }
 shopt -s nullglob
-[[ -n "$(echo "$server"/global/global-0000.pt)" ]] || die "$server/global/global-0000.pt: missing (run forgevla init first)"
+[[ -f "$server/global/global-0000.pt" ]] || die "$server/global/global-0000.pt: missing (run forgevla init first)"
 while (( $(latest) < rounds )); do
   r=$(latest)
   echo "== federation: round $((r + 1)) of $rounds" >&2

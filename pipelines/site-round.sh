@@ -13,7 +13,7 @@
 set -euo pipefail
 usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; }
 die() { echo "site-round: $*" >&2; exit 1; }
-logs="" triplets="" global="" client="" labels="" args=()
+logs="" triplets="" global="" client="" labels="" args=() extra=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
     -h|--help) usage; exit 0 ;;

@@ -29,8 +29,12 @@ def diagnose(
     data = site_data(checkpoint, triplets, model)
     z = sample_latents(model, data, instructions)
     stats = collapse_stats(z, data.tasks)
-    report = {"round": int(checkpoint["round"]), "samples": len(data), "episodes": data.episodes, **stats.to_dict()}
-    report["instructions"] = [instructions[t] for t in stats.tasks]
+    report = {
+        "round": int(checkpoint["round"]),
+        "samples": len(data),
+        "episodes": data.episodes,
+        **stats.to_dict(instructions),
+    }
     if out is not None:
         name = title or f"round {checkpoint['round']}"
         labels = [instructions[t] for t in stats.tasks]

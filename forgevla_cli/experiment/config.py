@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import UsageError
+from forgevla_cli.federated.aggregate import AggregateOptions
+from forgevla_cli.training.policy import RoundOptions
+
+LOCAL = RoundOptions()
+SERVER = AggregateOptions()
 
 BASE_METHODS = ("centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only")
 
@@ -40,7 +45,6 @@ class ExperimentConfig:
     episodes_per_task: int = 20
     seed_fraction: float = 0.1
     held_out_per_task: int = 2
-    sim_format: str = "ros2-mcap"
     # partition: task-level non-i.i.d., s tasks per client
     clients: int = 10
     tasks_per_client: int = 3
@@ -48,14 +52,15 @@ class ExperimentConfig:
     rounds: int = 10
     local_epochs: int = 3
     max_steps: int | None = None
-    batch_size: int = 32
-    lr_encoder: float = 3e-4
-    lr_decoder: float = 1e-4
-    warmup_steps: int = 20
-    alpha_cp: float = 0.2
-    tau: float = 0.07
-    alpha_ag: float = 0.1
-    eps_ag: float = 1e-8
+    # the defaults of `forgevla local-round` and `forgevla aggregate`
+    batch_size: int = LOCAL.batch_size
+    lr_encoder: float = LOCAL.lr_encoder
+    lr_decoder: float = LOCAL.lr_decoder
+    warmup_steps: int = LOCAL.warmup_steps
+    alpha_cp: float = LOCAL.alpha_cp
+    tau: float = LOCAL.tau
+    alpha_ag: float = SERVER.alpha_ag
+    eps_ag: float = SERVER.eps_ag
     # methods
     methods: tuple[str, ...] = BASE_METHODS
     fedprox_mu: tuple[float, ...] = (0.01, 0.1)
@@ -91,7 +96,7 @@ class ExperimentConfig:
 # TOML table -> the fields it may set
 TABLES = {
     "": ("suite", "seed", "tasks"),
-    "data": ("episodes_per_task", "seed_fraction", "held_out_per_task", "sim_format"),
+    "data": ("episodes_per_task", "seed_fraction", "held_out_per_task"),
     "partition": ("clients", "tasks_per_client"),
     "federation": (
         "rounds",
@@ -140,9 +145,40 @@ def load_experiment(path: Path) -> ExperimentConfig:
             raise UsageError(f"{path}: unknown key {key!r}")
     if "suite" not in values:
         raise UsageError(f'{path}: needs suite = "NAME" (see `forgevla suites`)')
+    _check_types(values, path)
     cfg = ExperimentConfig(**values)
     check(cfg, path)
     return cfg
+
+
+ITEM_TYPES = {"tasks": int, "methods": str, "fedprox_mu": float, "ks": int}
+KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
+
+
+def _fits(value: Any, kind: type) -> bool:
+    if kind is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, kind)
+
+
+def _check_types(values: dict[str, Any], path: Path) -> None:
+    """Each value of the kind its field's default has (a list of the right items for the list fields)."""
+    defaults = {f.name: f.default for f in fields(ExperimentConfig)}
+    for name, value in values.items():
+        if name == "policy":
+            continue
+        if name in ITEM_TYPES:
+            kind = ITEM_TYPES[name]
+            ok = isinstance(value, tuple) and all(_fits(v, kind) for v in value)
+            wanted = f"a list, each {KIND_NAMES[kind]}"
+        else:
+            kind = {"max_steps": int, "suite": str}.get(name) or type(defaults[name])
+            ok = _fits(value, kind)
+            wanted = KIND_NAMES.get(kind, kind.__name__)
+        if not ok:
+            raise UsageError(f"{path}: {name} = {value!r} should be {wanted}")
 
 
 def check(cfg: ExperimentConfig, path: Path) -> None:

@@ -133,6 +133,9 @@ def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
     bad.write_text(TINY.format(rollouts="true").replace("[partition]", "[partition]\nclient = 3"))
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "unknown key 'client' in [partition]" in err and not (tmp_path / "x").exists()
+    bad.write_text('suite = "tabletop-reach"\n[federation]\nrounds = "ten"\n')
+    code, _, err = run("experiment", bad, "--out", tmp_path / "x")
+    assert code == 2 and "rounds = 'ten' should be an integer" in err
     bad.write_text('suite = "tabletop-reach"\n[methods]\nrun = ["fedsgd"]\n')
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "unknown method(s) fedsgd" in err
