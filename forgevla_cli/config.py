@@ -1,4 +1,5 @@
-"""Settings from ``forgevla.toml`` in the working folder, loaded into the library's typed options.
+"""Settings from ``forgevla.toml`` in the working folder, loaded into the library's typed options (the
+``[ingest]`` table by :func:`forgevla_cli.logs.episode.extract_options_from`).
 
 Flags override the file; unknown keys in a known table are an error so that typos do not pass silently;
 unknown tables are left alone (a newer forgevla may read them).
@@ -8,12 +9,12 @@ from __future__ import annotations
 
 import re
 import tomllib
-from dataclasses import dataclass, field, fields
+from collections.abc import Mapping
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from forgevla_cli.errors import ConfigError, UsageError
-from forgevla_cli.logs.episode import ExtractOptions
 
 CONFIG_NAME = "forgevla.toml"
 
@@ -30,12 +31,34 @@ class Config:
     """What a ``forgevla.toml`` holds: the ``[ingest]`` mapping and the settings of later commands."""
 
     path: Path | None = None
-    ingest: ExtractOptions = field(default_factory=ExtractOptions)
+    ingest: dict[str, Any] = field(default_factory=dict)  # the [ingest] table as written (logs/ reads it)
     settings: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def get(self, section: str, key: str) -> Any:
         """A typed setting, or None when the file does not set it."""
         return self.settings.get(section, {}).get(key)
+
+    def over(self, section: str, flags: Mapping[str, Any]) -> dict[str, Any]:
+        """The section's settings with the flags that were given (not None) on top."""
+        return {**self.settings.get(section, {}), **{k: v for k, v in flags.items() if v is not None}}
+
+
+T = TypeVar("T")
+
+
+def options_from(cls: type[T], settings: Mapping[str, Any]) -> T:
+    """An options dataclass from a settings mapping (flags, a config table, a Flower run config): each
+    field takes its value from the mapping, or its default where the mapping lacks it or holds None.
+    Keys that are not fields are ignored, so one mapping can feed several option types; the values are
+    checked by whoever parsed them (click, the config loaders)."""
+    values = {}
+    for f in fields(cls):  # type: ignore[arg-type]
+        value = settings.get(f.name)
+        if value is not None:
+            values[f.name] = value
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise UsageError(f"{f.name} must be set")
+    return cls(**values)
 
 
 def _setting(value: Any, kind: str, where: str, folder: Path) -> Any:
@@ -85,44 +108,6 @@ def parse_image_size(text: str | int | None, label: str = "image_size") -> tuple
     return (width, int(m.group(2)) if m.group(2) else width)
 
 
-def _as_tuple(value: Any, key: str, path: Path) -> tuple[str, ...]:
-    if isinstance(value, str):
-        return (value,)
-    if isinstance(value, list) and all(isinstance(v, str) for v in value):
-        return tuple(value)
-    raise ConfigError(f"{path}: [ingest] {key} must be a string or a list of strings")
-
-
-def _ingest_from_table(table: dict[str, Any], path: Path) -> ExtractOptions:
-    known = {f.name for f in fields(ExtractOptions)}
-    aliases = {"camera": "cameras", "action": "actions", "state": "states"}
-    values: dict[str, Any] = {}
-    for raw_key, value in table.items():
-        key = aliases.get(raw_key, raw_key).replace("-", "_")
-        if key not in known:
-            raise ConfigError(f"{path}: unknown key {raw_key!r} in [ingest]")
-        if key in ("cameras", "actions", "states"):
-            values[key] = _as_tuple(value, raw_key, path)
-        elif key in ("rate", "max_age", "split_gap", "hdf5_fps"):
-            if not isinstance(value, int | float) or isinstance(value, bool) or value < 0:
-                raise ConfigError(f"{path}: [ingest] {raw_key} must be a non-negative number")
-            values[key] = float(value)
-        elif key in ("no_state", "rotate_180"):
-            if not isinstance(value, bool):
-                raise ConfigError(f"{path}: [ingest] {raw_key} must be true or false")
-            values[key] = value
-        elif key == "time":
-            if value not in ("header", "log"):
-                raise ConfigError(f"{path}: [ingest] time must be 'header' or 'log'")
-            values[key] = value
-        elif key == "image_size":
-            try:
-                values[key] = parse_image_size(value)
-            except UsageError as err:
-                raise ConfigError(f"{path}: [ingest] {err}") from err
-    return ExtractOptions(**values)
-
-
 def load_config(folder: Path | None = None) -> Config:
     """Read ``forgevla.toml`` from ``folder`` (default: the working folder); defaults when absent."""
     path = (folder or Path.cwd()) / CONFIG_NAME
@@ -135,4 +120,4 @@ def load_config(folder: Path | None = None) -> Config:
     ingest_table = data.get("ingest", {})
     if not isinstance(ingest_table, dict):
         raise ConfigError(f"{path}: [ingest] must be a table")
-    return Config(path=path, ingest=_ingest_from_table(ingest_table, path), settings=_settings(data, path))
+    return Config(path=path, ingest=dict(ingest_table), settings=_settings(data, path))

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
+
+from forgevla_cli.errors import UsageError
 
 
 def fsync_dir(folder: Path) -> None:
@@ -53,6 +56,34 @@ def hash_files(paths: list[Path], with_names: bool = True) -> str:
             while block := f.read(HASH_BLOCK):
                 digest.update(block)
     return digest.hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of one file's bytes (what ``base_sha256``, ``parent_sha256`` and ``classifier_sha256`` hold)."""
+    return hash_files([path], with_names=False)
+
+
+def link_or_copy(src: Path, folder: Path) -> Path:
+    """A new name in ``folder`` for ``src``'s bytes: a hard link where the file system allows (data files
+    are only ever replaced, never modified in place, so sharing the inode is safe), else a copy."""
+    fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=folder)
+    os.close(fd)
+    target = Path(tmp)
+    try:
+        target.unlink()
+        os.link(src, target)
+    except OSError:
+        shutil.copyfile(src, target)
+    return target
+
+
+def check_output_paths(inputs: Sequence[Path], out: Path) -> None:
+    """Refuse an output folder that is, or holds, one of the inputs (a re-run would read its own output)."""
+    target = out.resolve()
+    for path in inputs:
+        src = path.resolve()
+        if src == target or target in src.parents:
+            raise UsageError(f"{out}: the output folder is (or holds) the input {path}")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

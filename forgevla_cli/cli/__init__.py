@@ -18,7 +18,7 @@ Shell completion (bash; use zsh_source / fish_source for zsh / fish):
 
 
 COMMANDS = {
-    "inspect": "inspect:inspect_command",
+    "inspect": "inspection:inspect_command",
     "ingest": "ingest:ingest_command",
     "suites": "suites:suites_command",
     "simulate": "simulate:simulate_command",

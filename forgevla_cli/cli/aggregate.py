@@ -4,20 +4,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, info, json_option
-from forgevla_cli.cli.federation import global_checkpoint
-from forgevla_cli.errors import EXIT_FAILURE, UsageError
-from forgevla_cli.fsutil import FolderBusy, folder_lock
-
-if TYPE_CHECKING:
-    from forgevla_cli.federated.aggregate import AggregateOptions
-
-SERVER_LOCK = ".forgevla-server.lock"
-"""Held by the server step in the checkpoint folder: two aggregations at once are refused."""
+from forgevla_cli.cli.common import echo_json, error_line, info
+from forgevla_cli.cli.options import json_option
+from forgevla_cli.errors import EXIT_FAILURE
+from forgevla_cli.federated.options import DEFAULTS, STRATEGIES
 
 EXAMPLE = """\b
 Examples:
@@ -36,12 +29,12 @@ file); the report goes beside it as global-NNNN.json.
 @click.argument("updates", metavar="UPDATE...", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--out", "-o", type=click.Path(path_type=Path), help="Checkpoint to write [default: the next one].")
-@click.option("--strategy", type=click.Choice(["forgevla", "fedavg"]), default="forgevla", show_default=True)
-@click.option("--alpha-ag", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True)
+@click.option("--strategy", type=click.Choice(STRATEGIES), default=DEFAULTS.strategy, show_default=True)
+@click.option("--alpha-ag", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.alpha_ag, show_default=True)
 @click.option(
     "--eps-ag",
     type=click.FloatRange(min=0),
-    default=1e-8,
+    default=DEFAULTS.eps_ag,
     show_default=True,
     help="Regulariser of ||g_i||^2, relative to the updates' mean squared norm.",
 )
@@ -80,74 +73,38 @@ def aggregate_command(
     aggregation (eq. 6) solved through the N x N Gram matrix; fedavg: the sample-weighted mean. Both
     refresh the bank rows of the tasks the clients uploaded.
     """
-    from forgevla_cli.federated.aggregate import AggregateOptions, next_checkpoint_path
+    from forgevla_cli.federated.aggregate import NothingValid
+    from forgevla_cli.federated.options import aggregate_options
+    from forgevla_cli.jobs.aggregate import InvalidUpdates, server_step
+    from forgevla_cli.jobs.checkpoints import global_checkpoint
 
-    if population_samples is not None and participation_prob is None:
-        raise UsageError("--population-samples needs --participation-prob")
-    options = AggregateOptions(
-        strategy=strategy,
-        alpha_ag=alpha_ag,
-        eps_ag=eps_ag,
-        participation_prob=participation_prob,
-        population_samples=population_samples,
-        max_update_norm=max_update_norm,
-        clip_update_norm=clip_update_norm,
+    options = aggregate_options(
+        {
+            "strategy": strategy,
+            "alpha_ag": alpha_ag,
+            "eps_ag": eps_ag,
+            "participation_prob": participation_prob,
+            "population_samples": population_samples,
+            "max_update_norm": max_update_norm,
+            "clip_update_norm": clip_update_norm,
+        }
     )
     path, ckpt, sha = global_checkpoint(global_path)
-    target = out or next_checkpoint_path(path, int(ckpt["round"]))
-    try:
-        with folder_lock(target.parent, SERVER_LOCK):
-            _aggregate(updates, path, ckpt, sha, target, skip_invalid, as_json, options)
-    except FolderBusy as err:
-        raise UsageError(str(err)) from err
 
-
-def _aggregate(
-    updates: tuple[Path, ...],
-    path: Path,
-    ckpt: dict[str, Any],
-    sha: str,
-    target: Path,
-    skip_invalid: bool,
-    as_json: bool,
-    options: AggregateOptions,
-) -> None:
-    from forgevla_cli.federated.aggregate import NothingValid, aggregate, gather
-    from forgevla_cli.federated.checkpoint import save_checkpoint
-    from forgevla_cli.fsutil import atomic_write_json
-
-    if target.exists():
-        raise UsageError(f"{target}: exists; the server never writes over a checkpoint")
-    gathered = gather(list(updates), ckpt, sha)
-
-    def refuse(rejected: list[tuple[str, str]]) -> None:
+    def listed(rejected: list[tuple[str, str]]) -> None:
         for _, reason in rejected:
             error_line(reason)
-        if rejected and not skip_invalid:
-            info(f"{len(rejected)} of {len(updates)} update(s) invalid; nothing written (--skip-invalid "
-                 "aggregates the others)")  # fmt: skip
-            sys.exit(EXIT_FAILURE)
 
-    refuse(gathered.rejected)
-    if not gathered.valid:
-        raise UsageError("no valid update to aggregate")
     try:
-        result, report, screened = aggregate(ckpt, sha, gathered.valid, options)
-    except NothingValid as err:
-        for _, reason in err.rejected:
-            error_line(reason)
+        done = server_step(path, ckpt, sha, updates, options, out, skip_invalid, on_rejected=listed)
+    except InvalidUpdates as err:
+        info(f"{len(err.rejected)} of {err.total} update(s) invalid; nothing written (--skip-invalid "
+             "aggregates the others)")  # fmt: skip
+        sys.exit(EXIT_FAILURE)
+    except NothingValid:
         info("no valid update left; nothing written")
         sys.exit(EXIT_FAILURE)
-    refuse(screened)
-    rejected = gathered.rejected + screened
-    report.update(
-        {"global": str(path), "out": str(target), "rejected": [{"file": f, "reason": r} for f, r in rejected]}
-    )
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # the report first: the checkpoint marks the round done, so a kill in between leaves no checkpoint
-    # without its report (a re-run rewrites the report)
-    atomic_write_json(target.with_suffix(".json"), report)
-    save_checkpoint(target, result)
+    report = done.report
     if as_json:
         echo_json(report)
     else:
@@ -158,7 +115,7 @@ def _aggregate(
             )
         info(
             f"round {report['round']} ({options.strategy}, {len(report['clients'])} updates): bank rows refreshed "
-            f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {target}"
+            f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {done.path}"
         )
-    if rejected:
+    if done.rejected:
         sys.exit(EXIT_FAILURE)

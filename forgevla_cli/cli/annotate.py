@@ -7,10 +7,9 @@ from typing import Any
 
 import click
 
-from forgevla_cli.cli.common import default_workers, echo_json, error_line, info, json_option, progress, workers_option
-from forgevla_cli.cli.ingest import extract_options, mapping_options
-from forgevla_cli.cli.train_classifier import format_confusion
-from forgevla_cli.config import load_config
+from forgevla_cli.cli.common import echo_json, error_line, format_confusion, info, progress
+from forgevla_cli.cli.options import default_workers, extract_options, json_option, mapping_options, workers_option
+from forgevla_cli.config import load_config, options_from
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.dataset.reader import is_dataset
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, UsageError
@@ -85,19 +84,21 @@ def annotate_command(
     from forgevla_cli.models.classifier import load_classifier
 
     config = load_config()
-    classifier_path = classifier_path or config.get("annotate", "classifier")
+    settings = config.over(
+        "annotate",
+        {
+            "classifier": classifier_path,
+            "min_confidence": min_confidence,
+            "instructions": instructions,
+            "batch_size": batch_size,
+            "workers": default_workers(workers),
+            "keep_going": keep_going,
+        },
+    )
+    classifier_path, instructions = settings.get("classifier"), settings.get("instructions")
     if classifier_path is None:
         raise UsageError("no classifier: give --classifier FILE or set [annotate] classifier in forgevla.toml")
-    if min_confidence is None:
-        min_confidence = config.get("annotate", "min_confidence")
-    instructions = instructions or config.get("annotate", "instructions")
-    workers = default_workers(workers)
-    options = AnnotateOptions(
-        min_confidence=0.5 if min_confidence is None else min_confidence,
-        batch_size=batch_size or config.get("annotate", "batch_size") or 64,
-        workers=workers,
-        keep_going=keep_going,
-    )
+    options = options_from(AnnotateOptions, settings)
     clf = load_classifier(classifier_path)
     if instructions is not None:
         wanted = read_instructions(instructions)
@@ -109,7 +110,7 @@ def annotate_command(
                 f"({where})"
             )
     logs_only = not any(is_dataset(p) for p in paths)
-    torch.set_num_threads(1 if logs_only and workers > 1 else workers)
+    torch.set_num_threads(1 if logs_only and options.workers > 1 else options.workers)
     codes: list[int] = []
     with progress("annotate", "sources") as bar:
         bar.start(None)
@@ -129,23 +130,27 @@ def annotate_command(
     if as_json:
         echo_json(summary)
     else:
-        for note in report.notes:
-            info(f"note: {note}")
-        run = summary["this_run"]
-        info(
-            f"{summary['accepted']} episodes annotated, {summary['rejected']} rejected (confidence < "
-            f"{options.min_confidence}); this run {run['episodes']} episodes in {run['wall_s']:.1f} s "
-            f"({run['episodes_per_s'] or 0:.1f}/s) -> {out}"
-        )
-        for name, count in summary["per_instruction"].items():
-            info(f"  {count:>5}  {name}")
-        if "accuracy" in summary and summary["accuracy"] is not None:
-            info(
-                f"accuracy vs labels: {summary['accuracy']:.3f} over {summary['labelled_episodes']} episodes "
-                f"({summary['accuracy_accepted'] or 0:.3f} of those accepted)"
-            )
-            if len(clf.instructions) <= 24:
-                for line in format_confusion(summary["confusion"]):
-                    info("  " + line)
-        info(f"report: {out / 'annotate-report.json'}")
+        _print_summary(summary, report.notes, options.min_confidence, len(clf.instructions), out)
     raise SystemExit(EXIT_FAILURE if codes else EXIT_OK)
+
+
+def _print_summary(summary: dict[str, Any], notes: list[str], min_confidence: float, m: int, out: Path) -> None:
+    for note in notes:
+        info(f"note: {note}")
+    run = summary["this_run"]
+    info(
+        f"{summary['accepted']} episodes annotated, {summary['rejected']} rejected (confidence < "
+        f"{min_confidence}); this run {run['episodes']} episodes in {run['wall_s']:.1f} s "
+        f"({run['episodes_per_s'] or 0:.1f}/s) -> {out}"
+    )
+    for name, count in summary["per_instruction"].items():
+        info(f"  {count:>5}  {name}")
+    if "accuracy" in summary and summary["accuracy"] is not None:
+        info(
+            f"accuracy vs labels: {summary['accuracy']:.3f} over {summary['labelled_episodes']} episodes "
+            f"({summary['accuracy_accepted'] or 0:.3f} of those accepted)"
+        )
+        if m <= 24:
+            for line in format_confusion(summary["confusion"]):
+                info("  " + line)
+    info(f"report: {out / 'annotate-report.json'}")

@@ -108,30 +108,11 @@ def progress(description: str, unit: str, transient: bool = False) -> Iterator[P
         bar.stop()
 
 
-json_option = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
-
-
-def workers_option(what: str) -> Any:
-    """``--workers/-j``: processes in parallel, default the number of cores."""
-    return click.option(
-        "--workers",
-        "-j",
-        type=click.IntRange(min=1),
-        default=None,
-        help=f"{what} in parallel processes [default: number of cores].",
-    )
-
-
-def default_workers(workers: int | None) -> int:
-    import os
-
-    return workers or os.cpu_count() or 1
-
-
-render_quality_option = click.option(
-    "--render-quality",
-    type=click.Choice(["fast", "high"]),
-    default="fast",
-    show_default=True,
-    help="fast: no shadows, reflections or multisampling; high: robosuite's defaults.",
-)
+def format_confusion(matrix: list[list[int]]) -> list[str]:
+    """A confusion matrix as text lines (rows true, columns predicted; zeros as dots)."""
+    m = len(matrix)
+    width = max(3, len(str(max((max(r) for r in matrix), default=0))) + 1)
+    lines = ["true\\pred " + "".join(f"{j:>{width}}" for j in range(m))]
+    for i, row in enumerate(matrix):
+        lines.append(f"{i:>9} " + "".join(f"{v if v else '.':>{width}}" for v in row))
+    return lines

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import default_workers, echo_json, info, json_option, workers_option
+from forgevla_cli.cli.common import echo_json, info
+from forgevla_cli.cli.options import default_workers, json_option, workers_option
 
 EXAMPLE = """\b
 Examples:
@@ -46,9 +47,8 @@ def diagnose_command(
     """
     import torch
 
-    from forgevla_cli.analysis.diagnose import diagnose
-    from forgevla_cli.federated.aggregate import resolve_global
-    from forgevla_cli.federated.checkpoint import load_checkpoint
+    from forgevla_cli.federated.checkpoint import load_checkpoint, resolve_global
+    from forgevla_cli.jobs.diagnose import diagnose
 
     torch.set_num_threads(default_workers(workers))
     path = resolve_global(checkpoint)

@@ -6,16 +6,8 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import (
-    default_workers,
-    echo_json,
-    error_line,
-    info,
-    json_option,
-    progress,
-    render_quality_option,
-    workers_option,
-)
+from forgevla_cli.cli.common import echo_json, error_line, info, progress
+from forgevla_cli.cli.options import default_workers, json_option, render_quality_option, workers_option
 from forgevla_cli.errors import EXIT_OK
 from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.jobs.evaluate import EXPERT, EvalOptions, RolloutOutcome, evaluate, evaluate_offline

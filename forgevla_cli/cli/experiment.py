@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import echo_json, json_option, state
+from forgevla_cli.cli.common import echo_json, state
+from forgevla_cli.cli.options import json_option
 
 EXAMPLE = """\b
 Examples:

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import echo_json, info, json_option
+from forgevla_cli.cli.common import echo_json, info
+from forgevla_cli.cli.options import json_option
 
 APP_EXAMPLE = """\b
 Examples:

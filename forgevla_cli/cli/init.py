@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import default_workers, echo_json, info, json_option, workers_option
+from forgevla_cli.cli.common import echo_json, info
+from forgevla_cli.cli.options import default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
@@ -77,9 +78,9 @@ def init_command(
     import torch
 
     from forgevla_cli.dataset.reader import open_dataset
-    from forgevla_cli.federated.aggregate import file_sha256
     from forgevla_cli.federated.checkpoint import save_checkpoint
-    from forgevla_cli.federated.rounds import init_checkpoint
+    from forgevla_cli.fsutil import file_sha256
+    from forgevla_cli.jobs.init import init_checkpoint
 
     if out.exists() and not force:
         raise UsageError(f"{out}: exists; use --force to replace it")

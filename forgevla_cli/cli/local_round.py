@@ -7,10 +7,11 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import default_workers, echo_json, info, json_option, progress, workers_option
-from forgevla_cli.cli.federation import global_checkpoint
+from forgevla_cli.cli.common import echo_json, info, progress
+from forgevla_cli.cli.options import default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.errors import UsageError
+from forgevla_cli.training.options import COMPACT_LR_ENCODER, DEFAULTS, HF_LR_ENCODER
 
 EXAMPLE = """\b
 Examples:
@@ -25,9 +26,6 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 [federation] global in forgevla.toml; the site id from --client, [federation] client, or the host name.
 """
 
-COMPACT_LR_ENCODER = 3e-4  # the defaults of forgevla_cli.federated.rounds.default_lr_encoder (kept here for
-HF_LR_ENCODER = 1e-5  # the help text, which must not import torch)
-
 
 @click.command("local-round", epilog=EXAMPLE)
 @click.argument("triplets", type=click.Path(exists=True, file_okay=False, path_type=Path))
@@ -40,20 +38,34 @@ HF_LR_ENCODER = 1e-5  # the help text, which must not import torch)
 )
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--client", help="This site's id [default: [federation] client, else the host name].")
-@click.option("--epochs", type=click.IntRange(min=1), default=5, show_default=True, help="Local epochs P.")
+@click.option(
+    "--epochs", type=click.IntRange(min=1), default=DEFAULTS.epochs, show_default=True, help="Local epochs P."
+)
 @click.option("--max-steps", type=click.IntRange(min=1), help="Stop after this many optimizer steps.")
-@click.option("--batch-size", type=click.IntRange(min=1), default=32, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=DEFAULTS.batch_size, show_default=True)
 @click.option(
     "--lr-encoder",
     type=click.FloatRange(min=0, min_open=True),
     help=f"Encoder learning rate [default: {COMPACT_LR_ENCODER:g} compact, {HF_LR_ENCODER:g} hf (LoRA)].",
 )
-@click.option("--lr-decoder", type=click.FloatRange(min=0, min_open=True), default=1e-4, show_default=True)
-@click.option("--warmup-steps", type=click.IntRange(min=0), default=20, show_default=True, help="Linear warmup.")
-@click.option("--alpha-cp", type=click.FloatRange(min=0), default=0.2, show_default=True, help="CP loss weight.")
-@click.option("--tau", type=click.FloatRange(min=0, min_open=True), default=0.07, show_default=True)
-@click.option("--prox-mu", type=click.FloatRange(min=0), default=0.0, show_default=True, help="FedProx term.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds batches and augmentation.")
+@click.option(
+    "--lr-decoder", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.lr_decoder, show_default=True
+)
+@click.option(
+    "--warmup-steps",
+    type=click.IntRange(min=0),
+    default=DEFAULTS.warmup_steps,
+    show_default=True,
+    help="Linear warmup.",
+)
+@click.option(
+    "--alpha-cp", type=click.FloatRange(min=0), default=DEFAULTS.alpha_cp, show_default=True, help="CP loss weight."
+)
+@click.option("--tau", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.tau, show_default=True)
+@click.option(
+    "--prox-mu", type=click.FloatRange(min=0), default=DEFAULTS.prox_mu, show_default=True, help="FedProx term."
+)
+@click.option("--seed", type=int, default=DEFAULTS.seed, show_default=True, help="Seeds batches and augmentation.")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--skip-existing", is_flag=True, help="Do nothing (exit 0) if OUT exists: this round is done.")
 @workers_option("Torch threads")
@@ -86,17 +98,17 @@ def local_round_command(
     """
     import torch
 
-    from forgevla_cli.federated.rounds import default_lr_encoder, local_round, policy_from_checkpoint, site_data
     from forgevla_cli.federated.update import save_update
-    from forgevla_cli.training.policy import RoundOptions, steps_for
+    from forgevla_cli.jobs.checkpoints import global_checkpoint
+    from forgevla_cli.jobs.local_round import local_round, update_path
+    from forgevla_cli.models.policy import policy_from_checkpoint
+    from forgevla_cli.training.options import round_options
+    from forgevla_cli.training.policy import site_data, steps_for
 
     torch.set_num_threads(default_workers(workers))
     path, ckpt, sha = global_checkpoint(global_path)
     site = client or load_config().get("federation", "client") or socket.gethostname()
-    try:
-        out = Path(str(out).format(round=f"{int(ckpt['round']):04d}", client=site))
-    except (KeyError, IndexError, ValueError) as err:
-        raise UsageError(f"--out {out}: only {{round}} and {{client}} can be filled in ({err})") from err
+    out = update_path(out, int(ckpt["round"]), site)
     if out.exists() and skip_existing and not force:
         info(f"{out}: exists; round {ckpt['round']} of {site} is done")
         if as_json:
@@ -106,18 +118,10 @@ def local_round_command(
         return
     if out.exists() and not force:
         raise UsageError(f"{out}: exists; use --force to replace it")
-    options = RoundOptions(
-        epochs=epochs,
-        max_steps=max_steps,
-        batch_size=batch_size,
-        lr_encoder=lr_encoder or default_lr_encoder(ckpt),
-        lr_decoder=lr_decoder,
-        warmup_steps=warmup_steps,
-        alpha_cp=alpha_cp,
-        tau=tau,
-        prox_mu=prox_mu,
-        seed=seed,
-    )
+    settings = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr_encoder": lr_encoder,
+                "lr_decoder": lr_decoder, "warmup_steps": warmup_steps, "alpha_cp": alpha_cp, "tau": tau,
+                "prox_mu": prox_mu, "seed": seed}  # fmt: skip
+    options = round_options(settings, ckpt)
     model = policy_from_checkpoint(ckpt)
     data = site_data(ckpt, triplets, model)
     info(f"round {ckpt['round']} from {path}: {data.episodes} episodes, {len(data)} samples, client {site}")

@@ -6,16 +6,8 @@ from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import (
-    default_workers,
-    echo_json,
-    error_line,
-    info,
-    json_option,
-    progress,
-    render_quality_option,
-    workers_option,
-)
+from forgevla_cli.cli.common import echo_json, error_line, info, progress
+from forgevla_cli.cli.options import default_workers, json_option, render_quality_option, workers_option
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
 from forgevla_cli.jobs.simulate import EpisodeOutcome, SimulateOptions, simulate
 from forgevla_cli.sim.record import FORMATS

@@ -6,7 +6,8 @@ from typing import Any
 
 import click
 
-from forgevla_cli.cli.common import echo_json, json_option
+from forgevla_cli.cli.common import echo_json
+from forgevla_cli.cli.options import json_option
 from forgevla_cli.sim.suites import SUITES
 
 EXAMPLE = """\b

@@ -7,8 +7,8 @@ from typing import Any
 
 import click
 
-from forgevla_cli.cli.common import default_workers, echo_json, info, json_option, progress, workers_option
-from forgevla_cli.config import load_config
+from forgevla_cli.cli.common import echo_json, format_confusion, info, progress
+from forgevla_cli.cli.options import config_extract_options, default_workers, json_option, workers_option
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
 from forgevla_cli.fsutil import atomic_write_json
@@ -24,15 +24,6 @@ Examples:
 
 Writes OUT (load it with forgevla annotate --classifier OUT) and OUT with .json: the report.
 """
-
-
-def format_confusion(matrix: list[list[int]]) -> list[str]:
-    m = len(matrix)
-    width = max(3, len(str(max((max(r) for r in matrix), default=0))) + 1)
-    lines = ["true\\pred " + "".join(f"{j:>{width}}" for j in range(m))]
-    for i, row in enumerate(matrix):
-        lines.append(f"{i:>9} " + "".join(f"{v if v else '.':>{width}}" for v in row))
-    return lines
 
 
 @click.command("train-classifier", epilog=EXAMPLE)
@@ -110,8 +101,9 @@ def train_classifier_command(
     """
     import torch
 
+    from forgevla_cli.jobs.train_classifier import load_seed
     from forgevla_cli.models.classifier import save_classifier
-    from forgevla_cli.training.classifier import TrainOptions, load_seed, train_classifier
+    from forgevla_cli.training.classifier import TrainOptions, train_classifier
 
     if out.exists() and not force:
         raise UsageError(f"{out}: exists; use --force to replace it")
@@ -135,7 +127,7 @@ def train_classifier_command(
         reference=reference_frame,
     )
     names = read_instructions(instructions) if instructions else None
-    seed_set = load_seed(list(seed_paths), names, labels, load_config().ingest, camera, workers)
+    seed_set = load_seed(list(seed_paths), names, labels, config_extract_options(), camera, workers)
     info(f"seed set: {len(seed_set.episodes)} episodes of {len(seed_set.instructions)} instructions")
     with progress("train", "epochs") as bar:
 
@@ -150,20 +142,26 @@ def train_classifier_command(
     report_path = out.with_name(out.name + ".json") if out.suffix != ".pt" else out.with_suffix(".json")
     atomic_write_json(report_path, report)
     if plot_dir is not None:
-        from forgevla_cli.plots import plot_confusion, plot_curves
-
-        plot_confusion(
-            report["confusion"], seed_set.instructions, plot_dir / "confusion.png", f"{report['confusion_split']} split"
-        )
-        plot_curves(
-            report["curves"],
-            plot_dir / "learning-curves.png",
-            ("train_loss", "val_loss", "train_window_accuracy", "val_accuracy"),
-            "classifier training",
-        )
+        _plots(report, seed_set.instructions, plot_dir)
     if as_json:
         echo_json(report)
-        return
+    else:
+        _print_report(report, len(seed_set.instructions), out, report_path, plot_dir)
+
+
+def _plots(report: dict[str, Any], instructions: list[str], plot_dir: Path) -> None:
+    from forgevla_cli.plots import plot_confusion, plot_curves
+
+    plot_confusion(report["confusion"], instructions, plot_dir / "confusion.png", f"{report['confusion_split']} split")
+    plot_curves(
+        report["curves"],
+        plot_dir / "learning-curves.png",
+        ("train_loss", "val_loss", "train_window_accuracy", "val_accuracy"),
+        "classifier training",
+    )
+
+
+def _print_report(report: dict[str, Any], m: int, out: Path, report_path: Path, plot_dir: Path | None) -> None:
     for note in report["notes"]:
         info(f"note: {note}")
     val = report["val_accuracy"]
@@ -173,7 +171,7 @@ def train_classifier_command(
         f"on {report['episodes']['val']} episodes; {report['trainable_parameters']:,} trainable parameters "
         f"of {report['total_parameters']:,}"
     )
-    if len(seed_set.instructions) <= 24:
+    if m <= 24:
         info(f"confusion matrix ({report['confusion_split']} split; rows true, columns predicted):")
         for line in format_confusion(report["confusion"]):
             info("  " + line)

@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
-from forgevla_cli.dataset.writer import read_info, read_manifest
+from forgevla_cli.dataset.meta import read_info, read_manifest
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.imaging import DecodeError, decode_image
 
@@ -70,6 +70,15 @@ def fixed_vectors(table: pa.Table, name: str) -> npt.NDArray[np.float32]:
     col = table.column(name).combine_chunks()
     width = col.type.list_size
     return np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, width)
+
+
+def read_episode_file(path: Path, camera: str) -> tuple[list[bytes], npt.NDArray[np.float32]]:
+    """One camera's encoded frames and the actions of a single episode's data file (a staged one, say)."""
+    try:
+        table = pq.read_table(path, columns=[fmt.IMAGE_PREFIX + camera, fmt.ACTION])
+    except (OSError, pa.ArrowException) as err:
+        raise DatasetError(f"{path}: cannot read episode: {err}") from err
+    return table.column(fmt.IMAGE_PREFIX + camera).to_pylist(), fixed_vectors(table, fmt.ACTION)
 
 
 class Dataset:

@@ -8,14 +8,13 @@ re-run skips every source whose checksum the manifest already holds.
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 import shutil
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -23,8 +22,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
+from forgevla_cli.dataset.meta import read_info, read_manifest
 from forgevla_cli.errors import DatasetError
-from forgevla_cli.fsutil import atomic_write_json, fsync_dir
+from forgevla_cli.fsutil import atomic_write_json, fsync_dir, link_or_copy
+
+if TYPE_CHECKING:
+    from forgevla_cli.dataset.reader import Dataset
 
 
 class EpisodeLike(Protocol):
@@ -103,6 +106,24 @@ def _fixed_list(values: npt.NDArray[np.float32]) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
 
 
+def stage_existing(ds: Dataset, row: dict[str, Any], staging: Path) -> StagedEpisode:
+    """An episode of another dataset (its manifest row), staged for this one without rewriting its data file."""
+    info = ds.info
+    staging.mkdir(parents=True, exist_ok=True)
+    return StagedEpisode(
+        path=link_or_copy(ds.root / row["data_file"], staging),
+        length=int(row["length"]),
+        segment=row["segment"],
+        start_ns=int(row["start_ns"]),
+        end_ns=int(row["end_ns"]),
+        task=None,
+        cameras=info["cameras"],
+        action_dim=int(info["action_dim"]),
+        state_dim=info["state_dim"],
+        fps=float(info.get("fps") or 0.0),
+    )
+
+
 def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
     """Write ``table`` to ``path`` and fsync it (images uncompressed: they are JPEG/PNG already)."""
     codecs = {n: "none" if n.startswith(fmt.IMAGE_PREFIX) else "zstd" for n in table.column_names}
@@ -125,42 +146,6 @@ def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_G
     fsync_dir(path.parent)
 
 
-def read_info(root: Path) -> dict[str, Any]:
-    """``meta/info.json`` of a dataset, validated for format name and version."""
-    path = root / fmt.INFO
-    try:
-        if path.stat().st_size > fmt.MAX_INFO_BYTES:
-            raise DatasetError(f"{path}: larger than {fmt.MAX_INFO_BYTES} bytes")
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise DatasetError(f"{root}: not a forgevla dataset (no {fmt.INFO})") from err
-    except (OSError, ValueError) as err:
-        raise DatasetError(f"{path}: cannot read: {err}") from err
-    if not isinstance(info, dict) or info.get("format") != fmt.FORMAT_NAME:
-        raise DatasetError(f"{path}: not a forgevla dataset")
-    if info.get("format_version") != fmt.FORMAT_VERSION:
-        raise DatasetError(
-            f"{path}: dataset format version {info.get('format_version')} is not supported "
-            f"(this forgevla reads version {fmt.FORMAT_VERSION})"
-        )
-    return info
-
-
-def read_manifest(root: Path) -> pa.Table:
-    """The episodes table (empty when no episode has been committed)."""
-    path = root / fmt.EPISODES
-    if not path.exists():
-        return fmt.EPISODES_SCHEMA.empty_table()
-    try:
-        table = pq.read_table(path)
-    except (OSError, pa.ArrowException) as err:
-        raise DatasetError(f"{path}: cannot read manifest: {err}") from err
-    missing = set(fmt.EPISODES_SCHEMA.names) - set(table.column_names)
-    if missing:
-        raise DatasetError(f"{path}: manifest lacks columns {sorted(missing)}")
-    return table
-
-
 class DatasetWriter:
     """Adds episodes to ``root`` (created when missing); holds an exclusive lock while open.
 
@@ -169,9 +154,11 @@ class DatasetWriter:
     """
 
     def __init__(
-        self, root: Path, options: dict[str, Any], fps: float | None = None, instructions: list[str] | None = None
+        self, root: Path, fingerprint: dict[str, Any], fps: float | None = None, instructions: list[str] | None = None
     ) -> None:
-        """``instructions`` fixes the instruction list (triplets: the classifier's), else tasks are added as seen."""
+        """``fingerprint``: the job's options that shape the data (kept as ``ingest`` in info.json; an existing
+        dataset must have the same). ``instructions`` fixes the instruction list (triplets: the
+        classifier's), else tasks are added as seen."""
         self.root = root
         self.staging = root / fmt.STAGING
         if root.exists() and not root.is_dir():
@@ -184,16 +171,16 @@ class DatasetWriter:
             self._lock.close()
             raise DatasetError(f"{root}: another forgevla process is writing this dataset") from err
         self.info: dict[str, Any] | None = read_info(root) if (root / fmt.INFO).exists() else None
-        if self.info is not None and self.info.get("ingest") != options:
+        if self.info is not None and self.info.get("ingest") != fingerprint:
             self.close()
             raise DatasetError(
                 f"{root}: was written with other ingest options "
-                f"({_diff(self.info.get('ingest') or {}, options)}); use another --out"
+                f"({_diff(self.info.get('ingest') or {}, fingerprint)}); use another --out"
             )
         if instructions is not None and self.info is not None and self.info.get("instructions") != instructions:
             self.close()
             raise DatasetError(f"{root}: holds another instruction list than this job's; use another --out")
-        self.options = options
+        self.fingerprint = fingerprint
         self.fps = fps
         self.fixed_instructions = list(instructions) if instructions is not None else None
         # leftovers of an interrupted run: staged episodes and half-written metadata temp files
@@ -247,7 +234,7 @@ class DatasetWriter:
             "chunks_size": fmt.CHUNK_SIZE,
             "data_path": fmt.DATA_PATH,
             "instructions": self.fixed_instructions,
-            "ingest": self.options,
+            "ingest": self.fingerprint,
         }
 
     @staticmethod

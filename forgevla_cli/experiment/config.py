@@ -8,11 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import UsageError
-from forgevla_cli.federated.aggregate import AggregateOptions
-from forgevla_cli.training.policy import RoundOptions
-
-LOCAL = RoundOptions()
-SERVER = AggregateOptions()
+from forgevla_cli.federated.options import DEFAULTS as SERVER
+from forgevla_cli.training.options import DEFAULTS as LOCAL
 
 BASE_METHODS = ("centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only")
 

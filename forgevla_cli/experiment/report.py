@@ -56,27 +56,18 @@ def claims(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     names = ["centralized", "fedavg", *fedprox, "forgevla"]
     if all(results.get(n, {}).get("margin") is not None for n in ["centralized", "fedavg", "forgevla"]):
         m = {n: float(results[n]["margin"]) for n in names if results.get(n, {}).get("margin") is not None}
-        fp = [m[p] for p in fedprox if p in m]
-        out.append(
-            {
-                "claim": "collapse: margin of fedavg" + (", fedprox" if fp else "") + " < centralized",
-                "holds": m["fedavg"] < m["centralized"] and all(p < m["centralized"] for p in fp),
-                "values": m,
-            }
-        )
-        out.append({"claim": "collapse reduced by forgevla: margin forgevla > fedavg",
-                    "holds": m["forgevla"] > m["fedavg"], "values": m})  # fmt: skip
         d = {n: float(results[n]["mean_nearest_distance"]) for n in m}
-        dp = [d[p] for p in fedprox if p in d]
-        out.append(
-            {
-                "claim": "collapse: task distance of fedavg" + (", fedprox" if dp else "") + " < centralized",
-                "holds": d["fedavg"] < d["centralized"] and all(p < d["centralized"] for p in dp),
-                "values": d,
-            }
-        )
-        out.append({"claim": "collapse reduced by forgevla: task distance forgevla > fedavg",
-                    "holds": d["forgevla"] > d["fedavg"], "values": d})  # fmt: skip
+        for label, values in (("margin", m), ("task distance", d)):
+            fp = [values[p] for p in fedprox if p in values]
+            out.append(
+                {
+                    "claim": f"collapse: {label} of fedavg" + (", fedprox" if fp else "") + " < centralized",
+                    "holds": values["fedavg"] < values["centralized"] and all(p < values["centralized"] for p in fp),
+                    "values": values,
+                }
+            )
+            out.append({"claim": f"collapse reduced by forgevla: {label} forgevla > fedavg",
+                        "holds": values["forgevla"] > values["fedavg"], "values": values})  # fmt: skip
     return out
 
 

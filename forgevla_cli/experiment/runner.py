@@ -18,6 +18,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig, Method, seed_episodes, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
+from forgevla_cli.federated.checkpoint import checkpoint_path
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
 LOCK = ".forgevla-experiment.lock"
@@ -141,11 +142,11 @@ class Experiment:
 
     def make_init(self) -> Path:
         from forgevla_cli.federated.checkpoint import save_checkpoint
-        from forgevla_cli.federated.rounds import init_checkpoint
+        from forgevla_cli.jobs.init import init_checkpoint
         from forgevla_cli.models.backbones import parse_backbone
         from forgevla_cli.sim.suites import get_suite
 
-        path = self.out / "init" / "global-0000.pt"
+        path = checkpoint_path(self.out / "init", 0)
         if not path.exists():
             instructions = [t.instruction for t in get_suite(self.cfg.suite).tasks]
             ckpt = init_checkpoint(
@@ -161,7 +162,8 @@ class Experiment:
 
     def data(self, name: str, ckpt: dict[str, Any]) -> Any:
         """A dataset's samples, decoded once per run (every method starts from the same normalisation)."""
-        from forgevla_cli.federated.rounds import policy_from_checkpoint, site_data
+        from forgevla_cli.models.policy import policy_from_checkpoint
+        from forgevla_cli.training.policy import site_data
 
         if name not in self._data:
             self._data[name] = site_data(ckpt, self.out / "data" / name, policy_from_checkpoint(ckpt))
@@ -178,12 +180,12 @@ class Experiment:
         if (folder / "result.json").exists():
             self.log(f"{method.name}: done earlier")
             return
-        start = folder / "global" / "global-0000.pt"
+        start = checkpoint_path(folder / "global", 0)
         if not start.exists():
             save_checkpoint(start, load_checkpoint(init))
         t0 = time.perf_counter()
         for r in range(self.cfg.rounds):
-            nxt = folder / "global" / f"global-{r + 1:04d}.pt"
+            nxt = checkpoint_path(folder / "global", r + 1)
             if nxt.exists():
                 continue
             if method.centralized:
@@ -194,29 +196,28 @@ class Experiment:
         self.evaluate(method, folder, train_s)
 
     def _options(self, method: Method, seed: int) -> Any:
-        from forgevla_cli.training.policy import RoundOptions
+        from forgevla_cli.training.options import round_options
 
         c = self.cfg
-        return RoundOptions(
-            epochs=c.local_epochs,
-            max_steps=c.max_steps,
-            batch_size=c.batch_size,
-            lr_encoder=c.lr_encoder,
-            lr_decoder=c.lr_decoder,
-            warmup_steps=c.warmup_steps,
-            alpha_cp=method.alpha_cp,
-            tau=c.tau,
-            prox_mu=method.prox_mu,
-            seed=seed,
+        return round_options(
+            {
+                **asdict(c),
+                "epochs": c.local_epochs,
+                "alpha_cp": method.alpha_cp,
+                "prox_mu": method.prox_mu,
+                "seed": seed,
+            }
         )
 
     def federated_round(self, method: Method, folder: Path, r: int) -> None:
-        from forgevla_cli.federated.aggregate import AggregateOptions, NothingValid, aggregate, gather
-        from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
-        from forgevla_cli.federated.rounds import local_round
+        from forgevla_cli.federated.aggregate import NothingValid
+        from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint
+        from forgevla_cli.federated.options import aggregate_options
         from forgevla_cli.federated.update import save_update
+        from forgevla_cli.jobs.aggregate import NoValidUpdate, server_step
+        from forgevla_cli.jobs.local_round import local_round
 
-        path = folder / "global" / f"global-{r:04d}.pt"
+        path = checkpoint_path(folder / "global", r)
         ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
         updates = folder / "updates" / f"{r:04d}"
         t0 = time.perf_counter()
@@ -229,32 +230,32 @@ class Experiment:
             seed = self.cfg.seed * 100_000 + 1000 * r + c
             update, _ = local_round(ckpt, sha, self.data(name, ckpt), self._options(method, seed), name)
             save_update(file, update)
-        gathered = gather(files, ckpt, sha)
-        for bad, reason in gathered.rejected:
-            self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
-        options = AggregateOptions(strategy=method.strategy, alpha_ag=self.cfg.alpha_ag, eps_ag=self.cfg.eps_ag)
+
+        def left_out(rejected: list[tuple[str, str]]) -> None:
+            for bad, reason in rejected:
+                self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
+
+        options = aggregate_options({**asdict(self.cfg), "strategy": method.strategy})
         try:
-            result, report, screened = aggregate(ckpt, sha, gathered.valid, options)
-        except NothingValid as err:
+            done = server_step(path, ckpt, sha, files, options, skip_invalid=True, on_rejected=left_out)
+        except (NothingValid, NoValidUpdate) as err:
             raise UsageError(f"{method.name} round {r + 1}: no valid update") from err
-        for bad, reason in screened:
-            self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
-        target = folder / "global" / f"global-{r + 1:04d}.pt"
-        # the report first: the checkpoint marks the round done, so a kill in between redoes the round
-        atomic_write_json(target.with_suffix(".json"), report)
-        save_checkpoint(target, result)
-        loss = _mean_metric(report, "task_loss")
+        loss = _mean_metric(done.report, "task_loss")
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
         )
 
     def central_round(self, method: Method, folder: Path, r: int) -> None:
-        from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
-        from forgevla_cli.federated.rounds import policy_from_checkpoint
-        from forgevla_cli.models.policy import stored_params
+        from forgevla_cli.federated.checkpoint import (
+            checkpoint_sha256,
+            load_checkpoint,
+            next_checkpoint_path,
+            publish_checkpoint,
+        )
+        from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
         from forgevla_cli.training.policy import concat_data, train_round
 
-        path = folder / "global" / f"global-{r:04d}.pt"
+        path = checkpoint_path(folder / "global", r)
         ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
         if "union" not in self._data:
             self._data["union"] = concat_data([self.data(n, ckpt) for n in self.clients])
@@ -264,14 +265,13 @@ class Experiment:
         options = self._options(method, self.cfg.seed * 100_000 + 1000 * r)
         metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options)
         result = {**ckpt, "round": r + 1, "params": stored_params(model), "parent_sha256": sha}
-        target = folder / "global" / f"global-{r + 1:04d}.pt"
+        target = next_checkpoint_path(path, r)
         report = {
             "round": r + 1,
             "strategy": "centralized",
             "clients": [{"client": "all", "num_samples": len(data), "metrics": metrics}],
         }
-        atomic_write_json(target.with_suffix(".json"), report)  # first: the checkpoint marks the round done
-        save_checkpoint(target, result)
+        publish_checkpoint(target, result, report)
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {metrics['task_loss']:.4f} "
             f"({time.perf_counter() - t0:.0f} s)"
@@ -279,14 +279,14 @@ class Experiment:
 
     # -- evaluation -----------------------------------------------------------------------------------
     def evaluate(self, method: Method, folder: Path, train_s: float) -> None:
-        from forgevla_cli.analysis.diagnose import diagnose
         from forgevla_cli.federated.checkpoint import load_checkpoint
-        from forgevla_cli.federated.rounds import policy_from_checkpoint
+        from forgevla_cli.jobs.diagnose import diagnose
         from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
+        from forgevla_cli.models.policy import policy_from_checkpoint
         from forgevla_cli.training.policy import action_error
 
         cfg = self.cfg
-        final = folder / "global" / f"global-{cfg.rounds:04d}.pt"
+        final = checkpoint_path(folder / "global", cfg.rounds)
         ckpt = load_checkpoint(final)
         model = policy_from_checkpoint(ckpt)
         result: dict[str, Any] = {
@@ -304,7 +304,7 @@ class Experiment:
         result["action_error"] = action_error(model, held, list(ckpt["instructions"]))
         rounds = []
         for r in range(1, cfg.rounds + 1):
-            report = json.loads((folder / "global" / f"global-{r:04d}.json").read_text())
+            report = json.loads(checkpoint_path(folder / "global", r).with_suffix(".json").read_text())
             rounds.append({"round": r, **{k: _mean_metric(report, k) for k in ("loss", "task_loss", "cp_loss")}})
         result["rounds"] = rounds
         if cfg.diagnose:

@@ -1,9 +1,9 @@
-"""The server step: validate update files, aggregate them (adaptive aggregation or FedAvg) and refresh
-the task bank, streaming the updates tensor by tensor so memory does not grow with their number.
+"""The server's aggregation over validated update files (adaptive aggregation or FedAvg) and the bank
+refresh, streaming the updates tensor by tensor so memory does not grow with their number.
 
 The deltas are memory-mapped and read block by block, all clients at once. The Gram pass accumulates
 the N x N Gram matrix G_ij = g_i . g_j and, from its diagonal per tensor, finds NaN/Inf (so the files are
-read once for both). Then an N x N solve (:func:`~forgevla_cli.federated.math.adaptive_coefficients`)
+read once for both). Then an N x N solve (:func:`~forgevla_cli.federated.algebra.adaptive_coefficients`)
 gives beta (FedAvg: beta = w), and the sum pass forms theta + sum_j beta_j g_j. After each block its
 pages are dropped from the process (``madvise``), so what is resident is one block of every client plus
 the new parameters, whatever N is.
@@ -11,39 +11,21 @@ the new parameters, whatever N is.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import mmap
-import re
-import sys
 from collections.abc import Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from forgevla_cli.errors import ForgevlaError, UsageError
-from forgevla_cli.federated import math as fm
-from forgevla_cli.federated.update import UpdateError, ValidUpdate, load_update, open_deltas, validate_update
-from forgevla_cli.fsutil import hash_files
+from forgevla_cli.errors import UsageError
+from forgevla_cli.federated import algebra
+from forgevla_cli.federated.memory import release_pages, return_freed_memory
+from forgevla_cli.federated.options import STRATEGIES, AggregateOptions
+from forgevla_cli.federated.update import UpdateError, ValidUpdate, open_deltas
 
 BLOCK_ELEMENTS = 1 << 20  # elements of all clients' deltas held at once (8 MiB of float64)
 SUM_BLOCK = 1 << 16  # elements per accumulator block of the sum pass (512 KiB of float64: stays in cache)
-STRATEGIES = ("forgevla", "fedavg")
 DUPLICATE_TOL = 1e-6  # ||g_i - g_j||^2 <= tol * ||g_i||^2: the same deltas (within float32 products)
-
-
-@dataclass
-class AggregateOptions:
-    strategy: str = "forgevla"
-    alpha_ag: float = 0.1
-    eps_ag: float = 1e-8  # relative to the mean squared update norm (see math.scaled_eps)
-    participation_prob: float | None = None
-    population_samples: int | None = None
-    max_update_norm: float | None = None
-    clip_update_norm: float | None = None
 
 
 class NothingValid(UpdateError):
@@ -52,72 +34,6 @@ class NothingValid(UpdateError):
     def __init__(self, rejected: list[tuple[str, str]]) -> None:
         super().__init__(rejected[0][1] if len(rejected) == 1 else f"none of {len(rejected)} updates is valid")
         self.rejected = rejected
-
-
-@dataclass
-class Gathered:
-    valid: list[ValidUpdate] = field(default_factory=list)
-    rejected: list[tuple[str, str]] = field(default_factory=list)  # (path, one-line reason)
-
-
-def file_sha256(path: Path) -> str:
-    """sha256 of a file's bytes (what ``base_sha256`` and ``parent_sha256`` hold)."""
-    return hash_files([path], with_names=False)
-
-
-def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> Gathered:
-    """Load and check every update's metadata and tensor layout (no tensor data is read); the same path
-    twice and the same client twice are rejected. Values (NaN/Inf, copies) are checked by the Gram pass."""
-    out = Gathered()
-    seen_paths: dict[Path, Path] = {}
-    seen_client: dict[str, Path] = {}
-    for path in paths:
-        try:
-            real = path.resolve()
-            if real in seen_paths:
-                raise UpdateError(f"{path}: given twice")
-            seen_paths[real] = path
-            if not path.is_file():
-                raise UpdateError(f"{path}: no such update file")
-            update = validate_update(path, load_update(path), checkpoint, base_sha256, check_values=False)
-            if update.client in seen_client:
-                raise UpdateError(f"{path}: client {update.client!r} already sent {seen_client[update.client]}")
-            seen_client[update.client] = path
-            out.valid.append(update)
-        except ForgevlaError as err:
-            out.rejected.append((str(path), str(err)))
-    return out
-
-
-_LIBC: Any = None
-
-
-def _libc() -> Any:
-    global _LIBC
-    if _LIBC is None:
-        _LIBC = ctypes.CDLL(None, use_errno=True)
-    return _LIBC
-
-
-def return_freed_memory() -> None:
-    """Serve allocations over 1 MiB with their own mappings (glibc ``M_MMAP_THRESHOLD``), so the block
-    temporaries of the passes go back to the system when freed instead of growing the heap."""
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(AttributeError, OSError):
-            _libc().mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD
-
-
-def release_pages(t: torch.Tensor) -> None:
-    """Drop a memory-mapped tensor's pages from this process (Linux ``MADV_DONTNEED``; they stay in the
-    page cache and fault back in if read again), so streaming N files keeps the resident set flat."""
-    if not sys.platform.startswith("linux") or t.numel() == 0:
-        return
-    page = mmap.PAGESIZE
-    start = t.data_ptr()
-    lo = -(-start // page) * page
-    hi = (start + t.numel() * t.element_size()) // page * page
-    if hi > lo:
-        _libc().madvise(ctypes.c_void_p(lo), ctypes.c_size_t(hi - lo), 4)  # MADV_DONTNEED
 
 
 def _tensor_blocks(views: list[torch.Tensor], step: int) -> Iterator[tuple[slice, torch.Tensor]]:
@@ -213,24 +129,22 @@ def screen(
     return keep, rejected
 
 
-def next_checkpoint_path(current: Path, round_index: int) -> Path:
-    """``global-NNNN.pt`` for the next round, beside the current checkpoint."""
-    return current.with_name(f"global-{round_index + 1:04d}.pt")
-
-
-GLOBAL_RE = re.compile(r"global-(\d{4,})\.pt$")
-
-
-def resolve_global(path: Path) -> Path:
-    """A checkpoint file, or a folder: its highest-numbered ``global-NNNN.pt``."""
-    if path.is_dir():
-        found = sorted((int(m.group(1)), p) for p in path.iterdir() if (m := GLOBAL_RE.fullmatch(p.name)))
-        if not found:
-            raise UsageError(f"{path}: holds no global-NNNN.pt checkpoint")
-        return found[-1][1]
-    if not path.is_file():
-        raise UsageError(f"{path}: no such global checkpoint")
-    return path
+def _coefficients(
+    gram: np.ndarray, weights: np.ndarray, options: AggregateOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The clip scales, the (scaled) Gram matrix, beta and the absolute eps of the kept updates."""
+    norms = np.sqrt(np.maximum(np.diag(gram), 0.0))
+    scales = np.ones(len(norms))
+    if options.clip_update_norm is not None:
+        clip = options.clip_update_norm
+        scales = np.where(norms > clip, clip / np.maximum(norms, 1e-300), 1.0)
+    gram = gram * np.outer(scales, scales)
+    eps = algebra.scaled_eps(gram, options.eps_ag)
+    if options.strategy == "forgevla":
+        beta = algebra.adaptive_coefficients(gram, weights, options.alpha_ag, eps)
+    else:
+        beta = weights.copy()
+    return scales, gram, beta, eps
 
 
 def aggregate(
@@ -246,45 +160,48 @@ def aggregate(
     names = list(checkpoint["trainable"])
     params = checkpoint["params"]
     return_freed_memory()
-
-    def weights_of(ups: list[ValidUpdate]) -> np.ndarray:
-        samples = [u.num_samples for u in ups]
-        return fm.sample_weights(samples, options.participation_prob, options.population_samples)
-
     full_gram, nonfinite = gram_pass(updates, names)
     keep, rejected = screen(updates, full_gram, nonfinite, options.max_update_norm)
     if not keep:
         raise NothingValid(rejected)
     ups = [updates[i] for i in keep]
     raw_gram = full_gram[np.ix_(keep, keep)]
-    norms = np.sqrt(np.maximum(np.diag(raw_gram), 0.0))
-    scales = np.ones(len(ups))
-    if options.clip_update_norm is not None:
-        clip = options.clip_update_norm
-        scales = np.where(norms > clip, clip / np.maximum(norms, 1e-300), 1.0)
-    gram = raw_gram * np.outer(scales, scales)
-    weights = weights_of(ups)
-    eps = fm.scaled_eps(gram, options.eps_ag)
-    if options.strategy == "forgevla":
-        beta = fm.adaptive_coefficients(gram, weights, options.alpha_ag, eps)
-    else:
-        beta = weights.copy()
+    weights = algebra.sample_weights(
+        [u.num_samples for u in ups], options.participation_prob, options.population_samples
+    )
+    scales, gram, beta, eps = _coefficients(raw_gram, weights, options)
     new_params = {**params, **sum_pass(ups, names, params, beta * scales)}
     protos = np.stack([u.prototypes.double().numpy() for u in ups])
     counts = np.stack([u.counts.numpy() for u in ups])
-    bank, refreshed = fm.refresh_bank(checkpoint["bank"].double().numpy(), protos, counts)
-    result = dict(checkpoint)
-    result.update(
-        {
-            "round": int(checkpoint["round"]) + 1,
-            "params": new_params,
-            "bank": torch.from_numpy(bank).float(),
-            "parent_sha256": base_sha256,
-        }
-    )
-    proj_avg = fm.projection_coefficients(gram, weights, eps)
-    proj_res = fm.projection_coefficients(gram, beta, eps)
-    report = {
+    bank, refreshed = algebra.refresh_bank(checkpoint["bank"].double().numpy(), protos, counts)
+    result = {
+        **checkpoint,
+        "round": int(checkpoint["round"]) + 1,
+        "params": new_params,
+        "bank": torch.from_numpy(bank).float(),
+        "parent_sha256": base_sha256,
+    }
+    norms = np.sqrt(np.maximum(np.diag(raw_gram), 0.0))
+    report = _report(checkpoint, options, ups, weights, beta, norms, scales, gram, eps)
+    report["bank_refreshed"] = refreshed
+    return result, report, rejected
+
+
+def _report(
+    checkpoint: dict[str, Any],
+    options: AggregateOptions,
+    ups: list[ValidUpdate],
+    weights: np.ndarray,
+    beta: np.ndarray,
+    norms: np.ndarray,
+    scales: np.ndarray,
+    gram: np.ndarray,
+    eps: float,
+) -> dict[str, Any]:
+    """Per client its weight, beta, norm and projections; the norms of the FedAvg mean and the result."""
+    proj_avg = algebra.projection_coefficients(gram, weights, eps)
+    proj_res = algebra.projection_coefficients(gram, beta, eps)
+    return {
         "round": int(checkpoint["round"]) + 1,
         "strategy": options.strategy,
         "alpha_ag": options.alpha_ag,
@@ -308,6 +225,4 @@ def aggregate(
         ],
         "result_norm": float(np.sqrt(max(float(beta @ gram @ beta), 0.0))),
         "fedavg_norm": float(np.sqrt(max(float(weights @ gram @ weights), 0.0))),
-        "bank_refreshed": refreshed,
     }
-    return result, report, rejected

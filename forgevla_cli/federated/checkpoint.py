@@ -13,10 +13,11 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
 from typing import IO, Any
 
-from forgevla_cli.errors import ForgevlaError
+from forgevla_cli.errors import ForgevlaError, UsageError
 from forgevla_cli.fsutil import atomic_file, atomic_write_json, hash_files
 from forgevla_cli.torchfiles import load_format_file
 
@@ -26,6 +27,31 @@ REQUIRED = ("format", "round", "config", "instructions", "params", "trainable", 
 
 class CheckpointError(ForgevlaError):
     """A file that is not a valid global checkpoint."""
+
+
+def checkpoint_path(folder: Path, round_index: int) -> Path:
+    """The checkpoint of a round in a checkpoint folder: ``global-NNNN.pt``."""
+    return folder / f"global-{round_index:04d}.pt"
+
+
+def next_checkpoint_path(current: Path, round_index: int) -> Path:
+    """``global-NNNN.pt`` for the next round, beside the current checkpoint."""
+    return checkpoint_path(current.parent, round_index + 1)
+
+
+GLOBAL_RE = re.compile(r"global-(\d{4,})\.pt$")
+
+
+def resolve_global(path: Path) -> Path:
+    """A checkpoint file, or a folder: its highest-numbered ``global-NNNN.pt``."""
+    if path.is_dir():
+        found = sorted((int(m.group(1)), p) for p in path.iterdir() if (m := GLOBAL_RE.fullmatch(p.name)))
+        if not found:
+            raise UsageError(f"{path}: holds no global-NNNN.pt checkpoint")
+        return found[-1][1]
+    if not path.is_file():
+        raise UsageError(f"{path}: no such global checkpoint")
+    return path
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
@@ -87,3 +113,41 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> str:
     digest = hashing.digest.hexdigest()
     atomic_write_json(_sidecar(path), {"sha256": digest, "stat": _stamp(path)})
     return digest
+
+
+def publish_checkpoint(target: Path, checkpoint: dict[str, Any], report: dict[str, Any]) -> str:
+    """The round's report, then its checkpoint (which marks the round done: a kill in between leaves no
+    checkpoint without its report, and a re-run rewrites the report). Returns the checkpoint's sha256."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(target.with_suffix(".json"), report)
+    return save_checkpoint(target, checkpoint)
+
+
+def fresh_checkpoint(
+    instructions: list[str],
+    config: dict[str, Any],
+    norm: dict[str, Any],
+    seed: int = 0,
+    bank: Any = None,
+    classifier_sha256: str = "",
+) -> dict[str, Any]:
+    """A round-0 checkpoint with seeded fresh weights (the bank random orthonormal unless given)."""
+    import torch
+
+    from forgevla_cli.federated.bank import random_bank
+    from forgevla_cli.models.policy import build_policy, stored_params, trainable_names
+
+    torch.manual_seed(seed)
+    model = build_policy(config)
+    return {
+        "format": dict(FORMAT),
+        "round": 0,
+        "config": config,
+        "instructions": list(instructions),
+        "params": stored_params(model),
+        "trainable": trainable_names(model),
+        "bank": random_bank(len(instructions), model.latent_dim, seed) if bank is None else bank,
+        "norm": norm,
+        "classifier_sha256": classifier_sha256,
+        "parent_sha256": "",
+    }

@@ -8,7 +8,7 @@ Validation runs before any math and names the file and the problem in one line.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,33 @@ REQUIRED = (
 
 class UpdateError(ForgevlaError):
     """An update file that cannot be aggregated."""
+
+
+def make_update(
+    checkpoint: dict[str, Any],
+    base_sha256: str,
+    client: str,
+    num_samples: int,
+    delta: dict[str, torch.Tensor],
+    latents: tuple[torch.Tensor, torch.Tensor],
+    metrics: dict[str, float],
+    config: dict[str, Any],
+) -> dict[str, Any]:
+    """An update file's content for a round of ``checkpoint``: deltas, per-task mean latents and their
+    counts, plain metadata; never raw data."""
+    prototypes, counts = latents
+    return {
+        "format": dict(FORMAT),
+        "round": int(checkpoint["round"]),
+        "base_sha256": base_sha256,
+        "client": client,
+        "num_samples": num_samples,
+        "delta": delta,
+        "prototypes": prototypes,
+        "prototype_counts": counts,
+        "metrics": metrics,
+        "config": config,
+    }
 
 
 def save_update(path: Path, update: dict[str, Any], force: bool = False) -> None:
@@ -141,3 +168,35 @@ def validate_update(
         if isinstance(value, float) and not math.isfinite(value):
             raise bad(f"metric {key} is NaN or Inf")
     return ValidUpdate(path, client.strip(), n, protos.clone(), counts.clone(), metrics)
+
+
+@dataclass
+class Gathered:
+    """Updates whose metadata and layout passed, and (path, one-line reason) for the others."""
+
+    valid: list[ValidUpdate] = field(default_factory=list)
+    rejected: list[tuple[str, str]] = field(default_factory=list)  # (path, one-line reason)
+
+
+def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> Gathered:
+    """Load and check every update's metadata and tensor layout (no tensor data is read); the same path
+    twice and the same client twice are rejected. Values (NaN/Inf, copies) are checked by the Gram pass."""
+    out = Gathered()
+    seen_paths: dict[Path, Path] = {}
+    seen_client: dict[str, Path] = {}
+    for path in paths:
+        try:
+            real = path.resolve()
+            if real in seen_paths:
+                raise UpdateError(f"{path}: given twice")
+            seen_paths[real] = path
+            if not path.is_file():
+                raise UpdateError(f"{path}: no such update file")
+            update = validate_update(path, load_update(path), checkpoint, base_sha256, check_values=False)
+            if update.client in seen_client:
+                raise UpdateError(f"{path}: client {update.client!r} already sent {seen_client[update.client]}")
+            seen_client[update.client] = path
+            out.valid.append(update)
+        except ForgevlaError as err:
+            out.rejected.append((str(path), str(err)))
+    return out

@@ -15,7 +15,7 @@ from typing import Any
 
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode
 from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError
-from forgevla_cli.fsutil import hash_files
+from forgevla_cli.fsutil import check_output_paths, hash_files
 from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
 from forgevla_cli.logs.extract import extract
 from forgevla_cli.logs.readers import LogFile, discover
@@ -110,15 +110,6 @@ def _work(log: LogFile, options: ExtractOptions, staging: Path) -> Answer:
     except Exception as err:
         detail = traceback.format_exc(limit=-3).strip().splitlines()[-3:]
         return (f"{log.path}: internal error: {type(err).__name__}: {err} ({' | '.join(detail)})", EXIT_FAILURE)
-
-
-def check_output_paths(inputs: Sequence[Path], out: Path) -> None:
-    """Refuse an output folder that is, or holds, one of the inputs (a re-run would read its own output)."""
-    target = out.resolve()
-    for path in inputs:
-        src = path.resolve()
-        if src == target or target in src.parents:
-            raise UsageError(f"{out}: the output folder is (or holds) the input {path}")
 
 
 def ingest(

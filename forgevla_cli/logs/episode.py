@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from forgevla_cli.config import parse_image_size
+from forgevla_cli.errors import ConfigError, UsageError
 from forgevla_cli.logs.mapping import StreamMapping
 from forgevla_cli.logs.readers import LogFile
 
@@ -76,3 +79,42 @@ class ExtractResult:
     @property
     def samples(self) -> int:
         return sum(len(e) for e in self.episodes)
+
+
+def _as_tuple(value: Any, key: str, path: Path | None) -> tuple[str, ...]:
+    if isinstance(value, str):
+        return (value,)
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    raise ConfigError(f"{path}: [ingest] {key} must be a string or a list of strings")
+
+
+def extract_options_from(table: dict[str, Any], path: Path | None) -> ExtractOptions:
+    """The ``[ingest]`` table of ``path`` (a forgevla.toml) as options; unknown keys are an error."""
+    known = {f.name for f in fields(ExtractOptions)}
+    aliases = {"camera": "cameras", "action": "actions", "state": "states"}
+    values: dict[str, Any] = {}
+    for raw_key, value in table.items():
+        key = aliases.get(raw_key, raw_key).replace("-", "_")
+        if key not in known:
+            raise ConfigError(f"{path}: unknown key {raw_key!r} in [ingest]")
+        if key in ("cameras", "actions", "states"):
+            values[key] = _as_tuple(value, raw_key, path)
+        elif key in ("rate", "max_age", "split_gap", "hdf5_fps"):
+            if not isinstance(value, int | float) or isinstance(value, bool) or value < 0:
+                raise ConfigError(f"{path}: [ingest] {raw_key} must be a non-negative number")
+            values[key] = float(value)
+        elif key in ("no_state", "rotate_180"):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{path}: [ingest] {raw_key} must be true or false")
+            values[key] = value
+        elif key == "time":
+            if value not in ("header", "log"):
+                raise ConfigError(f"{path}: [ingest] time must be 'header' or 'log'")
+            values[key] = value
+        elif key == "image_size":
+            try:
+                values[key] = parse_image_size(value)
+            except UsageError as err:
+                raise ConfigError(f"{path}: [ingest] {err}") from err
+    return ExtractOptions(**values)

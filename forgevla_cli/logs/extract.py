@@ -6,6 +6,7 @@ from collections import Counter
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -139,6 +140,44 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
     return ExtractResult(log, episodes, mapping, dropped)
 
 
+def _camera_frames(
+    path: Path,
+    stream: _Stream,
+    indices: list[int],
+    preparer: ImagePreparer,
+    cache: dict[int, EncodedImage],
+    message: Callable[[int], Any],
+) -> tuple[list[bytes], tuple[int, int], str]:
+    """One camera's encoded frames at the aligned message indices (each message prepared once), their
+    size and codec, which must not change within a log."""
+    frames: list[bytes] = []
+    shape: tuple[int, int] | None = None
+    codec = ""
+    for i in indices:
+        enc = cache.get(i)
+        if enc is None:
+            try:
+                enc = preparer(message(i))
+            except DecodeError as err:
+                raise LogError(
+                    path, f"{stream.spec.topic}: message {i} at {fmt_stamp(stream.stamps[i])} s: {err}"
+                ) from err
+            cache[i] = enc
+        if shape is None:
+            shape, codec = (enc.height, enc.width), enc.codec
+        elif shape != (enc.height, enc.width):
+            raise LogError(
+                path,
+                f"{stream.spec.topic}: frame size changes from {shape[1]}x{shape[0]} "
+                f"to {enc.width}x{enc.height}; use --image-size",
+            )
+        elif enc.codec != codec:
+            raise LogError(path, f"{stream.spec.topic}: image codec changes within the log")
+        frames.append(enc.data)
+    assert shape is not None
+    return frames, shape, codec
+
+
 def _episodes(
     path: Path,
     options: ExtractOptions,
@@ -194,33 +233,15 @@ def _episodes(
         codecs: dict[str, str] = {}
         shapes: dict[str, tuple[int, int]] = {}
         for c, stream in enumerate(cam_streams):
-            frames: list[bytes] = []
-            shape: tuple[int, int] | None = None
-            for i in kept[c].tolist():
-                enc = image_cache[c].get(i)
-                if enc is None:
-                    try:
-                        enc = preparers[c](message(stream.spec.topic, i))
-                    except DecodeError as err:
-                        raise LogError(
-                            path, f"{stream.spec.topic}: message {i} at {fmt_stamp(stream.stamps[i])} s: {err}"
-                        ) from err
-                    image_cache[c][i] = enc
-                if shape is None:
-                    shape = (enc.height, enc.width)
-                    codecs[stream.spec.name] = enc.codec
-                elif shape != (enc.height, enc.width):
-                    raise LogError(
-                        path,
-                        f"{stream.spec.topic}: frame size changes from {shape[1]}x{shape[0]} "
-                        f"to {enc.width}x{enc.height}; use --image-size",
-                    )
-                elif enc.codec != codecs[stream.spec.name]:
-                    raise LogError(path, f"{stream.spec.topic}: image codec changes within the log")
-                frames.append(enc.data)
-            images[stream.spec.name] = frames
-            assert shape is not None
-            shapes[stream.spec.name] = shape
+            frames, shape, codec = _camera_frames(
+                path,
+                stream,
+                kept[c].tolist(),
+                preparers[c],
+                image_cache[c],
+                partial(message, stream.spec.topic),
+            )
+            images[stream.spec.name], shapes[stream.spec.name], codecs[stream.spec.name] = frames, shape, codec
         vecs = [
             _stack_vectors(path, st, [getter(message(st.spec.topic, i)) for i in k.tolist()])  # type: ignore[misc]
             for st, getter, k in zip(vec_streams, getters[n_cam:], kept[n_cam:], strict=True)

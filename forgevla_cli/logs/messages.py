@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from forgevla_cli.imaging import DecodeError
+from forgevla_cli.imaging import STORE_JPEG_QUALITY, DecodeError, encode_jpeg_bgr
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
@@ -33,7 +33,6 @@ VECTOR_TYPES = frozenset(DEFAULT_FIELDS)
 RAW_CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
 JPEG_MAGIC = b"\xff\xd8"
 PNG_MAGIC = b"\x89PNG"
-JPEG_QUALITY = 95
 PNG_LEVEL = 1
 
 FloatArray = npt.NDArray[np.float32]
@@ -78,9 +77,8 @@ def _codec_of(data: bytes) -> str | None:
 
 def _encode(bgr: npt.NDArray[np.uint8], codec: str) -> bytes:
     if codec == "jpeg":
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    else:
-        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+        return encode_jpeg_bgr(bgr, STORE_JPEG_QUALITY)
+    ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
     if not ok:
         raise DecodeError(f"cannot encode image as {codec}")
     return buf.tobytes()

@@ -8,6 +8,7 @@ distribution; its top entry is the label and that probability the confidence.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from torch import nn
 from forgevla_cli.errors import ForgevlaError
 from forgevla_cli.fsutil import atomic_file
 from forgevla_cli.models.backbones import Backbone, build_backbone
+from forgevla_cli.models.inputs import EpisodeInputs, window_batch
 from forgevla_cli.torchfiles import load_format_file
 
 FORMAT = {"name": "forgevla-classifier", "version": 1}
@@ -110,6 +112,38 @@ def combine_windows(log_probs: npt.NDArray[np.float64]) -> tuple[int, float, npt
     probs /= probs.sum()
     label = int(probs.argmax())
     return label, float(probs[label]), probs
+
+
+def window_log_probs(
+    model: InstructionClassifier,
+    inputs: Sequence[EpisodeInputs],
+    starts: Sequence[Sequence[int]],
+    window: int,
+    offsets: npt.NDArray[np.int64],
+    reference: bool,
+    batch_size: int,
+) -> list[npt.NDArray[np.float64]]:
+    """Each episode's windows x M log-probabilities; windows of several episodes share a forward pass
+    (what makes annotation and validation fast on many short episodes)."""
+    episodes = list(inputs)
+    pairs = [(e, s) for e, ep_starts in enumerate(starts) for s in ep_starts]
+    logp: list[npt.NDArray[np.float64]] = []
+    with torch.inference_mode():
+        for i in range(0, len(pairs), batch_size):
+            images, actions = window_batch(episodes, pairs[i : i + batch_size], window, offsets, reference)
+            logits, _ = model(images, actions)
+            logp.append(torch.log_softmax(logits, -1).double().numpy())
+    rows = np.concatenate(logp) if logp else np.zeros((0, model.head.out_features))
+    bounds = np.concatenate([[0], np.cumsum([len(s) for s in starts])]).astype(np.int64)
+    return [rows[bounds[e] : bounds[e + 1]] for e in range(len(starts))]
+
+
+def confusion_matrix(true: Sequence[int], pred: Sequence[int], m: int) -> list[list[int]]:
+    """M x M counts: row the true instruction, column the predicted one."""
+    mat = np.zeros((m, m), dtype=np.int64)
+    for t, p in zip(true, pred, strict=True):
+        mat[t, p] += 1
+    return [[int(x) for x in row] for row in mat]
 
 
 class Classifier:

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import torch
 from torch import nn
 
 from forgevla_cli.errors import UsageError
+from forgevla_cli.imaging import CAMERA_JPEG_QUALITY, encode_jpeg
 from forgevla_cli.models.backbones import COMPACT_DEFAULTS, Backbone, build_backbone
 from forgevla_cli.models.classifier import AttentionPool
 from forgevla_cli.models.inputs import decode_frame
@@ -125,6 +125,15 @@ def load_params(model: VLAPolicy, params: dict[str, torch.Tensor]) -> None:
             own[name].copy_(value)
 
 
+def policy_from_checkpoint(checkpoint: dict[str, Any]) -> VLAPolicy:
+    """The model of a global checkpoint (its own copy of the weights), checked against its trainable list."""
+    model = build_policy(checkpoint["config"])
+    load_params(model, {k: v.clone() for k, v in checkpoint["params"].items()})
+    if set(trainable_names(model)) != set(checkpoint["trainable"]):
+        raise UsageError("the checkpoint's trainable list does not match its model")
+    return model
+
+
 def frames_tensor(frames: npt.NDArray[np.uint8]) -> torch.Tensor:
     """B x F x H x W x 3 uint8 -> B x F x 3 x H x W float in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 1, 4, 2, 3).float().div_(255.0)
@@ -159,13 +168,10 @@ class CheckpointPolicy:
         self.instruction = task.instruction
 
     def act(self, obs: Any) -> npt.NDArray[np.float32]:
-        from forgevla_cli.sim.record import JPEG_QUALITY
-
         frame = obs.images.get(self.camera)
         if frame is None:
             frame = next(iter(obs.images.values()))
-        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(frame[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        image = decode_frame(buf.tobytes() if ok else b"", self.size)
+        image = decode_frame(encode_jpeg(frame, CAMERA_JPEG_QUALITY), self.size)
         return self.predict(image, obs.state)[: self.execute]
 
     def predict(self, image: npt.NDArray[np.uint8], state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:

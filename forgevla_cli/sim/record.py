@@ -14,16 +14,15 @@ import os
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from forgevla_cli.imaging import encode_jpeg
 from forgevla_cli.logs.writers import open_log_writer
 from forgevla_cli.sim.rollout import EpisodeResult
 from forgevla_cli.sim.suites import Suite
 
 FORMATS = ("ros2-mcap", "ros2-sqlite3", "ros1", "hdf5")
 JOINT_NAMES = [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1", "panda_finger_joint2"]
-JPEG_QUALITY = 90
 TOPICS = {
     "camera": "/camera/{camera}/image_raw/compressed",
     "joints": "/joint_states",
@@ -41,13 +40,6 @@ def log_name(index: int, fmt: str) -> str:
     """File or folder name of episode ``index`` in format ``fmt``."""
     suffix = {"ros1": ".bag", "hdf5": ".hdf5"}.get(fmt, "")
     return f"episode_{index:05d}{suffix}"
-
-
-def jpeg(frame: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(frame[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    if not ok:
-        raise RuntimeError("JPEG encoding failed")
-    return buf.tobytes()
 
 
 def write_episode(path: Path, fmt: str, suite: Suite, result: EpisodeResult) -> None:
@@ -73,7 +65,7 @@ def _write_log(path: Path, fmt: str, suite: Suite, result: EpisodeResult) -> Non
         for s in result.steps:
             t = s.t_ns
             if s.frame is not None:
-                w.write(cam, t, w.compressed_image(t, jpeg(s.frame), frame_id=f"{suite.camera}_optical"))
+                w.write(cam, t, w.compressed_image(t, encode_jpeg(s.frame), frame_id=f"{suite.camera}_optical"))
             w.write(TOPICS["joints"], t, w.joint_state(t, s.joint_pos, s.joint_vel, names=JOINT_NAMES))
             w.write(TOPICS["eef"], t, w.pose_stamped(t, s.eef_pos, s.eef_quat, frame_id="panda_link0"))
             w.write(TOPICS["action"], t, w.float_array(s.action))

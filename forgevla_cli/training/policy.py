@@ -24,6 +24,7 @@ from forgevla_cli.errors import DatasetError, UsageError
 from forgevla_cli.models.inputs import decode_frame, random_shift
 from forgevla_cli.models.policy import DECODER_PREFIX, VLAPolicy, frames_tensor
 from forgevla_cli.training.losses import contrastive_planning_loss
+from forgevla_cli.training.options import RoundOptions
 
 STD_FLOOR = 1e-2  # dimensions that barely move (a fixed wrist angle) are not blown up by normalisation
 
@@ -108,6 +109,13 @@ def load_policy_data(
     )
 
 
+def site_data(checkpoint: dict[str, Any], triplets: Path, model: VLAPolicy) -> PolicyData:
+    """A site's samples for a checkpoint's model; every task in them must be one of its instructions."""
+    return load_policy_data(
+        triplets, list(checkpoint["instructions"]), checkpoint["config"], checkpoint["norm"], model.backbone.image_size
+    )
+
+
 def concat_data(parts: list[PolicyData]) -> PolicyData:
     """Several sites' samples as one set (the centralized baseline trains on their union)."""
     return PolicyData(
@@ -118,23 +126,6 @@ def concat_data(parts: list[PolicyData]) -> PolicyData:
         np.concatenate([p.tasks for p in parts]),
         sum(p.episodes for p in parts),
     )
-
-
-@dataclass
-class RoundOptions:
-    """A local round's optimisation (paper Appendix: AdamW without weight decay, warmup, two rates)."""
-
-    epochs: int = 5
-    max_steps: int | None = None
-    batch_size: int = 32
-    lr_encoder: float = 3e-4
-    lr_decoder: float = 1e-4
-    warmup_steps: int = 20
-    alpha_cp: float = 0.2
-    tau: float = 0.07
-    prox_mu: float = 0.0
-    shift: int = 4
-    seed: int = 0
 
 
 def steps_for(data_len: int, options: RoundOptions) -> int:

@@ -54,10 +54,10 @@ torch.save(base, out)
 def make_data(work: Path, n_max: int) -> None:
     import torch
 
-    from forgevla_cli.federated.aggregate import file_sha256
     from forgevla_cli.federated.checkpoint import FORMAT, save_checkpoint
     from forgevla_cli.federated.update import FORMAT as UPDATE_FORMAT
     from forgevla_cli.federated.update import save_update
+    from forgevla_cli.fsutil import file_sha256
 
     work.mkdir(parents=True, exist_ok=True)
     names = [f"layers.{k:02d}.weight" for k in range(TENSORS)]

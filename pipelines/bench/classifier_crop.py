@@ -26,10 +26,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from forgevla_cli.dataset.reader import EpisodeRecord, open_dataset
 from forgevla_cli.imaging import decode_image
-from forgevla_cli.jobs.annotate import EpisodeLabeler
 from forgevla_cli.models.backbones import COMPACT_DEFAULTS
 from forgevla_cli.models.classifier import Classifier
-from forgevla_cli.training.classifier import SeedEpisode, SeedSet, TrainOptions, train_classifier
+from forgevla_cli.models.labeling import EpisodeLabeler
+from forgevla_cli.training.classifier import TrainOptions, train_classifier
+from forgevla_cli.training.seed_set import SeedEpisode, SeedSet
 
 FINGERS_PX = 6  # the fingertips sit a few pixels below the projected flange
 

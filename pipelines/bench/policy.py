@@ -46,7 +46,7 @@ def speed_pairs(ckpt: dict, data: object, instructions: list[str], pairs: int, s
     import numpy as np
     import torch
 
-    from forgevla_cli.federated.rounds import policy_from_checkpoint
+    from forgevla_cli.models.policy import policy_from_checkpoint
     from forgevla_cli.training.policy import RoundOptions, batch, train_round
 
     out = []
@@ -94,12 +94,12 @@ def main() -> None:
     import torch
 
     from forgevla_cli.federated.checkpoint import load_checkpoint, save_checkpoint
-    from forgevla_cli.federated.rounds import init_checkpoint, policy_from_checkpoint, site_data
     from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
+    from forgevla_cli.jobs.init import init_checkpoint
     from forgevla_cli.models.backbones import parse_backbone
-    from forgevla_cli.models.policy import stored_params
+    from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
     from forgevla_cli.sim.suites import get_suite
-    from forgevla_cli.training.policy import RoundOptions, action_error, train_round
+    from forgevla_cli.training.policy import RoundOptions, action_error, site_data, train_round
 
     torch.set_num_threads(2)
     suite = get_suite(args.suite)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from forgevla_cli.federated.aggregate import file_sha256
 from forgevla_cli.federated.checkpoint import load_checkpoint
+from forgevla_cli.fsutil import file_sha256
 from tests.cli.test_cli import run
 
 REPO = Path(__file__).resolve().parents[2]

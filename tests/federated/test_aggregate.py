@@ -10,8 +10,10 @@ import pytest
 import torch
 
 from forgevla_cli.federated import aggregate as agg
-from forgevla_cli.federated import math as fm
-from forgevla_cli.federated.update import FORMAT, save_update
+from forgevla_cli.federated import algebra as fm
+from forgevla_cli.federated.memory import release_pages
+from forgevla_cli.federated.update import FORMAT, gather, save_update
+from forgevla_cli.fsutil import file_sha256
 
 SHAPES = {"a.weight": (5, 3), "a.bias": (5,), "b": (7,)}
 
@@ -37,7 +39,7 @@ def _updates(tmp_path: Path, ckpt: dict[str, Any], n: int, seed: int = 1) -> lis
                   "metrics": {}, "config": {}}  # fmt: skip
         paths.append(tmp_path / f"u{i}.pt")
         save_update(paths[-1], update)
-    found = agg.gather(paths, ckpt, "x" * 64)
+    found = gather(paths, ckpt, "x" * 64)
     assert not found.rejected
     return found.valid
 
@@ -81,7 +83,7 @@ def test_released_pages_read_back_the_same(tmp_path: Path) -> None:
     torch.save({"t": t}, tmp_path / "t.pt")
     mapped = torch.load(tmp_path / "t.pt", weights_only=True, mmap=True)["t"]
     assert float(mapped.sum()) == float(t.sum())
-    agg.release_pages(mapped)
+    release_pages(mapped)
     assert torch.equal(mapped, t)
 
 
@@ -92,8 +94,8 @@ def test_checkpoint_hash_is_kept_beside_it_and_redone_when_the_file_changes(tmp_
 
     path = tmp_path / "global-0000.pt"
     digest = save_checkpoint(path, {"x": torch.arange(5)})
-    assert digest == agg.file_sha256(path) == checkpoint_sha256(path)
+    assert digest == file_sha256(path) == checkpoint_sha256(path)
     assert (tmp_path / "global-0000.pt.sha256").is_file()
     torch.save({"x": torch.arange(6)}, path)  # replaced behind our back: other size and mtime
     os.utime(path, ns=(1, 1))
-    assert checkpoint_sha256(path) == agg.file_sha256(path) != digest
+    assert checkpoint_sha256(path) == file_sha256(path) != digest

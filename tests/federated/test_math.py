@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from forgevla_cli.federated.math import (
+from forgevla_cli.federated.algebra import (
     adaptive_coefficients,
     direct_solution,
     objective,

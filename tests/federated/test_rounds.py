@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 import torch
 
-from forgevla_cli.federated.aggregate import file_sha256
 from forgevla_cli.federated.checkpoint import load_checkpoint
+from forgevla_cli.fsutil import file_sha256
 from tests.cli.test_cli import run
 
 TASKS = ["touch the red cube", "touch the green cube", "touch the blue cube"]

@@ -27,8 +27,8 @@ pytest.importorskip("flwr", reason="Flower is not installed (the forgevla[flower
 from flwr.app import Array, ConfigRecord, Error, Message, RecordDict
 
 from forgevla_cli.errors import ConfigError
+from forgevla_cli.federated.algebra import sample_weights
 from forgevla_cli.federated.checkpoint import load_checkpoint
-from forgevla_cli.federated.math import sample_weights
 from forgevla_cli.integrations.flower.client_app import train_content
 from forgevla_cli.integrations.flower.records import (
     DELTA,
@@ -137,8 +137,9 @@ def assert_same_global(flower_ckpt: Path, file_ckpt: Path) -> float:
 
 
 def test_reply_records_hold_the_update_file(fed: Path) -> None:
-    from forgevla_cli.federated.rounds import local_round, policy_from_checkpoint, site_data
-    from forgevla_cli.training.policy import RoundOptions
+    from forgevla_cli.jobs.local_round import local_round
+    from forgevla_cli.models.policy import policy_from_checkpoint
+    from forgevla_cli.training.policy import RoundOptions, site_data
 
     ckpt = load_checkpoint(fed / "global" / "global-0000.pt")
     model = policy_from_checkpoint(ckpt)

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from forgevla_cli.federated.rounds import fresh_checkpoint, policy_from_checkpoint, random_bank
+from forgevla_cli.federated.bank import random_bank
+from forgevla_cli.federated.checkpoint import fresh_checkpoint
 from forgevla_cli.models.backbones import parse_backbone
 from forgevla_cli.models.policy import (
     DECODER_PREFIX,
@@ -16,6 +17,7 @@ from forgevla_cli.models.policy import (
     build_policy,
     load_params,
     policy_config,
+    policy_from_checkpoint,
     stored_params,
     trainable_names,
 )

@@ -12,8 +12,7 @@ import pytest
 import torch
 
 from forgevla_cli.dataset import open_dataset
-from forgevla_cli.federated.checkpoint import save_checkpoint
-from forgevla_cli.federated.rounds import fresh_checkpoint
+from forgevla_cli.federated.checkpoint import fresh_checkpoint, save_checkpoint
 from forgevla_cli.jobs.evaluate import EvalOptions, evaluate, evaluate_offline
 from forgevla_cli.jobs.ingest import ingest
 from forgevla_cli.jobs.simulate import SimulateOptions, sim_ingest_options, simulate

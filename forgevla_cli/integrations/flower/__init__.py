@@ -1,6 +1,6 @@
 """forgevla on Flower's deployment engine (the ``forgevla[flower]`` extra).
 
-The ``ClientApp`` (:mod:`.client_app`) runs :func:`forgevla_cli.federated.rounds.local_round`, the train
+The ``ClientApp`` (:mod:`.client_app`) runs :func:`forgevla_cli.jobs.local_round.local_round`, the train
 step of ``forgevla local-round``; the ``ServerApp`` (:mod:`.server_app`) runs a strategy
 (:mod:`.strategy`) whose ``aggregate_train`` writes the replies as update files and calls
 :func:`forgevla_cli.federated.aggregate.gather` and :func:`~forgevla_cli.federated.aggregate.aggregate`,

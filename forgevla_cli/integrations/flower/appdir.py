@@ -15,7 +15,7 @@ from pathlib import Path
 
 from forgevla_cli import __version__
 from forgevla_cli.errors import UsageError
-from forgevla_cli.federated.aggregate import resolve_global
+from forgevla_cli.federated.checkpoint import resolve_global
 from forgevla_cli.fsutil import atomic_write_bytes
 from forgevla_cli.integrations.flower import FLWR_QUIET_ENV, FLWR_REQUIREMENT
 from forgevla_cli.integrations.flower.settings import RUN_DEFAULTS, RunSettings

@@ -15,11 +15,12 @@ import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
-from forgevla_cli.federated.aggregate import resolve_global
-from forgevla_cli.federated.checkpoint import load_checkpoint
-from forgevla_cli.federated.rounds import local_round, policy_from_checkpoint, site_data
+from forgevla_cli.federated.checkpoint import load_checkpoint, resolve_global
 from forgevla_cli.integrations.flower.records import checkpoint_from_content, reply_content, static_sha256
 from forgevla_cli.integrations.flower.settings import NodeSettings
+from forgevla_cli.jobs.local_round import local_round
+from forgevla_cli.models.policy import policy_from_checkpoint
+from forgevla_cli.training.policy import site_data
 
 _LOCAL: dict[tuple[Path, int, int], tuple[dict[str, Any], str]] = {}
 

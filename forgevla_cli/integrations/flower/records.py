@@ -22,7 +22,7 @@ from flwr.app import Array, ArrayRecord, ConfigRecord, MetricRecord, MetricRecor
 
 from forgevla_cli.federated.update import FORMAT as UPDATE_FORMAT
 from forgevla_cli.federated.update import UpdateError
-from forgevla_cli.training.policy import RoundOptions
+from forgevla_cli.training.options import RoundOptions
 
 ARRAYS, BANK, CONFIG = "arrays", "bank", "config"
 DELTA, LATENTS, METRICS, UPDATE = "delta", "latents", "metrics", "update"
@@ -108,7 +108,7 @@ def checkpoint_from_content(
 
 
 def reply_content(update: dict[str, Any], timing: dict[str, float]) -> RecordDict:
-    """A site's reply: the update dict of :func:`~forgevla_cli.federated.rounds.local_round`."""
+    """A site's reply: the update dict of :func:`~forgevla_cli.jobs.local_round.local_round`."""
     metrics: dict[str, MetricRecordValues] = {
         str(k): float(v) for k, v in update["metrics"].items() if isinstance(v, int | float)
     }

@@ -15,6 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import ConfigError
+from forgevla_cli.federated.options import DEFAULTS as SERVER
+from forgevla_cli.federated.options import STRATEGIES
+from forgevla_cli.training.options import DEFAULTS as LOCAL
 
 RUN_DEFAULTS: dict[str, bool | int | float | str] = {
     "num-server-rounds": 3,
@@ -26,24 +29,28 @@ RUN_DEFAULTS: dict[str, bool | int | float | str] = {
     "population-samples": 0,  # samples of all sites under client sampling; 0: estimated (sum n_i / p)
     "round-timeout": 3600.0,
     # forgevla aggregate
-    "strategy": "forgevla",
-    "alpha-ag": 0.1,
-    "eps-ag": 1e-8,
+    "strategy": SERVER.strategy,
+    "alpha-ag": SERVER.alpha_ag,
+    "eps-ag": SERVER.eps_ag,
     "max-update-norm": 0.0,
     "clip-update-norm": 0.0,
     # forgevla local-round
-    "epochs": 5,
+    "epochs": LOCAL.epochs,
     "max-steps": 0,
-    "batch-size": 32,
-    "lr-encoder": 0.0,
-    "lr-decoder": 1e-4,
-    "warmup-steps": 20,
-    "alpha-cp": 0.2,
-    "tau": 0.07,
-    "prox-mu": 0.0,
-    "seed": 0,
+    "batch-size": LOCAL.batch_size,
+    "lr-encoder": 0.0,  # the backbone's default
+    "lr-decoder": LOCAL.lr_decoder,
+    "warmup-steps": LOCAL.warmup_steps,
+    "alpha-cp": LOCAL.alpha_cp,
+    "tau": LOCAL.tau,
+    "prox-mu": LOCAL.prox_mu,
+    "seed": LOCAL.seed,
 }
 """Every run config key with its default (what ``forgevla flower app`` writes into the pyproject)."""
+
+UNSET_AS_ZERO = frozenset({"population-samples", "max-update-norm", "clip-update-norm", "max-steps", "lr-encoder"})
+"""Optional numbers: 0 in the run config means unset (None in the options)."""
+RENAMES = {"num-server-rounds": "rounds", "global": "global_path"}
 
 NODE_KEYS = ("triplets", "global", "client", "threads")
 
@@ -109,37 +116,15 @@ class RunSettings:
             _positive(f[key], key, where, allow_zero=True)
         if not 0 < f["fraction-train"] <= 1:
             raise ConfigError(f"{where}: fraction-train must be in (0, 1], not {f['fraction-train']!r}")
-        if f["strategy"] not in ("forgevla", "fedavg"):
+        if f["strategy"] not in STRATEGIES:
             raise ConfigError(f"{where}: strategy must be forgevla or fedavg, not {f['strategy']!r}")
 
-        def opt(key: str) -> Any:
-            return f[key] or None
-
-        return cls(
-            rounds=f["num-server-rounds"],
-            global_path=Path(f["global"]).expanduser(),
-            updates=Path(f["updates"]).expanduser() if f["updates"] else None,
-            fraction_train=f["fraction-train"],
-            min_nodes=f["min-nodes"],
-            min_train_nodes=f["min-train-nodes"],
-            population_samples=opt("population-samples"),
-            round_timeout=f["round-timeout"],
-            strategy=f["strategy"],
-            alpha_ag=f["alpha-ag"],
-            eps_ag=f["eps-ag"],
-            max_update_norm=opt("max-update-norm"),
-            clip_update_norm=opt("clip-update-norm"),
-            epochs=f["epochs"],
-            max_steps=opt("max-steps"),
-            batch_size=f["batch-size"],
-            lr_encoder=opt("lr-encoder"),
-            lr_decoder=f["lr-decoder"],
-            warmup_steps=f["warmup-steps"],
-            alpha_cp=f["alpha-cp"],
-            tau=f["tau"],
-            prox_mu=f["prox-mu"],
-            seed=f["seed"],
-        )
+        values: dict[str, Any] = {
+            RENAMES.get(k, k.replace("-", "_")): (v or None) if k in UNSET_AS_ZERO else v for k, v in f.items()
+        }
+        values["global_path"] = Path(f["global"]).expanduser()
+        values["updates"] = Path(f["updates"]).expanduser() if f["updates"] else None
+        return cls(**values)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ dropped with a log line; a round left with no valid update keeps the global mode
 Client sampling: each round ``K = max(floor(fraction_train * N), min_train_nodes)`` of the N connected
 sites are drawn uniformly (seeded by the run's seed and the round). Each site then takes part with
 probability ``p = K / N``, and the aggregation uses the unbiased weights ``w_i / p`` of the paper's
-appendix (:func:`~forgevla_cli.federated.math.sample_weights`), with ``w_i = n_i / population-samples``
+appendix (:func:`~forgevla_cli.federated.algebra.sample_weights`), with ``w_i = n_i / population-samples``
 (estimated as ``sum n_i / p`` when not given).
 """
 
@@ -20,6 +20,7 @@ import random
 import re
 import time
 from collections.abc import Iterable
+from dataclasses import asdict
 from logging import ERROR, INFO, WARNING
 from pathlib import Path
 from typing import Any
@@ -30,25 +31,18 @@ from flwr.serverapp.strategy import FedAvg
 from flwr.supercore import log
 
 from forgevla_cli.errors import ForgevlaError, UsageError
-from forgevla_cli.federated.aggregate import (
-    AggregateOptions,
-    NothingValid,
-    aggregate,
-    gather,
-    next_checkpoint_path,
-    resolve_global,
-)
-from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, save_checkpoint
-from forgevla_cli.federated.rounds import default_lr_encoder
+from forgevla_cli.federated.aggregate import NothingValid
+from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, next_checkpoint_path, resolve_global
+from forgevla_cli.federated.options import AggregateOptions, aggregate_options
 from forgevla_cli.federated.update import save_update
-from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.integrations.flower.records import (
     round_content,
     static_sha256,
     update_from_content,
 )
 from forgevla_cli.integrations.flower.settings import RunSettings
-from forgevla_cli.training.policy import RoundOptions
+from forgevla_cli.jobs.aggregate import NoValidUpdate, server_step
+from forgevla_cli.training.options import round_options
 
 NODE_POLL_S = 1.0
 
@@ -81,19 +75,7 @@ class ForgevlaStrategy(FedAvg):
         if upcoming.exists():
             raise UsageError(f"{upcoming}: exists; start from the latest checkpoint (pass its folder as global)")
         self.updates_root = (settings.updates or self.path.parent / "flower-updates") / f"run-{run_id}"
-        s = settings
-        self.round_options = RoundOptions(
-            epochs=s.epochs,
-            max_steps=s.max_steps,
-            batch_size=s.batch_size,
-            lr_encoder=s.lr_encoder or default_lr_encoder(self.checkpoint),
-            lr_decoder=s.lr_decoder,
-            warmup_steps=s.warmup_steps,
-            alpha_cp=s.alpha_cp,
-            tau=s.tau,
-            prox_mu=s.prox_mu,
-            seed=s.seed,
-        )
+        self.round_options = round_options(asdict(settings), self.checkpoint)
         self.participation: dict[int, float | None] = {}
         self.written: list[Path] = []
 
@@ -141,16 +123,14 @@ class ForgevlaStrategy(FedAvg):
         ]
 
     def aggregate_options(self, server_round: int) -> AggregateOptions:
-        s = self.settings
         p = self.participation.get(server_round)
-        return AggregateOptions(
-            strategy=s.strategy,
-            alpha_ag=s.alpha_ag,
-            eps_ag=s.eps_ag,
-            participation_prob=p,
-            population_samples=s.population_samples if p is not None else None,
-            max_update_norm=s.max_update_norm,
-            clip_update_norm=s.clip_update_norm,
+        settings = asdict(self.settings)
+        return aggregate_options(
+            {
+                **settings,
+                "participation_prob": p,
+                "population_samples": settings["population_samples"] if p is not None else None,
+            }
         )
 
     def _write_updates(self, server_round: int, replies: Iterable[Message]) -> tuple[list[Path], list[str]]:
@@ -181,42 +161,35 @@ class ForgevlaStrategy(FedAvg):
     ) -> tuple[ArrayRecord | None, MetricRecord | None]:
         """``forgevla aggregate`` on the replies: the next global checkpoint, or None (round dropped)."""
         paths, dropped = self._write_updates(server_round, replies)
-        gathered = gather(paths, self.checkpoint, self.sha256)
-        rejected = list(gathered.rejected)
-        result: dict[str, Any] | None = None
-        if gathered.valid:
-            try:
-                result, report, screened = aggregate(
-                    self.checkpoint, self.sha256, gathered.valid, self.aggregate_options(server_round)
-                )
-                rejected += screened
-            except NothingValid as err:
-                rejected += err.rejected
-            except (UsageError, ValueError) as err:  # e.g. population-samples below the participants' samples
-                log(ERROR, "round %d: not aggregated: %s", server_round, err)
+        rejected: list[tuple[str, str]] = []
+        done = None
+        try:
+            done = server_step(
+                self.path,
+                self.checkpoint,
+                self.sha256,
+                paths,
+                self.aggregate_options(server_round),
+                skip_invalid=True,
+                on_rejected=rejected.extend,
+                report_extra={"server_round": server_round},
+                unread=[("", r) for r in dropped],
+            )
+        except (NothingValid, NoValidUpdate):
+            pass
+        except (UsageError, ValueError) as err:  # e.g. population-samples below the participants' samples
+            log(ERROR, "round %d: not aggregated: %s", server_round, err)
         for reason in dropped + [r for _, r in rejected]:
             log(WARNING, "round %d: dropped %s", server_round, reason)
-        if result is None:
+        if done is None:
             log(WARNING, "round %d: no valid update; the global model stays %s", server_round, self.path)
             return None, None
-        target = next_checkpoint_path(self.path, int(self.checkpoint["round"]))
-        report.update(
-            {
-                "global": str(self.path),
-                "out": str(target),
-                "server_round": server_round,
-                "rejected": [{"file": f, "reason": r} for f, r in rejected]
-                + [{"file": "", "reason": r} for r in dropped],
-            }
-        )
-        atomic_write_json(target.with_suffix(".json"), report)  # first: the checkpoint marks the round done
-        sha = save_checkpoint(target, result)
-        self.path, self.checkpoint, self.sha256 = target, load_checkpoint(target), sha
-        self.written.append(target)
-        clients = report["clients"]
-        log(INFO, "round %d: %d update(s), %d dropped, bank rows refreshed %d -> %s", server_round, len(clients),
-            len(dropped) + len(rejected), len(report["bank_refreshed"]), target)  # fmt: skip
-        return self.global_arrays(), MetricRecord(_round_metrics(report, len(dropped) + len(rejected)))
+        self.path, self.checkpoint, self.sha256 = done.path, load_checkpoint(done.path), done.sha256
+        self.written.append(done.path)
+        report = done.report
+        log(INFO, "round %d: %d update(s), %d dropped, bank rows refreshed %d -> %s", server_round,
+            len(report["clients"]), len(done.rejected), len(report["bank_refreshed"]), done.path)  # fmt: skip
+        return self.global_arrays(), MetricRecord(_round_metrics(report, len(done.rejected)))
 
 
 def _round_metrics(report: dict[str, Any], dropped: int) -> dict[str, MetricRecordValues]:

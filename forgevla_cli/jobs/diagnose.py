@@ -19,10 +19,10 @@ def diagnose(
 ) -> dict[str, Any]:
     """Per-task mean latents, their distance matrix and margin; with ``out``, writes diagnose.json,
     distances.png and (``tsne``) tsne.png there."""
-    from forgevla_cli.federated.rounds import policy_from_checkpoint, site_data
     from forgevla_cli.fsutil import atomic_write_json
+    from forgevla_cli.models.policy import policy_from_checkpoint
     from forgevla_cli.plots import plot_embedding, plot_matrix
-    from forgevla_cli.training.policy import sample_latents
+    from forgevla_cli.training.policy import sample_latents, site_data
 
     instructions = list(checkpoint["instructions"])
     model = policy_from_checkpoint(checkpoint)

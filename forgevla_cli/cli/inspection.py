@@ -8,9 +8,10 @@ from typing import Any
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, json_option, progress
+from forgevla_cli.cli.common import echo_json, error_line, progress
+from forgevla_cli.cli.options import json_option
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
-from forgevla_cli.jobs.inspect import inspect_paths
+from forgevla_cli.jobs.inspection import inspect_paths
 
 EXAMPLE = """\b
 Examples:

@@ -1,4 +1,4 @@
-"""What the federated commands share: finding the global checkpoint and loading it with its hash."""
+"""Finding the global checkpoint a federated command works from: a flag, else forgevla.toml."""
 
 from __future__ import annotations
 
@@ -7,14 +7,12 @@ from typing import Any
 
 from forgevla_cli.config import load_config
 from forgevla_cli.errors import UsageError
+from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, resolve_global
 
 
 def global_checkpoint(flag: Path | None) -> tuple[Path, dict[str, Any], str]:
     """``--global`` (a file, or a folder: its latest global-NNNN.pt), else ``[federation] global`` of
     forgevla.toml; returns the path, the validated checkpoint and the file's sha256."""
-    from forgevla_cli.federated.aggregate import resolve_global
-    from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint
-
     path = flag or load_config().get("federation", "global")
     if path is None:
         raise UsageError("no global checkpoint: pass --global PATH or set [federation] global in forgevla.toml")

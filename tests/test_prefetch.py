@@ -7,7 +7,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from forgevla_cli.jobs.annotate import prefetch
+from forgevla_cli.prefetch import THREAD_NAME, prefetch
 
 
 def test_prefetch_keeps_order_and_raises_errors_in_place() -> None:
@@ -37,5 +37,5 @@ def test_leaving_early_stops_the_thread() -> None:
     for x in prefetch(endless(), 3):
         if x == 5:
             break
-    assert not any(t.name == "annotate-prefetch" for t in threading.enumerate())
+    assert not any(t.name == THREAD_NAME for t in threading.enumerate())
     assert len(produced) <= 5 + 1 + 3 + 1  # what was consumed, the queue and the item in hand

@@ -1,0 +1,117 @@
+"""``forgevla aggregate``, the one server step that the command, the experiment and the Flower strategy
+run: under the checkpoint folder's lock, gather and validate the update files, aggregate the valid ones,
+write the report, then the next global checkpoint (which marks the round done)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.errors import UsageError
+from forgevla_cli.federated.aggregate import NothingValid, aggregate
+from forgevla_cli.federated.checkpoint import next_checkpoint_path, publish_checkpoint
+from forgevla_cli.federated.options import AggregateOptions
+from forgevla_cli.federated.update import UpdateError, gather
+from forgevla_cli.fsutil import FolderBusy, folder_lock
+
+SERVER_LOCK = ".forgevla-server.lock"
+"""Held by the server step in the checkpoint folder: two aggregations at once are refused."""
+
+Rejected = list[tuple[str, str]]
+"""(update file, one-line reason) for each update left out."""
+
+
+class NoValidUpdate(UsageError):
+    """No update passed the metadata and layout checks."""
+
+
+class InvalidUpdates(UpdateError):
+    """Some updates failed their checks and the step was not told to skip them: nothing was written."""
+
+    def __init__(self, rejected: Rejected, total: int) -> None:
+        super().__init__(f"{len(rejected)} of {total} update(s) invalid; nothing written")
+        self.rejected = rejected
+        self.total = total
+
+
+@dataclass
+class Published:
+    """What the step wrote: the checkpoint, its sha256 and report, and the updates it left out."""
+
+    path: Path
+    sha256: str
+    report: dict[str, Any]
+    rejected: Rejected
+
+
+def server_step(
+    global_path: Path,
+    checkpoint: dict[str, Any],
+    base_sha256: str,
+    updates: Sequence[Path],
+    options: AggregateOptions,
+    target: Path | None = None,
+    skip_invalid: bool = False,
+    on_rejected: Callable[[Rejected], None] | None = None,
+    report_extra: dict[str, Any] | None = None,
+    unread: Sequence[tuple[str, str]] = (),
+) -> Published:
+    """Aggregate ``updates`` of the round of ``checkpoint`` into ``target`` (default: the next
+        ``global-NNNN.pt`` beside it). ``on_rejected`` hears of the updates left out as each check finds them;
+    ``unread`` lists what never became an update file (a malformed Flower reply), reported with them.
+
+        Raises :class:`InvalidUpdates` (unless ``skip_invalid``), :class:`NoValidUpdate` or
+        :class:`~forgevla_cli.federated.aggregate.NothingValid` when the metadata or the value checks leave
+        nothing, ``UsageError`` when the folder is busy or the target exists."""
+    target = target or next_checkpoint_path(global_path, int(checkpoint["round"]))
+    try:
+        with folder_lock(target.parent, SERVER_LOCK):
+            return _step(global_path, checkpoint, base_sha256, list(updates), options, target, skip_invalid,
+                         on_rejected or (lambda _: None), report_extra or {}, list(unread))  # fmt: skip
+    except FolderBusy as err:
+        raise UsageError(str(err)) from err
+
+
+def _step(
+    global_path: Path,
+    checkpoint: dict[str, Any],
+    base_sha256: str,
+    updates: list[Path],
+    options: AggregateOptions,
+    target: Path,
+    skip_invalid: bool,
+    on_rejected: Callable[[Rejected], None],
+    report_extra: dict[str, Any],
+    unread: Rejected,
+) -> Published:
+    if target.exists():
+        raise UsageError(f"{target}: exists; the server never writes over a checkpoint")
+    gathered = gather(updates, checkpoint, base_sha256)
+
+    def refuse(rejected: Rejected) -> None:
+        on_rejected(rejected)
+        if rejected and not skip_invalid:
+            raise InvalidUpdates(rejected, len(updates))
+
+    refuse(gathered.rejected)
+    if not gathered.valid:
+        raise NoValidUpdate("no valid update to aggregate")
+    try:
+        result, report, screened = aggregate(checkpoint, base_sha256, gathered.valid, options)
+    except NothingValid as err:
+        on_rejected(err.rejected)
+        raise
+    refuse(screened)
+    rejected = gathered.rejected + screened + unread
+    report.update(
+        {
+            "global": str(global_path),
+            "out": str(target),
+            **report_extra,
+            "rejected": [{"file": f, "reason": r} for f, r in rejected],
+        }
+    )
+    sha = publish_checkpoint(target, result, report)
+    return Published(target, sha, report, rejected)

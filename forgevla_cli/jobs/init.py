@@ -1,0 +1,45 @@
+"""``forgevla init``: the round-0 global checkpoint from the public seed set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from forgevla_cli.dataset.reader import open_dataset
+from forgevla_cli.errors import DatasetError
+from forgevla_cli.federated.bank import bank_from_latents
+from forgevla_cli.federated.checkpoint import fresh_checkpoint
+from forgevla_cli.models.policy import policy_config, policy_from_checkpoint
+from forgevla_cli.training.policy import load_policy_data, mean_latents, norm_stats
+
+
+def init_checkpoint(
+    instructions: list[str],
+    seed_set: Path,
+    backbone: dict[str, Any],
+    camera: str | None = None,
+    classifier_sha256: str = "",
+    random_bank_rows: bool = False,
+    seed: int = 0,
+    **policy_overrides: Any,
+) -> dict[str, Any]:
+    """Round 0: fresh weights (seeded), normalisation statistics and the bank U^0 from the seed set (each
+    task's mean normalised latent under the initial model, unless ``random_bank_rows``)."""
+    ds = open_dataset(seed_set)
+    if len(ds) == 0:
+        raise DatasetError(f"{seed_set}: no episodes")
+    cam = camera or ds.cameras[0]
+    if cam not in ds.cameras:
+        raise DatasetError(f"{seed_set}: has no camera {cam!r} (it has {', '.join(ds.cameras)})")
+    state_dim, action_dim = int(ds.info.get("state_dim") or 0), int(ds.info["action_dim"])
+    if state_dim <= 0:
+        raise DatasetError(f"{seed_set}: has no robot state; the policy needs proprioception")
+    config = policy_config(backbone, state_dim, action_dim, cam, **policy_overrides)
+    norm = norm_stats([seed_set])
+    ckpt = fresh_checkpoint(instructions, config, norm, seed, classifier_sha256=classifier_sha256)
+    if not random_bank_rows:
+        model = policy_from_checkpoint(ckpt)
+        data = load_policy_data(seed_set, instructions, config, norm, model.backbone.image_size)
+        protos, counts = mean_latents(model, data, instructions)
+        ckpt["bank"] = bank_from_latents(protos, counts, ckpt["bank"])
+    return ckpt
