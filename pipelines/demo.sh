@@ -3,18 +3,25 @@
 #   the server trains the instruction classifier on the public seed set (samples/seed) and initialises
 #   the global policy; each of the three sites (ROS1 bags, ROS2 sqlite3, ROS2 mcap; 3 tasks each)
 #   inspects and ingests its logs, annotates them with the classifier and trains local rounds; the
-#   server aggregates each round (pipelines/federation.sh); the final checkpoint is rolled out in
-#   simulation; a table sums it up (annotation accuracy per site, losses per round, success rate).
+#   server aggregates each round (pipelines/federation.sh); every round's global model gets a few
+#   rollouts and the final one more; a table sums it up (annotation accuracy per site, losses and
+#   success per round, the final success rate).
 # Usage: pipelines/demo.sh [OUT]   (default OUT: build/demo; a re-run resumes and skips what is done)
-# Settings (environment): ROUNDS (4), EPOCHS (15, local epochs per round), EVAL_EPISODES (5 per task),
-# CLASSIFIER_EPOCHS (20), THREADS (torch threads per command; default: one per core).
+# Settings (environment): ROUNDS (10), EPOCHS (1, local epochs per round),
+# PRETRAIN_EPOCHS (20, the server's warm start on the seed set), EVAL_EPISODES (5 per task),
+# ROUND_EVAL (1 rollout per task for each round's model), CLASSIFIER_EPOCHS (20), THREADS (torch threads
+# per command; default: one per core), AGGREGATE (the server's options, "--strategy fedavg --server-lr 3").
 set -euo pipefail
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then
   awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0
 fi
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 out="$(mkdir -p "${1:-$repo/build/demo}" && cd "${1:-$repo/build/demo}" && pwd)"
-rounds="${ROUNDS:-4}" epochs="${EPOCHS:-15}" eval_episodes="${EVAL_EPISODES:-5}"
+# the recipe (pipelines/experiments/RESULTS.md, "The recipe"): a warm start on the seed set, short local
+# rounds, each site keeping its optimiser state
+rounds="${ROUNDS:-10}" epochs="${EPOCHS:-1}" pretrain="${PRETRAIN_EPOCHS:-20}"
+aggregate="${AGGREGATE:---strategy fedavg --server-lr 3}"
+eval_episodes="${EVAL_EPISODES:-5}" round_eval="${ROUND_EVAL:-1}"
 threads=()
 [[ -n "${THREADS:-}" ]] && threads=(--workers "$THREADS")
 sites=(site-a site-b site-c)
@@ -43,7 +50,7 @@ fi
 if [[ ! -f global/global-0000.pt ]]; then
   step "server: forgevla init --seed-set samples/seed --out global/global-0000.pt"
   run forgevla init --instructions "$repo/samples/instructions.txt" --seed-set "$repo/samples/seed" \
-    --out global/global-0000.pt --classifier classifier.pt
+    --out global/global-0000.pt --classifier classifier.pt --pretrain-epochs "$pretrain" ${threads[@]+"${threads[@]}"}
 fi
 
 # --- the site folders the federation runs in: the logs, and a forgevla.toml naming the server's files
@@ -58,9 +65,19 @@ for site in "${sites[@]}"; do
 done
 
 # --- the rounds: every site annotates and trains, the server aggregates
-step "pipelines/federation.sh --rounds $rounds server ${sites[*]/#/sites/} -- --epochs $epochs"
-run "$repo/pipelines/federation.sh" --rounds "$rounds" --labels-name labels.json "$server" \
-  "${sites[@]/#/$out/sites/}" -- --epochs "$epochs" --lr-encoder 1e-3 --lr-decoder 1e-3 ${threads[@]+"${threads[@]}"}
+local=(--epochs "$epochs" --lr-encoder 1e-3 --lr-decoder 1e-3 --optimizer-state .forgevla/optimizer.pt)
+step "pipelines/federation.sh --rounds $rounds --aggregate \"$aggregate\" server ${sites[*]/#/sites/} -- ${local[*]}"
+run "$repo/pipelines/federation.sh" --rounds "$rounds" --labels-name labels.json --aggregate "$aggregate" "$server" \
+  "${sites[@]/#/$out/sites/}" -- "${local[@]}" ${threads[@]+"${threads[@]}"}
+
+# --- a few rollouts of every round's global model (1 per task by default), so the table shows it learn
+step "server: forgevla evaluate global-NNNN.pt -n $round_eval, every round"
+for ckpt in "$server"/global/global-[0-9][0-9][0-9][0-9].pt; do
+  name="$(basename "$ckpt" .pt)"
+  [[ -f "$server/eval-rounds/$name.json" ]] && continue
+  run forgevla -q evaluate "$ckpt" --suite tabletop-reach --tasks 0,1,2,3,4,5,6,7,8 --episodes-per-task "$round_eval" \
+    --seed 1 --out "$server/eval-rounds/$name.json" > /dev/null
+done
 
 # --- evaluate the final checkpoint in simulation on the tasks the sites hold (0-8)
 final="$(ls "$server"/global/global-[0-9]*.pt | tail -n1)"
@@ -81,14 +98,23 @@ for site in sites:
     acc = r.get("accuracy")
     print(f"{site:<8} {r['episodes']:>8} {r['accepted']:>9} {'-' if acc is None else f'{100 * acc:.1f}%':>8}")
 print()
-print(f"{'round':<6} " + " ".join(f"{s:>10}" for s in sites) + f" {'mean':>10}   (local task loss)")
+rounds = out / "server" / "eval-rounds"
+def success(name):
+    path = rounds / f"{name}.json"
+    if not path.is_file():
+        return "-"
+    ev = json.loads(path.read_text())
+    return f"{sum(t['successes'] for t in ev['per_task'])}/{ev['episodes']}"
+print(f"{'round':<6} " + " ".join(f"{s:>10}" for s in sites) + f" {'mean':>10}   (local task loss)  {'success':>8}")
+print(f"{0:<6} " + " ".join(f"{'':>10}" for s in sites) + f" {'':>10}   {'':>16}  {success('global-0000'):>8}")
 reports = sorted((out / "server" / "global").glob("global-[0-9][0-9][0-9][0-9].json"))
 for path in reports:
     rep = json.loads(path.read_text())
     loss = {c["client"]: c["metrics"]["task_loss"] for c in rep["clients"]}
     n = {c["client"]: c["num_samples"] for c in rep["clients"]}
     mean = sum(loss[c] * n[c] for c in loss) / sum(n.values())
-    print(f"{rep['round']:<6} " + " ".join(f"{loss.get(s, float('nan')):>10.4f}" for s in sites) + f" {mean:>10.4f}")
+    print(f"{rep['round']:<6} " + " ".join(f"{loss.get(s, float('nan')):>10.4f}" for s in sites) + f" {mean:>10.4f}"
+          f"   {'':>16}  {success(path.stem):>8}")
 ev = json.loads((out / "server" / "eval.json").read_text())
 pk = ", ".join(f"Pass@{k} {v:.2f}" for k, v in ev["pass_at_k"].items())
 print()

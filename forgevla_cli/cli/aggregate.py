@@ -8,15 +8,16 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info
-from forgevla_cli.cli.options import json_option
+from forgevla_cli.cli.options import FiniteFloatRange, json_option
 from forgevla_cli.errors import EXIT_FAILURE
-from forgevla_cli.federated.options import DEFAULTS, STRATEGIES
+from forgevla_cli.federated.options import DEFAULTS, SERVER_OPTIMIZERS, STRATEGIES
 
 EXAMPLE = """\b
 Examples:
   forgevla aggregate updates/*.pt
   forgevla aggregate updates/*.pt --global global/ --out global/global-0003.pt
   forgevla aggregate updates/*.pt --strategy fedavg
+  forgevla aggregate updates/*.pt --server-opt fedadam --server-lr 0.05   # state kept in the checkpoint
   forgevla aggregate updates/*.pt --skip-invalid --max-update-norm 50
   forgevla aggregate updates/*.pt --participation-prob 0.5 --population-samples 120000
 
@@ -30,27 +31,47 @@ file); the report goes beside it as global-NNNN.json.
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--out", "-o", type=click.Path(path_type=Path), help="Checkpoint to write [default: the next one].")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default=DEFAULTS.strategy, show_default=True)
-@click.option("--alpha-ag", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.alpha_ag, show_default=True)
+@click.option("--alpha-ag", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.alpha_ag, show_default=True)
 @click.option(
     "--eps-ag",
-    type=click.FloatRange(min=0),
+    type=FiniteFloatRange(min=0),
     default=DEFAULTS.eps_ag,
     show_default=True,
     help="Regulariser of ||g_i||^2, relative to the updates' mean squared norm.",
 )
 @click.option(
     "--participation-prob",
-    type=click.FloatRange(0, 1, min_open=True),
-    help="Clients were sampled with this probability: unbiased weights w_i / p.",
+    type=FiniteFloatRange(0, 1, min_open=True),
+    help="Clients were sampled with this probability: weights w_i / p (unbiased with --population-samples).",
 )
 @click.option(
     "--population-samples",
     type=click.IntRange(min=1),
-    help="Samples of all clients (sampled or not) [default: estimated as the participants' / p].",
+    help="Samples of all clients (sampled or not) [default: the participants' / p, a biased ratio estimate].",
 )
+@click.option(
+    "--server-opt",
+    type=click.Choice(SERVER_OPTIMIZERS),
+    default=DEFAULTS.server_opt,
+    show_default=True,
+    help="Server optimiser over the aggregate: sgd, FedAvgM, FedAdam or FedYogi (as Flower defines them).",
+)
+@click.option(
+    "--server-lr",
+    type=FiniteFloatRange(min=0, min_open=True),
+    help="Server learning rate [default: 1 sgd and fedavgm, 0.1 fedadam, 0.01 fedyogi].",
+)
+@click.option("--server-momentum", type=FiniteFloatRange(0, 1, max_open=True), default=DEFAULTS.server_momentum,
+              show_default=True, help="FedAvgM's momentum.")  # fmt: skip
+@click.option("--server-beta1", type=FiniteFloatRange(0, 1, max_open=True), default=DEFAULTS.server_beta1,
+              show_default=True, help="FedAdam/FedYogi first-moment decay.")  # fmt: skip
+@click.option("--server-beta2", type=FiniteFloatRange(0, 1, max_open=True), default=DEFAULTS.server_beta2,
+              show_default=True, help="FedAdam/FedYogi second-moment decay.")  # fmt: skip
+@click.option("--server-tau", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.server_tau,
+              show_default=True, help="FedAdam/FedYogi adaptivity (added to sqrt(v)).")  # fmt: skip
 @click.option("--skip-invalid", is_flag=True, help="Aggregate the valid updates, list the others, exit 1.")
-@click.option("--max-update-norm", type=click.FloatRange(min=0, min_open=True), help="Reject larger updates.")
-@click.option("--clip-update-norm", type=click.FloatRange(min=0, min_open=True), help="Scale larger updates down.")
+@click.option("--max-update-norm", type=FiniteFloatRange(min=0, min_open=True), help="Reject larger updates.")
+@click.option("--clip-update-norm", type=FiniteFloatRange(min=0, min_open=True), help="Scale larger updates down.")
 @json_option
 def aggregate_command(
     updates: tuple[Path, ...],
@@ -64,6 +85,12 @@ def aggregate_command(
     skip_invalid: bool,
     max_update_norm: float | None,
     clip_update_norm: float | None,
+    server_opt: str,
+    server_lr: float | None,
+    server_momentum: float,
+    server_beta1: float,
+    server_beta2: float,
+    server_tau: float,
     as_json: bool,
 ) -> None:
     """Aggregate UPDATE files into the next global checkpoint and refresh the task bank.
@@ -87,6 +114,12 @@ def aggregate_command(
             "population_samples": population_samples,
             "max_update_norm": max_update_norm,
             "clip_update_norm": clip_update_norm,
+            "server_opt": server_opt,
+            "server_lr": server_lr,
+            "server_momentum": server_momentum,
+            "server_beta1": server_beta1,
+            "server_beta2": server_beta2,
+            "server_tau": server_tau,
         }
     )
     path, ckpt, sha = global_checkpoint(global_path)
@@ -114,8 +147,14 @@ def aggregate_command(
                 f"|g|={c['update_norm']:.4g} proj fedavg {c['projection_fedavg']:.3f} -> {c['projection_result']:.3f}"
             )
         info(
-            f"round {report['round']} ({options.strategy}, {len(report['clients'])} updates): bank rows refreshed "
+            f"round {report['round']} ({options.strategy}, server {options.server_opt}, {len(report['clients'])} "
+            f"updates): |fedavg| {report['fedavg_norm']:.4g}, |step| {report['server_step_norm']:.4g}, mean cosine "
+            f"{_maybe(report['mean_pairwise_cosine'])}; bank rows refreshed "
             f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {done.path}"
         )
     if done.rejected:
         sys.exit(EXIT_FAILURE)
+
+
+def _maybe(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"

@@ -8,7 +8,14 @@ from typing import Any
 import click
 
 from forgevla_cli.cli.common import echo_json, error_line, format_confusion, info, progress
-from forgevla_cli.cli.options import default_workers, extract_options, json_option, mapping_options, workers_option
+from forgevla_cli.cli.options import (
+    FiniteFloatRange,
+    default_workers,
+    extract_options,
+    json_option,
+    mapping_options,
+    workers_option,
+)
 from forgevla_cli.config import load_config, options_from
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.dataset.reader import is_dataset
@@ -45,7 +52,7 @@ Exit codes: 0 every source annotated (or already there), 1 a source failed, 2 us
 )
 @click.option(
     "--min-confidence",
-    type=click.FloatRange(0, 1),
+    type=FiniteFloatRange(0, 1),
     help="Leave out (and list) episodes below this confidence [default: 0.5].",
 )
 @click.option(

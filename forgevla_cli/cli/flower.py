@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info
-from forgevla_cli.cli.options import json_option
+from forgevla_cli.cli.options import FiniteFloatRange, json_option
 
 APP_EXAMPLE = """\b
 Examples:
@@ -48,10 +48,10 @@ def flower() -> None:
 @click.option("--rounds", type=click.IntRange(min=1), default=3, show_default=True, help="num-server-rounds.")
 @click.option(
     "--fraction-train",
-    type=click.FloatRange(0, 1, min_open=True),
+    type=FiniteFloatRange(0, 1, min_open=True),
     default=1.0,
     show_default=True,
-    help="Sites sampled per round (unbiased weights w_i / p).",
+    help="Sites sampled per round (weights w_i / p; unbiased with population-samples).",
 )
 @click.option("--superlink", default="127.0.0.1:9093", show_default=True, help="HOST:PORT the flwr CLI connects to.")
 @click.option("--set", "assignments", metavar="KEY=VALUE", multiple=True, help="Any other run config value.")

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info
-from forgevla_cli.cli.options import default_workers, json_option, workers_option
+from forgevla_cli.cli.options import FiniteFloatRange, default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
@@ -17,6 +17,7 @@ EXAMPLE = """\b
 Examples:
   forgevla init --instructions tasks.txt --seed-set seed/ --out global/global-0000.pt
   forgevla init --seed-set seed/ --out global-0000.pt --classifier classifier.pt
+  forgevla init --seed-set seed/ --out global-0000.pt --pretrain-epochs 20   # start from shared features
   forgevla init --seed-set seed/ --out global-0000.pt --backbone hf:models/smolvlm --lora-rank 16
 """
 
@@ -49,6 +50,20 @@ Examples:
 )
 @click.option("--random-bank", is_flag=True, help="Random orthonormal bank rows instead of the seed set's latents.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial weights.")
+@click.option(
+    "--pretrain-epochs",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="First train the policy on the seed set for this many epochs (a server-side warm start).",
+)
+@click.option(
+    "--pretrain-lr",
+    type=FiniteFloatRange(min=0, min_open=True),
+    default=1e-3,
+    show_default=True,
+    help="Learning rate of the warm start (encoder and decoder).",
+)
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @workers_option("Torch threads")
 @json_option
@@ -65,6 +80,8 @@ def init_command(
     classifier: Path | None,
     random_bank: bool,
     seed: int,
+    pretrain_epochs: int,
+    pretrain_lr: float,
     force: bool,
     workers: int | None,
     as_json: bool,
@@ -73,7 +90,8 @@ def init_command(
 
     Fresh policy weights (seeded), the list of parameters sites train and send, the normalisation
     statistics of the seed set, the task bank U^0 (each task's mean normalised latent on the seed set
-    under the initial model) and the classifier's sha256.
+    under the initial model) and the classifier's sha256. --pretrain-epochs first trains the policy on
+    the public seed set, so that the sites start from shared features.
     """
     import torch
 
@@ -81,6 +99,7 @@ def init_command(
     from forgevla_cli.federated.checkpoint import save_checkpoint
     from forgevla_cli.fsutil import file_sha256
     from forgevla_cli.jobs.init import init_checkpoint
+    from forgevla_cli.training.options import round_options
 
     if out.exists() and not force:
         raise UsageError(f"{out}: exists; use --force to replace it")
@@ -99,6 +118,11 @@ def init_command(
         file_sha256(Path(clf)) if clf else "",
         random_bank,
         seed,
+        pretrain=round_options(
+            {"epochs": pretrain_epochs, "lr_encoder": pretrain_lr, "lr_decoder": pretrain_lr, "seed": seed}
+        )
+        if pretrain_epochs
+        else None,
         chunk=chunk,
         execute=execute,
     )
@@ -115,12 +139,18 @@ def init_command(
         "bank": list(ckpt["bank"].shape),
         "bank_source": "random" if random_bank else "seed set",
         "classifier_sha256": ckpt["classifier_sha256"],
+        "pretrain": ckpt.get("pretrain"),
     }
     if as_json:
         echo_json(summary)
         return
     if not clf:
         info("note: no classifier given; classifier_sha256 stays empty")
+    if summary["pretrain"]:
+        p = summary["pretrain"]
+        info(
+            f"warm start on the seed set: {p['epochs']} epochs, {int(p['steps'])} steps, task loss {p['task_loss']:.4f}"
+        )
     info(
         f"round 0: {summary['trainable_parameters']:,} trainable parameters in {summary['trainable_tensors']} tensors, "
         f"bank {summary['bank'][0]} x {summary['bank'][1]} from the {summary['bank_source']} -> {out}"

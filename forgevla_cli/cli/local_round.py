@@ -8,10 +8,10 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info, progress
-from forgevla_cli.cli.options import default_workers, json_option, workers_option
+from forgevla_cli.cli.options import FiniteFloatRange, default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.errors import UsageError
-from forgevla_cli.training.options import COMPACT_LR_ENCODER, DEFAULTS, HF_LR_ENCODER
+from forgevla_cli.training.options import COMPACT_LR_ENCODER, DEFAULTS, HF_LR_ENCODER, SCHEDULES
 
 EXAMPLE = """\b
 Examples:
@@ -21,6 +21,7 @@ Examples:
   forgevla local-round triplets/ --out u.pt --alpha-cp 0 --prox-mu 0.01   # FedProx
   forgevla local-round triplets/ --out u.pt --max-steps 20          # a quick check
   forgevla local-round triplets/ --out 'outbox/round-{round}/{client}.pt' --skip-existing
+  forgevla local-round triplets/ --out u.pt --optimizer-state .forgevla/optimizer.pt   # Adam state kept
 
 Reads the global checkpoint from --global (a file, or a folder: its latest global-NNNN.pt) or from
 [federation] global in forgevla.toml; the site id from --client, [federation] client, or the host name.
@@ -45,11 +46,11 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 @click.option("--batch-size", type=click.IntRange(min=1), default=DEFAULTS.batch_size, show_default=True)
 @click.option(
     "--lr-encoder",
-    type=click.FloatRange(min=0, min_open=True),
+    type=FiniteFloatRange(min=0, min_open=True),
     help=f"Encoder learning rate [default: {COMPACT_LR_ENCODER:g} compact, {HF_LR_ENCODER:g} hf (LoRA)].",
 )
 @click.option(
-    "--lr-decoder", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.lr_decoder, show_default=True
+    "--lr-decoder", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.lr_decoder, show_default=True
 )
 @click.option(
     "--warmup-steps",
@@ -59,13 +60,32 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
     help="Linear warmup.",
 )
 @click.option(
-    "--alpha-cp", type=click.FloatRange(min=0), default=DEFAULTS.alpha_cp, show_default=True, help="CP loss weight."
+    "--alpha-cp", type=FiniteFloatRange(min=0), default=DEFAULTS.alpha_cp, show_default=True, help="CP loss weight."
 )
-@click.option("--tau", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.tau, show_default=True)
+@click.option("--tau", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.tau, show_default=True)
 @click.option(
-    "--prox-mu", type=click.FloatRange(min=0), default=DEFAULTS.prox_mu, show_default=True, help="FedProx term."
+    "--prox-mu", type=FiniteFloatRange(min=0), default=DEFAULTS.prox_mu, show_default=True, help="FedProx term."
 )
 @click.option("--seed", type=int, default=DEFAULTS.seed, show_default=True, help="Seeds batches and augmentation.")
+@click.option(
+    "--lr-schedule",
+    type=click.Choice(SCHEDULES),
+    default=DEFAULTS.schedule,
+    show_default=True,
+    help="Within the round, after the warmup: constant, or a cosine towards 0.",
+)
+@click.option(
+    "--round-decay",
+    type=FiniteFloatRange(0, 1, min_open=True),
+    default=DEFAULTS.round_decay,
+    show_default=True,
+    help="Across rounds: the learning rates are multiplied by this to the power of the global round.",
+)
+@click.option(
+    "--optimizer-state",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Keep this site's optimiser state here between rounds (read if present, then rewritten; never sent).",
+)
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--skip-existing", is_flag=True, help="Do nothing (exit 0) if OUT exists: this round is done.")
 @workers_option("Torch threads")
@@ -85,6 +105,9 @@ def local_round_command(
     tau: float,
     prox_mu: float,
     seed: int,
+    lr_schedule: str,
+    round_decay: float,
+    optimizer_state: Path | None,
     force: bool,
     skip_existing: bool,
     workers: int | None,
@@ -100,7 +123,7 @@ def local_round_command(
 
     from forgevla_cli.federated.update import save_update
     from forgevla_cli.jobs.checkpoints import global_checkpoint
-    from forgevla_cli.jobs.local_round import local_round, update_path
+    from forgevla_cli.jobs.local_round import load_carried, local_round, save_carried, update_path
     from forgevla_cli.models.policy import policy_from_checkpoint
     from forgevla_cli.training.options import round_options
     from forgevla_cli.training.policy import site_data, steps_for
@@ -120,8 +143,9 @@ def local_round_command(
         raise UsageError(f"{out}: exists; use --force to replace it")
     settings = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr_encoder": lr_encoder,
                 "lr_decoder": lr_decoder, "warmup_steps": warmup_steps, "alpha_cp": alpha_cp, "tau": tau,
-                "prox_mu": prox_mu, "seed": seed}  # fmt: skip
+                "prox_mu": prox_mu, "seed": seed, "schedule": lr_schedule, "round_decay": round_decay}  # fmt: skip
     options = round_options(settings, ckpt)
+    carried = load_carried(optimizer_state, int(ckpt["round"])) if optimizer_state is not None else None
     model = policy_from_checkpoint(ckpt)
     data = site_data(ckpt, triplets, model)
     info(f"round {ckpt['round']} from {path}: {data.episodes} episodes, {len(data)} samples, client {site}")
@@ -131,7 +155,11 @@ def local_round_command(
         def on_step(step: int, total: int, loss: float) -> None:
             bar.advance(1, f"loss {loss:.4f}")
 
-        update, timing = local_round(ckpt, sha, data, options, site, on_step, model)
+        update, timing = local_round(ckpt, sha, data, options, site, on_step, model, carried)
+    if carried is not None and optimizer_state is not None:
+        if carried.reset:
+            info(f"note: {optimizer_state}: {carried.reset}")
+        save_carried(optimizer_state, carried, int(ckpt["round"]))
     out.parent.mkdir(parents=True, exist_ok=True)
     save_update(out, update, force=force)
     m = update["metrics"]

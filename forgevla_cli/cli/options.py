@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -10,6 +11,18 @@ import click
 
 from forgevla_cli.config import load_config, parse_image_size
 from forgevla_cli.logs.episode import ExtractOptions, extract_options_from
+
+
+class FiniteFloatRange(click.FloatRange):
+    """click's FloatRange that also refuses NaN and infinity (which compare False with every bound, so
+    click lets them through): a non-finite flag never reaches a model or a file."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return rv
+
 
 json_option = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 
@@ -92,13 +105,13 @@ _MAPPING = [
     click.option("--no-state", is_flag=True, default=None, help="Store no state even if a state topic exists."),
     click.option(
         "--rate",
-        type=click.FloatRange(min=0, min_open=True),
+        type=FiniteFloatRange(min=0, min_open=True),
         metavar="HZ",
         help="Sample at this fixed rate instead of at the first camera's frames.",
     ),
     click.option(
         "--max-age",
-        type=click.FloatRange(min=0),
+        type=FiniteFloatRange(min=0),
         metavar="SECONDS",
         help="Oldest message a sample may use from each stream [default: 0.2].",
     ),
@@ -110,7 +123,7 @@ _MAPPING = [
     ),
     click.option(
         "--split-gap",
-        type=click.FloatRange(min=0, min_open=True),
+        type=FiniteFloatRange(min=0, min_open=True),
         metavar="SECONDS",
         help="Start a new episode where the reference stream pauses longer than this.",
     ),
@@ -120,7 +133,7 @@ _MAPPING = [
     ),
     click.option(
         "--hdf5-fps",
-        type=click.FloatRange(min=0, min_open=True),
+        type=FiniteFloatRange(min=0, min_open=True),
         help="Frame rate of HDF5 demos without an fps attribute [default: 20].",
     ),
 ]

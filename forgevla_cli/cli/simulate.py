@@ -7,7 +7,13 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info, progress
-from forgevla_cli.cli.options import default_workers, json_option, render_quality_option, workers_option
+from forgevla_cli.cli.options import (
+    FiniteFloatRange,
+    default_workers,
+    json_option,
+    render_quality_option,
+    workers_option,
+)
 from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
 from forgevla_cli.jobs.simulate import EpisodeOutcome, SimulateOptions, simulate
 from forgevla_cli.sim.record import FORMATS
@@ -47,7 +53,7 @@ Re-running resumes: episodes already written are kept.
 @render_quality_option
 @click.option(
     "--noise",
-    type=click.FloatRange(min=0),
+    type=FiniteFloatRange(min=0),
     default=0.05,
     show_default=True,
     help="Gaussian action noise of the expert (so demonstrations differ).",

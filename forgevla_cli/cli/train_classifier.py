@@ -8,7 +8,13 @@ from typing import Any
 import click
 
 from forgevla_cli.cli.common import echo_json, format_confusion, info, progress
-from forgevla_cli.cli.options import config_extract_options, default_workers, json_option, workers_option
+from forgevla_cli.cli.options import (
+    FiniteFloatRange,
+    config_extract_options,
+    default_workers,
+    json_option,
+    workers_option,
+)
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
 from forgevla_cli.fsutil import atomic_write_json
@@ -41,7 +47,7 @@ Writes OUT (load it with forgevla annotate --classifier OUT) and OUT with .json:
 @click.option(
     "--fraction",
     "-p",
-    type=click.FloatRange(0, 1, min_open=True),
+    type=FiniteFloatRange(0, 1, min_open=True),
     default=1.0,
     show_default=True,
     help="Use this fraction of the seed episodes (stratified per task, at least one each).",
@@ -49,12 +55,12 @@ Writes OUT (load it with forgevla annotate --classifier OUT) and OUT with .json:
 @click.option("--one-per-task", is_flag=True, help="One seed episode per task (the ODPT setting).")
 @click.option("--epochs", type=click.IntRange(min=1), default=40, show_default=True, help="Most epochs to train.")
 @click.option(
-    "--lr", type=click.FloatRange(min=0, min_open=True), help="Learning rate [default: 1e-3 compact, 2e-4 hf]."
+    "--lr", type=FiniteFloatRange(min=0, min_open=True), help="Learning rate [default: 1e-3 compact, 2e-4 hf]."
 )
 @click.option("--batch-size", type=click.IntRange(min=1), default=32, show_default=True)
 @click.option(
     "--val-fraction",
-    type=click.FloatRange(0, 1, max_open=True),
+    type=FiniteFloatRange(0, 1, max_open=True),
     default=0.2,
     show_default=True,
     help="Per task, this fraction of the episodes is held out for early stopping.",

@@ -11,7 +11,11 @@ from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.options import DEFAULTS as SERVER
 from forgevla_cli.training.options import DEFAULTS as LOCAL
 
-BASE_METHODS = ("centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only")
+BASE_METHODS = (
+    "centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only", "fedavgm", "fedadam", "fedyogi"
+)  # fmt: skip
+SERVER_OPT_METHODS = ("fedavgm", "fedadam", "fedyogi")
+"""FedAvg's local training with that server optimiser (the other methods use ``server_opt``)."""
 
 
 @dataclass(frozen=True)
@@ -23,6 +27,7 @@ class Method:
     strategy: str  # "forgevla" (adaptive aggregation) or "fedavg"
     prox_mu: float = 0.0
     centralized: bool = False
+    server_opt: str = "sgd"
 
     @property
     def cp(self) -> bool:
@@ -49,6 +54,13 @@ class ExperimentConfig:
     rounds: int = 10
     local_epochs: int = 3
     max_steps: int | None = None
+    # levers against client drift: a warm start of round 0 on the seed set, the sites' optimiser state
+    # carried between rounds, the learning-rate schedule within and across rounds
+    pretrain_epochs: int = 0
+    pretrain_lr: float = 1e-3
+    carry_optimizer: bool = False
+    lr_schedule: str = LOCAL.schedule
+    round_decay: float = LOCAL.round_decay
     # the defaults of `forgevla local-round` and `forgevla aggregate`
     batch_size: int = LOCAL.batch_size
     lr_encoder: float = LOCAL.lr_encoder
@@ -58,6 +70,9 @@ class ExperimentConfig:
     tau: float = LOCAL.tau
     alpha_ag: float = SERVER.alpha_ag
     eps_ag: float = SERVER.eps_ag
+    server_opt: str = SERVER.server_opt
+    server_lr: float | None = SERVER.server_lr
+    server_momentum: float = SERVER.server_momentum
     # methods
     methods: tuple[str, ...] = BASE_METHODS
     fedprox_mu: tuple[float, ...] = (0.01, 0.1)
@@ -74,19 +89,22 @@ class ExperimentConfig:
     def grid(self) -> list[Method]:
         """The methods to run, FedProx once per mu."""
         out: list[Method] = []
+        opt = self.server_opt
         for name in self.methods:
             if name == "centralized":
                 out.append(Method(name, 0.0, "fedavg", centralized=True))
             elif name == "fedavg":
-                out.append(Method(name, 0.0, "fedavg"))
+                out.append(Method(name, 0.0, "fedavg", server_opt=opt))
             elif name == "fedprox":
-                out += [Method(f"fedprox-{mu:g}", 0.0, "fedavg", prox_mu=mu) for mu in self.fedprox_mu]
+                out += [Method(f"fedprox-{mu:g}", 0.0, "fedavg", prox_mu=mu, server_opt=opt) for mu in self.fedprox_mu]
             elif name == "forgevla":
-                out.append(Method(name, self.alpha_cp, "forgevla"))
+                out.append(Method(name, self.alpha_cp, "forgevla", server_opt=opt))
             elif name == "cp-only":
-                out.append(Method(name, self.alpha_cp, "fedavg"))
+                out.append(Method(name, self.alpha_cp, "fedavg", server_opt=opt))
             elif name == "ag-only":
-                out.append(Method(name, 0.0, "forgevla"))
+                out.append(Method(name, 0.0, "forgevla", server_opt=opt))
+            elif name in SERVER_OPT_METHODS:
+                out.append(Method(name, 0.0, "fedavg", server_opt=name))
         return out
 
 
@@ -99,6 +117,11 @@ TABLES = {
         "rounds",
         "local_epochs",
         "max_steps",
+        "pretrain_epochs",
+        "pretrain_lr",
+        "carry_optimizer",
+        "lr_schedule",
+        "round_decay",
         "batch_size",
         "lr_encoder",
         "lr_decoder",
@@ -107,6 +130,9 @@ TABLES = {
         "tau",
         "alpha_ag",
         "eps_ag",
+        "server_opt",
+        "server_lr",
+        "server_momentum",
     ),
     "methods": ("methods", "fedprox_mu"),
     "evaluate": ("rollouts", "eval_episodes_per_task", "ks", "diagnose", "tsne", "tsne_points", "workers"),
@@ -171,7 +197,7 @@ def _check_types(values: dict[str, Any], path: Path) -> None:
             ok = isinstance(value, tuple) and all(_fits(v, kind) for v in value)
             wanted = f"a list, each {KIND_NAMES[kind]}"
         else:
-            kind = {"max_steps": int, "suite": str}.get(name) or type(defaults[name])
+            kind = {"max_steps": int, "suite": str, "server_lr": float}.get(name) or type(defaults[name])
             ok = _fits(value, kind)
             wanted = KIND_NAMES.get(kind, kind.__name__)
         if not ok:
@@ -188,6 +214,14 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     except Exception as err:
         raise UsageError(f"{path}: {err}") from err
     m = len(task_list(cfg))
+    from dataclasses import asdict
+
+    from forgevla_cli.federated.options import aggregate_options
+
+    try:
+        aggregate_options(asdict(cfg))
+    except UsageError as err:
+        raise UsageError(f"{path}: {str(err).removeprefix('--')}") from err
     unknown = [n for n in cfg.methods if n not in BASE_METHODS]
     if unknown:
         raise UsageError(f"{path}: unknown method(s) {', '.join(unknown)} (known: {', '.join(BASE_METHODS)})")

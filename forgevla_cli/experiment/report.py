@@ -133,6 +133,15 @@ def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked:
     return "\n".join(lines)
 
 
+ROUND_PLOTS = {
+    "norm_ratio": "|result| / |fedavg mean|",
+    "mean_pairwise_cosine": "mean pairwise cosine of the updates",
+    "server_step_norm": "norm of the server step",
+    "fedavg_norm": "norm of the fedavg mean",
+}
+"""The aggregation diagnostics plotted per round and federated method."""
+
+
 def write_report(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, Any]]) -> dict[str, Any]:
     from forgevla_cli.plots import plot_bars, plot_lines
 
@@ -165,4 +174,13 @@ def write_report(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, 
         plot_lines(
             series, out / "plots" / "loss.png", "round", "mean local task loss", f"{cfg.suite}: losses per round"
         )
+        for key, label in ROUND_PLOTS.items():
+            series = {
+                n: [(x["round"], x[key]) for x in r["rounds"] if x.get(key) is not None]
+                for n, r in results.items()
+                if not r.get("centralized")
+            }
+            if any(series.values()):
+                name = key.replace("_", "-")
+                plot_lines(series, out / "plots" / f"{name}.png", "round", label, f"{cfg.suite}: {label} per round")
     return summary

@@ -22,6 +22,8 @@ from forgevla_cli.federated.checkpoint import checkpoint_path
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
 LOCK = ".forgevla-experiment.lock"
+ROUND_DIAGNOSTICS = ("fedavg_norm", "result_norm", "norm_ratio", "mean_pairwise_cosine", "server_step_norm")
+"""What each federated round's report says about the aggregation, kept per round in result.json."""
 RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu"}
 """Config keys a resumed run may change: parallelism, and which methods run (adding one to a finished
 grid does not change the others' results)."""
@@ -95,7 +97,9 @@ class Experiment:
         path = self.out / "config.json"
         mine = json.loads(json.dumps(asdict(self.cfg)))
         if path.exists():
-            theirs = json.loads(path.read_text())
+            # keys a newer forgevla added compare at their defaults: an older folder stays resumable
+            defaults = json.loads(json.dumps(asdict(ExperimentConfig(suite=self.cfg.suite))))
+            theirs = {**{k: v for k, v in defaults.items() if k != "suite"}, **json.loads(path.read_text())}
             if {k: v for k, v in theirs.items() if k not in RESULT_NEUTRAL} != {
                 k: v for k, v in mine.items() if k not in RESULT_NEUTRAL
             }:
@@ -154,11 +158,32 @@ class Experiment:
                 self.out / "data" / "seed-set",
                 parse_backbone("compact"),
                 seed=self.cfg.seed,
+                pretrain=self._pretrain(),
                 **self.cfg.policy,
             )
             save_checkpoint(path, ckpt)
             self.log(f"init: {path}")
         return path
+
+    def _pretrain(self) -> Any:
+        """The warm start of round 0 on the seed set (``pretrain_epochs``), or None."""
+        from forgevla_cli.training.options import round_options
+
+        c = self.cfg
+        if not c.pretrain_epochs:
+            return None
+        return round_options(
+            {"epochs": c.pretrain_epochs, "lr_encoder": c.pretrain_lr, "lr_decoder": c.pretrain_lr, "seed": c.seed}
+        )
+
+    def carried(self, folder: Path, client: str, r: int) -> Any:
+        """A site's optimiser state for round ``r`` (``carry_optimizer``), from its file (so that a resumed
+        run continues it exactly); None when the config does not carry it."""
+        from forgevla_cli.jobs.local_round import load_carried
+
+        if not self.cfg.carry_optimizer:
+            return None
+        return load_carried(folder / "sites" / f"{client}.optimizer.pt", r)
 
     def data(self, name: str, ckpt: dict[str, Any]) -> Any:
         """A dataset's samples, decoded once per run (every method starts from the same normalisation)."""
@@ -206,6 +231,7 @@ class Experiment:
                 "alpha_cp": method.alpha_cp,
                 "prox_mu": method.prox_mu,
                 "seed": seed,
+                "schedule": c.lr_schedule,
             }
         )
 
@@ -215,7 +241,7 @@ class Experiment:
         from forgevla_cli.federated.options import aggregate_options
         from forgevla_cli.federated.update import save_update
         from forgevla_cli.jobs.aggregate import NoValidUpdate, server_step
-        from forgevla_cli.jobs.local_round import local_round
+        from forgevla_cli.jobs.local_round import local_round, save_carried
 
         path = checkpoint_path(folder / "global", r)
         ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
@@ -228,14 +254,18 @@ class Experiment:
             if file.exists():
                 continue
             seed = self.cfg.seed * 100_000 + 1000 * r + c
-            update, _ = local_round(ckpt, sha, self.data(name, ckpt), self._options(method, seed), name)
+            carried = self.carried(folder, name, r)
+            options = self._options(method, seed)
+            update, _ = local_round(ckpt, sha, self.data(name, ckpt), options, name, None, None, carried)
+            if carried is not None:
+                save_carried(folder / "sites" / f"{name}.optimizer.pt", carried, r)
             save_update(file, update)
 
         def left_out(rejected: list[tuple[str, str]]) -> None:
             for bad, reason in rejected:
                 self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
 
-        options = aggregate_options({**asdict(self.cfg), "strategy": method.strategy})
+        options = aggregate_options({**asdict(self.cfg), "strategy": method.strategy, "server_opt": method.server_opt})
         try:
             done = server_step(path, ckpt, sha, files, options, skip_invalid=True, on_rejected=left_out)
         except (NothingValid, NoValidUpdate) as err:
@@ -252,7 +282,9 @@ class Experiment:
             next_checkpoint_path,
             publish_checkpoint,
         )
+        from forgevla_cli.jobs.local_round import save_carried
         from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
+        from forgevla_cli.training.options import for_round
         from forgevla_cli.training.policy import concat_data, train_round
 
         path = checkpoint_path(folder / "global", r)
@@ -262,8 +294,11 @@ class Experiment:
         data = self._data["union"]
         t0 = time.perf_counter()
         model = policy_from_checkpoint(ckpt)
-        options = self._options(method, self.cfg.seed * 100_000 + 1000 * r)
-        metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options)
+        options = for_round(self._options(method, self.cfg.seed * 100_000 + 1000 * r), r)
+        carried = self.carried(folder, "all", r)  # the same recipe as the sites'
+        metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options, None, carried)
+        if carried is not None:
+            save_carried(folder / "sites" / "all.optimizer.pt", carried, r)
         result = {**ckpt, "round": r + 1, "params": stored_params(model), "parent_sha256": sha}
         target = next_checkpoint_path(path, r)
         report = {
@@ -305,7 +340,9 @@ class Experiment:
         rounds = []
         for r in range(1, cfg.rounds + 1):
             report = json.loads(checkpoint_path(folder / "global", r).with_suffix(".json").read_text())
-            rounds.append({"round": r, **{k: _mean_metric(report, k) for k in ("loss", "task_loss", "cp_loss")}})
+            row = {"round": r, **{k: _mean_metric(report, k) for k in ("loss", "task_loss", "cp_loss")}}
+            row.update({k: report[k] for k in ROUND_DIAGNOSTICS if k in report})
+            rounds.append(row)
         result["rounds"] = rounds
         if cfg.diagnose:
             self.log(f"{method.name}: diagnostics on the held-out set")

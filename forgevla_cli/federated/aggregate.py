@@ -20,7 +20,8 @@ import torch
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated import algebra
 from forgevla_cli.federated.memory import release_pages, return_freed_memory
-from forgevla_cli.federated.options import STRATEGIES, AggregateOptions
+from forgevla_cli.federated.options import STRATEGIES, AggregateOptions, server_opt_config
+from forgevla_cli.federated.server_opt import ServerOptimizer
 from forgevla_cli.federated.update import UpdateError, ValidUpdate, open_deltas
 
 BLOCK_ELEMENTS = 1 << 20  # elements of all clients' deltas held at once (8 MiB of float64)
@@ -89,17 +90,23 @@ def gram_pass(updates: list[ValidUpdate], names: list[str]) -> tuple[np.ndarray,
 
 
 def sum_pass(
-    updates: list[ValidUpdate], names: list[str], base: dict[str, torch.Tensor], coeffs: np.ndarray
+    updates: list[ValidUpdate],
+    names: list[str],
+    base: dict[str, torch.Tensor],
+    coeffs: np.ndarray,
+    optimizer: ServerOptimizer | None = None,
 ) -> dict[str, torch.Tensor]:
-    """base[name] + sum_j coeffs_j g_j for every trainable tensor, in each parameter's dtype."""
+    """base[name] + sum_j coeffs_j g_j for every trainable tensor, in each parameter's dtype; with a
+    server ``optimizer``, the sum is its pseudo-gradient instead (one tensor at a time)."""
     deltas = [open_deltas(u.path) for u in updates]
     c = [float(x) for x in np.asarray(coeffs, dtype=np.float64)]
     out: dict[str, torch.Tensor] = {}
     for name in names:
         ref = base[name]
         new = torch.empty(ref.numel(), dtype=ref.dtype)
-        _weighted_sum_into(new, ref.reshape(-1), [d[name].reshape(-1) for d in deltas], c, SUM_BLOCK)
-        out[name] = new.view(ref.shape)
+        start = ref.reshape(-1) if optimizer is None else torch.zeros(ref.numel(), dtype=ref.dtype)
+        _weighted_sum_into(new, start, [d[name].reshape(-1) for d in deltas], c, SUM_BLOCK)
+        out[name] = new.view(ref.shape) if optimizer is None else optimizer.apply(name, ref, new.view(ref.shape))
     return out
 
 
@@ -170,7 +177,11 @@ def aggregate(
         [u.num_samples for u in ups], options.participation_prob, options.population_samples
     )
     scales, gram, beta, eps = _coefficients(raw_gram, weights, options)
-    new_params = {**params, **sum_pass(ups, names, params, beta * scales)}
+    opt = ServerOptimizer(server_opt_config(options), checkpoint.get("server_state"))
+    if opt.cfg.kind == "sgd":  # a plain step: the learning rate folds into the coefficients
+        new_params = {**params, **sum_pass(ups, names, params, beta * scales * opt.cfg.lr)}
+    else:
+        new_params = {**params, **sum_pass(ups, names, params, beta * scales, opt)}
     protos = np.stack([u.prototypes.double().numpy() for u in ups])
     counts = np.stack([u.counts.numpy() for u in ups])
     bank, refreshed = algebra.refresh_bank(checkpoint["bank"].double().numpy(), protos, counts)
@@ -181,8 +192,14 @@ def aggregate(
         "bank": torch.from_numpy(bank).float(),
         "parent_sha256": base_sha256,
     }
+    result.pop("server_state", None)
+    if (state := opt.state()) is not None:
+        result["server_state"] = state
     norms = np.sqrt(np.maximum(np.diag(raw_gram), 0.0))
     report = _report(checkpoint, options, ups, weights, beta, norms, scales, gram, eps)
+    report.update(opt.report())
+    if opt.cfg.kind == "sgd":
+        report["server_step_norm"] = opt.cfg.lr * report["result_norm"]
     report["bank_refreshed"] = refreshed
     return result, report, rejected
 
@@ -198,9 +215,12 @@ def _report(
     gram: np.ndarray,
     eps: float,
 ) -> dict[str, Any]:
-    """Per client its weight, beta, norm and projections; the norms of the FedAvg mean and the result."""
+    """Per client its weight, beta, norm, projections and distance to the FedAvg mean; the round's
+    diagnostics (:func:`~forgevla_cli.federated.algebra.round_diagnostics`)."""
     proj_avg = algebra.projection_coefficients(gram, weights, eps)
     proj_res = algebra.projection_coefficients(gram, beta, eps)
+    diagnostics = algebra.round_diagnostics(gram, weights, beta)
+    distance = diagnostics.pop("distance_to_mean")
     return {
         "round": int(checkpoint["round"]) + 1,
         "strategy": options.strategy,
@@ -219,10 +239,10 @@ def _report(
                 "clip_scale": float(scales[i]),
                 "projection_fedavg": float(proj_avg[i]),
                 "projection_result": float(proj_res[i]),
+                "distance_to_mean": distance[i],
                 "metrics": {k: v for k, v in u.metrics.items() if isinstance(v, int | float | str)},
             }
             for i, u in enumerate(ups)
         ],
-        "result_norm": float(np.sqrt(max(float(beta @ gram @ beta), 0.0))),
-        "fedavg_norm": float(np.sqrt(max(float(weights @ gram @ weights), 0.0))),
+        **diagnostics,
     }

@@ -14,6 +14,8 @@ gives beta, a second pass forms the weighted sum.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -68,10 +70,15 @@ def objective(x: Array, updates: Array, weights: Array, alpha: float, eps: float
 def sample_weights(
     num_samples: npt.ArrayLike, participation_prob: float | None = None, population_samples: float | None = None
 ) -> Array:
-    """w_i: each client's share of the samples. Under sampled participation (each client takes part with
-    probability p) the paper's unbiased weights w_i xi_i / p, with w_i = n_i / (samples of all clients,
-    ``population_samples``); without that total it is estimated by sum(n_i) / p (Horvitz-Thompson), and
-    the weights of the clients that did take part then sum to 1."""
+    """w_i: each client's share of the samples.
+
+    Under sampled participation (each client takes part with probability p), with the samples of all
+    clients known (``population_samples``), the paper's weights w_i xi_i / p with w_i = n_i / total: a
+    Horvitz-Thompson estimator, so the expected aggregate over the sampling is exactly the full FedAvg
+    mean. Without that total it is estimated from the round itself as sum(n_i) / p, which makes the
+    weights n_i / sum(n_i) of the participants (they sum to 1): a ratio estimator, biased when the
+    clients' sizes differ (``tests/federated/test_math.py`` computes the bias exactly), though with a
+    smaller variance. Give ``population_samples`` for the unbiased one."""
     n = np.asarray(num_samples, dtype=np.float64)
     if n.ndim != 1 or n.size == 0 or np.any(n <= 0):
         raise ValueError("num_samples must be positive")
@@ -88,6 +95,32 @@ def sample_weights(
 def projection_coefficients(gram: Array, beta: Array, eps: float) -> Array:
     """(x . g_i) / ||g_i||^2 for x = sum_j beta_j g_j (the paper's Figure 4 quantity), per client."""
     return np.asarray((gram @ beta) / (np.diag(gram) + eps), dtype=np.float64)
+
+
+def round_diagnostics(gram: Array, weights: Array, beta: Array) -> dict[str, Any]:
+    """What a round did, from the Gram matrix alone: the norms of the FedAvg mean sum_i w_i g_i and of the
+    result sum_i beta_i g_i and their ratio (how much larger a step the aggregation took than FedAvg), the
+    mean pairwise cosine of the updates (how much the clients agree) and each update's distance to the
+    FedAvg mean ||g_i - sum_j w_j g_j|| = sqrt(G_ii - 2 (G w)_i + w G w)."""
+    g = np.asarray(gram, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    b = np.asarray(beta, dtype=np.float64)
+    wgw = max(float(w @ g @ w), 0.0)
+    fedavg, result = np.sqrt(wgw), np.sqrt(max(float(b @ g @ b), 0.0))
+    norms = np.sqrt(np.maximum(np.diag(g), 0.0))
+    pairs = [
+        g[i, j] / (norms[i] * norms[j])
+        for i in range(len(norms))
+        for j in range(i + 1, len(norms))
+        if norms[i] > 0 and norms[j] > 0
+    ]
+    return {
+        "fedavg_norm": float(fedavg),
+        "result_norm": float(result),
+        "norm_ratio": float(result / fedavg) if fedavg > 0 else None,
+        "mean_pairwise_cosine": float(np.mean(pairs)) if pairs else None,
+        "distance_to_mean": [float(x) for x in np.sqrt(np.maximum(np.diag(g) - 2 * (g @ w) + wgw, 0.0))],
+    }
 
 
 def refresh_bank(bank: Array, prototypes: Array, counts: Array) -> tuple[Array, list[int]]:

@@ -59,7 +59,45 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     data = load_format_file(path, FORMAT, "global checkpoint", CheckpointError, REQUIRED, mmap=True)
     if not isinstance(data["params"], dict) or not isinstance(data["instructions"], list):
         raise CheckpointError(f"{path}: checkpoint params/instructions are malformed")
+    if "server_state" in data:
+        _check_server_state(path, data)
     return data
+
+
+def _check_server_state(path: Path, data: dict[str, Any]) -> None:
+    """The server optimiser's moments: a known optimiser, a step count, and for each moment one finite
+    tensor per trainable parameter of its shape and dtype."""
+    import torch
+
+    from forgevla_cli.federated.options import SERVER_OPTIMIZERS
+    from forgevla_cli.federated.server_opt import MOMENTS
+
+    state = data["server_state"]
+    bad = f"{path}: checkpoint server_state"
+    if not isinstance(state, dict) or state.get("optimizer") not in SERVER_OPTIMIZERS:
+        raise CheckpointError(f"{bad} names no known server optimiser")
+    step = state.get("step")
+    if not isinstance(step, int) or isinstance(step, bool) or step < 1:
+        raise CheckpointError(f"{bad} step must be a positive integer")
+    expected = set(MOMENTS[state["optimizer"]])
+    if set(state) - {"optimizer", "step"} != expected:
+        raise CheckpointError(f"{bad} holds {sorted(set(state) - {'optimizer', 'step'})}, not {sorted(expected)}")
+    params = data["params"]
+    trainable = set(data["trainable"]) if isinstance(data["trainable"], list) else set()
+    for key in sorted(expected):
+        moments = state[key]
+        if not isinstance(moments, dict) or set(moments) != trainable:
+            raise CheckpointError(f"{bad} {key} does not cover the trainable parameters")
+        for name, t in moments.items():
+            ref = params.get(name)
+            if not isinstance(t, torch.Tensor) or not isinstance(ref, torch.Tensor):
+                raise CheckpointError(f"{bad} {key} {name} is not a tensor")
+            if t.shape != ref.shape or t.dtype != ref.dtype:
+                raise CheckpointError(
+                    f"{bad} {key} {name} has shape {tuple(t.shape)} {t.dtype}, not {tuple(ref.shape)} {ref.dtype}"
+                )
+            if not bool(torch.isfinite(t).all()):
+                raise CheckpointError(f"{bad} {key} {name} holds NaN or Inf")
 
 
 class _Hashing:

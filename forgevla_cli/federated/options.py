@@ -3,6 +3,7 @@ the experiment, the Flower strategy). Free of torch, so that command help stays 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -11,6 +12,19 @@ from forgevla_cli.config import options_from
 from forgevla_cli.errors import UsageError
 
 STRATEGIES = ("forgevla", "fedavg")
+SERVER_OPTIMIZERS = ("sgd", "fedavgm", "fedadam", "fedyogi")
+DEFAULT_SERVER_LR = {"sgd": 1.0, "fedavgm": 1.0, "fedadam": 0.1, "fedyogi": 0.01}
+"""Flower's defaults (FedAvgM's server_learning_rate, FedAdam's and FedYogi's eta)."""
+
+
+@dataclass(frozen=True)
+class ServerOptConfig:
+    kind: str = "sgd"
+    lr: float = 1.0
+    momentum: float = 0.9
+    beta1: float = 0.9
+    beta2: float = 0.99
+    tau: float = 1e-3
 
 
 @dataclass
@@ -24,6 +38,12 @@ class AggregateOptions:
     population_samples: int | None = None
     max_update_norm: float | None = None
     clip_update_norm: float | None = None
+    server_opt: str = "sgd"
+    server_lr: float | None = None  # None: the optimiser's default (DEFAULT_SERVER_LR)
+    server_momentum: float = 0.9
+    server_beta1: float = 0.9
+    server_beta2: float = 0.99
+    server_tau: float = 1e-3
 
 
 DEFAULTS = AggregateOptions()
@@ -36,4 +56,24 @@ def aggregate_options(settings: Mapping[str, Any]) -> AggregateOptions:
         raise UsageError(f"unknown strategy {options.strategy!r} (known: {', '.join(STRATEGIES)})")
     if options.population_samples is not None and options.participation_prob is None:
         raise UsageError("--population-samples needs --participation-prob")
+    if options.server_opt not in SERVER_OPTIMIZERS:
+        raise UsageError(f"unknown server optimiser {options.server_opt!r} (known: {', '.join(SERVER_OPTIMIZERS)})")
+    checks = (
+        ("server_lr", options.server_lr is None or 0 < options.server_lr < math.inf, "a finite number > 0"),
+        ("server_momentum", 0 <= options.server_momentum < 1, "in [0, 1)"),
+        ("server_beta1", 0 <= options.server_beta1 < 1, "in [0, 1)"),
+        ("server_beta2", 0 <= options.server_beta2 < 1, "in [0, 1)"),
+        ("server_tau", 0 < options.server_tau < math.inf, "a finite number > 0"),
+    )
+    for name, ok, wanted in checks:
+        if not ok:
+            raise UsageError(f"--{name.replace('_', '-')} must be {wanted}, not {getattr(options, name)!r}")
     return options
+
+
+def server_opt_config(options: AggregateOptions) -> ServerOptConfig:
+    """The server optimiser of these options, its learning rate defaulting by kind."""
+    lr = options.server_lr if options.server_lr is not None else DEFAULT_SERVER_LR[options.server_opt]
+    return ServerOptConfig(
+        options.server_opt, lr, options.server_momentum, options.server_beta1, options.server_beta2, options.server_tau
+    )

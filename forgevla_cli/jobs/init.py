@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -9,8 +10,9 @@ from forgevla_cli.dataset.reader import open_dataset
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.federated.bank import bank_from_latents
 from forgevla_cli.federated.checkpoint import fresh_checkpoint
-from forgevla_cli.models.policy import policy_config, policy_from_checkpoint
-from forgevla_cli.training.policy import load_policy_data, mean_latents, norm_stats
+from forgevla_cli.models.policy import policy_config, policy_from_checkpoint, stored_params
+from forgevla_cli.training.options import RoundOptions
+from forgevla_cli.training.policy import load_policy_data, mean_latents, norm_stats, train_round
 
 
 def init_checkpoint(
@@ -21,10 +23,16 @@ def init_checkpoint(
     classifier_sha256: str = "",
     random_bank_rows: bool = False,
     seed: int = 0,
+    pretrain: RoundOptions | None = None,
     **policy_overrides: Any,
 ) -> dict[str, Any]:
     """Round 0: fresh weights (seeded), normalisation statistics and the bank U^0 from the seed set (each
-    task's mean normalised latent under the initial model, unless ``random_bank_rows``)."""
+    task's mean normalised latent under the initial model, unless ``random_bank_rows``).
+
+    With ``pretrain``, the server first trains the policy on the seed set (task loss only): the seed set is
+    public and already on the server, and a federation that starts from shared features drifts less (the
+    paper starts from a pretrained VLA). The bank then comes from the trained model; the training's
+    losses are kept in the checkpoint's ``pretrain``."""
     ds = open_dataset(seed_set)
     if len(ds) == 0:
         raise DatasetError(f"{seed_set}: no episodes")
@@ -37,9 +45,15 @@ def init_checkpoint(
     config = policy_config(backbone, state_dim, action_dim, cam, **policy_overrides)
     norm = norm_stats([seed_set])
     ckpt = fresh_checkpoint(instructions, config, norm, seed, classifier_sha256=classifier_sha256)
+    if random_bank_rows and pretrain is None:
+        return ckpt
+    model = policy_from_checkpoint(ckpt)
+    data = load_policy_data(seed_set, instructions, config, norm, model.backbone.image_size)
+    if pretrain is not None:
+        metrics, _ = train_round(model, data, instructions, ckpt["bank"], replace(pretrain, alpha_cp=0.0, prox_mu=0.0))
+        ckpt["params"] = stored_params(model)
+        ckpt["pretrain"] = {"epochs": pretrain.epochs, **metrics}
     if not random_bank_rows:
-        model = policy_from_checkpoint(ckpt)
-        data = load_policy_data(seed_set, instructions, config, norm, model.backbone.image_size)
         protos, counts = mean_latents(model, data, instructions)
         ckpt["bank"] = bank_from_latents(protos, counts, ckpt["bank"])
     return ckpt

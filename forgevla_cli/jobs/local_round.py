@@ -11,9 +11,11 @@ from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.update import make_update
+from forgevla_cli.fsutil import atomic_file
 from forgevla_cli.models.policy import VLAPolicy, policy_from_checkpoint
-from forgevla_cli.training.options import RoundOptions
-from forgevla_cli.training.policy import PolicyData, mean_latents, train_round
+from forgevla_cli.torchfiles import load_format_file
+from forgevla_cli.training.options import RoundOptions, for_round
+from forgevla_cli.training.policy import CarriedOptimizer, PolicyData, mean_latents, train_round
 
 
 def local_round(
@@ -24,13 +26,16 @@ def local_round(
     client: str,
     progress: Callable[[int, int, float], None] | None = None,
     model: VLAPolicy | None = None,
+    carried: CarriedOptimizer | None = None,
 ) -> tuple[dict[str, Any], dict[str, float]]:
-    """Train from the global weights on the site's samples; the update file's content and the timing."""
+    """Train from the global weights on the site's samples; the update file's content and the timing.
+    ``carried`` is the site's optimiser state from its previous round (updated in place)."""
     model = model or policy_from_checkpoint(checkpoint)
     instructions = list(checkpoint["instructions"])
     names = list(checkpoint["trainable"])
     start = {n: p.detach().clone() for n, p in model.named_parameters() if n in set(names)}
-    metrics, timing = train_round(model, data, instructions, checkpoint["bank"], options, progress)
+    round_options = for_round(options, int(checkpoint["round"]))
+    metrics, timing = train_round(model, data, instructions, checkpoint["bank"], round_options, progress, carried)
     latents = mean_latents(model, data, instructions)
     own = dict(model.named_parameters())
     delta = {n: (own[n].detach() - start[n]).contiguous() for n in names}
@@ -46,3 +51,39 @@ def update_path(template: Path, round_index: int, client: str) -> Path:
         return Path(str(template).format(round=f"{round_index:04d}", client=client))
     except (KeyError, IndexError, ValueError) as err:
         raise UsageError(f"--out {template}: only {{round}} and {{client}} can be filled in ({err})") from err
+
+
+SITE_OPTIMIZER = {"name": "forgevla-site-optimizer", "version": 1}
+
+
+def load_carried(path: Path, round_index: int) -> CarriedOptimizer:
+    """The site's optimiser state for global round ``round_index`` (``--optimizer-state``).
+
+    The file holds the state before and after the last round it trained, so that a round run again (its
+    update was lost, or a kill came between the two writes) starts from the same state as the first
+    time; a file of an older round, or none, starts afresh. A damaged file is one clear error (delete it
+    to start afresh)."""
+    if not path.exists():
+        return CarriedOptimizer()
+    data = load_format_file(path, SITE_OPTIMIZER, "site optimiser state", UsageError, ("round", "before", "after"))
+    saved = data["round"]
+    if not isinstance(saved, int) or any(
+        not (s is None or isinstance(s, dict)) for s in (data["before"], data["after"])
+    ):
+        raise UsageError(f"{path}: site optimiser state is malformed")
+    if saved == round_index:
+        return CarriedOptimizer(data["before"], start=data["before"])
+    if saved == round_index - 1:
+        return CarriedOptimizer(data["after"], start=data["after"])
+    return CarriedOptimizer(reset=f"the state is of round {saved}, not {round_index - 1}; started afresh")
+
+
+def save_carried(path: Path, carried: CarriedOptimizer, round_index: int) -> None:
+    """Keep the optimiser state on the site (atomically; never part of an update). Written before the
+    update file, so a kill in between runs the round again from the same state."""
+    import torch
+
+    with atomic_file(path) as f:
+        torch.save(
+            {"format": dict(SITE_OPTIMIZER), "round": round_index, "before": carried.start, "after": carried.state}, f
+        )

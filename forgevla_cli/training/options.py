@@ -3,14 +3,17 @@ the experiment, the Flower apps). Free of torch, so that command help stays fast
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from forgevla_cli.config import options_from
+from forgevla_cli.errors import UsageError
 
 COMPACT_LR_ENCODER = 3e-4
 HF_LR_ENCODER = 1e-5  # LoRA on a pretrained VLM
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -28,6 +31,8 @@ class RoundOptions:
     prox_mu: float = 0.0
     shift: int = 4
     seed: int = 0
+    schedule: str = "constant"  # within the round, after the warmup: constant, or cosine down to 0
+    round_decay: float = 1.0  # the round's learning rates are lr * round_decay ** round
 
 
 DEFAULTS = RoundOptions()
@@ -42,6 +47,22 @@ def round_options(settings: Mapping[str, Any], checkpoint: Mapping[str, Any] | N
     """RoundOptions from a settings mapping (None: the default); without an ``lr_encoder`` the
     checkpoint's backbone chooses it."""
     options = options_from(RoundOptions, settings)
+    for f in fields(RoundOptions):
+        value = getattr(options, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--{f.name.replace('_', '-')} must be a finite number, not {value!r}")
+    if options.schedule not in SCHEDULES:
+        raise UsageError(f"unknown learning-rate schedule {options.schedule!r} (known: {', '.join(SCHEDULES)})")
+    if not 0 < options.round_decay <= 1:
+        raise UsageError(f"--round-decay must be in (0, 1], not {options.round_decay!r}")
     if settings.get("lr_encoder") is None and checkpoint is not None:
         options = replace(options, lr_encoder=default_lr_encoder(checkpoint))
     return options
+
+
+def for_round(options: RoundOptions, round_index: int) -> RoundOptions:
+    """The options of global round ``round_index``: both learning rates times ``round_decay ** round``."""
+    if options.round_decay == 1.0:
+        return options
+    scale = options.round_decay**round_index
+    return replace(options, lr_encoder=options.lr_encoder * scale, lr_decoder=options.lr_decoder * scale)

@@ -141,6 +141,51 @@ def batch(
     return images, torch.from_numpy(data.states[idx]), [instructions[t] for t in data.tasks[idx]]
 
 
+@dataclass
+class CarriedOptimizer:
+    """A site's AdamW state carried from one local round to the next (kept on the site, never uploaded):
+    the moments and step counts continue, so a round does not start with a fresh warmup and the large
+    first bias-corrected steps of a fresh Adam. ``state`` is None at first, or when it did not fit the
+    model (``reset`` then says why); :func:`train_round` stores the new state in it."""
+
+    state: dict[str, Any] | None = None
+    reset: str = ""
+    start: dict[str, Any] | None = None  # the state the round started from (a re-run of it starts there)
+
+
+def _load_carried(opt: torch.optim.Optimizer, carried: CarriedOptimizer) -> bool:
+    """Load the carried state into ``opt`` when every moment fits its parameter; False (and a reason)
+    otherwise."""
+    state = carried.state
+    if state is None:
+        return False
+    try:
+        groups = state["param_groups"]
+        sizes = [len(g["params"]) for g in opt.param_groups]
+        if [len(g["params"]) for g in groups] != sizes:
+            raise ValueError("other parameter groups")
+        params = [p for g in opt.param_groups for p in g["params"]]
+        for index, entry in state["state"].items():
+            for key in ("exp_avg", "exp_avg_sq"):
+                t = entry[key]
+                if t.shape != params[int(index)].shape or not bool(torch.isfinite(t).all()):
+                    raise ValueError(f"{key} of parameter {index} does not fit")
+        opt.load_state_dict(state)
+    except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+        carried.reset = f"the optimiser state does not fit this model ({err}); started afresh"
+        return False
+    return True
+
+
+def lr_factor(step: int, total: int, warmup: int, schedule: str) -> float:
+    """The learning-rate multiplier at ``step`` (0-based) of ``total``: a linear warmup over ``warmup``
+    steps, then 1 (constant) or a cosine from 1 towards 0 at the end of the round (cosine)."""
+    warm = min(1.0, (step + 1) / max(1, warmup))
+    if schedule == "cosine":
+        return warm * 0.5 * (1 + math.cos(math.pi * step / total))
+    return warm
+
+
 def train_round(
     model: VLAPolicy,
     data: PolicyData,
@@ -148,6 +193,7 @@ def train_round(
     bank: torch.Tensor,
     options: RoundOptions,
     progress: Callable[[int, int, float], None] | None = None,
+    carried: CarriedOptimizer | None = None,
 ) -> tuple[dict[str, float], dict[str, float]]:
     """Train ``model`` in place; returns the mean losses and steps, and the timing (kept apart so that
     an update file depends on the data and seed only).
@@ -167,6 +213,8 @@ def train_round(
         [{"params": enc, "lr": options.lr_encoder}, {"params": dec, "lr": options.lr_decoder}], weight_decay=0.0
     )
     base_lrs = [options.lr_encoder, options.lr_decoder]
+    resumed = carried is not None and _load_carried(opt, carried)
+    factors: list[float] = []
     start = [p.detach().clone() for _, p in params] if options.prox_mu > 0 else []
     total = steps_for(len(data), options)
     bank_t = bank.float()
@@ -196,9 +244,10 @@ def train_round(
             if options.prox_mu > 0:
                 prox = torch.stack([((p - s) ** 2).sum() for (_, p), s in zip(params, start, strict=True)]).sum() * 0.5
                 loss = loss + options.prox_mu * prox
-            warm = min(1.0, (step + 1) / max(1, options.warmup_steps))
+            factor = lr_factor(step, total, options.warmup_steps if not resumed else 0, options.schedule)
+            factors.append(factor)
             for group, lr in zip(opt.param_groups, base_lrs, strict=True):
-                group["lr"] = lr * warm
+                group["lr"] = lr * factor
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_([p for _, p in params], 1.0)
@@ -212,8 +261,12 @@ def train_round(
                 progress(step, total, float(loss.detach()))
     wall = time.perf_counter() - t0
     model.eval()
+    if carried is not None:
+        carried.state = opt.state_dict()
     out = {k: v / max(1, step) for k, v in sums.items()}
     out["steps"] = float(step)
+    if factors:  # the encoder's rate at the first and last step (the warmup and schedule at work)
+        out["lr_start"], out["lr_end"] = options.lr_encoder * factors[0], options.lr_encoder * factors[-1]
     timing = {"wall_s": wall, "samples_per_s": step * options.batch_size / wall if wall else 0.0}
     return out, timing
 

@@ -139,3 +139,50 @@ def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
     bad.write_text('suite = "tabletop-reach"\n[methods]\nrun = ["fedsgd"]\n')
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "unknown method(s) fedsgd" in err
+
+
+LEVER_KEYS = """\
+pretrain_epochs = 1
+carry_optimizer = true
+lr_schedule = "cosine"
+round_decay = 0.9
+server_opt = "fedavgm"
+server_lr = 0.5"""
+LEVERS = (
+    TINY.format(rollouts="false")
+    .replace("batch_size = 8", "batch_size = 8\n" + LEVER_KEYS)
+    .replace('run = ["centralized", "fedavg", "forgevla"]', 'run = ["fedadam", "forgevla"]')
+    .replace("tsne = false", "tsne = false\ndiagnose = false")
+)
+
+
+def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_path: Path) -> None:
+    """A warm start, carried site optimisers and server moments: a killed run resumes to the same bytes."""
+    config = tmp_path / "levers.toml"
+    config.write_text(LEVERS)
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    for out in (whole, cut):
+        shutil.copytree(uninterrupted / "run" / "data", out / "data")
+    code, _, err = run("experiment", config, "--out", whole)
+    assert code == 0, err
+    proc = start(config, cut)
+    try:
+        wait_for(cut / "methods" / "fedadam" / "global" / "global-0002.pt", proc)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    code, _, err = run("experiment", config, "--out", cut)
+    assert code == 0, err
+    assert checkpoints(cut) == checkpoints(whole)
+    from forgevla_cli.federated.checkpoint import load_checkpoint
+
+    assert "pretrain" in load_checkpoint(whole / "init" / "global-0000.pt")
+    final = load_checkpoint(whole / "methods" / "fedadam" / "global" / "global-0003.pt")
+    assert final["server_state"]["optimizer"] == "fedadam" and final["server_state"]["step"] == 3
+    assert load_checkpoint(whole / "methods" / "forgevla" / "global" / "global-0003.pt")["server_state"][
+        "optimizer"
+    ] == ("fedavgm")
+    assert (whole / "methods" / "forgevla" / "sites" / "client-00.optimizer.pt").is_file()
+    rounds = json.loads((whole / "results.json").read_text())["methods"]["forgevla"]["rounds"]
+    assert all(r["norm_ratio"] > 0 and "mean_pairwise_cosine" in r and r["server_step_norm"] > 0 for r in rounds)
+    assert (whole / "plots" / "norm-ratio.png").is_file()

@@ -60,6 +60,7 @@ def federation(tmp_path_factory: pytest.TempPathFactory) -> Path:
     proc = sh("federation.sh", "--rounds", "1", "--labels-name", "labels.json", server, root / "sites" / "site-a",
               root / "sites" / "site-b", "--", *QUICK, cwd=elsewhere)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+    (root / "federation.stderr").write_text(proc.stderr)
     return root
 
 
@@ -73,6 +74,12 @@ def test_one_round_through_the_pipelines(federation: Path) -> None:
     assert nxt["round"] == 1 and nxt["parent_sha256"] == file_sha256(server / "global" / "global-0000.pt")
     report = json.loads((server / "global" / "global-0001.json").read_text())
     assert sorted(c["client"] for c in report["clients"]) == ["site-a", "site-b"]
+    # a round prints one line per site and one for the server; the steps' output went to the logs
+    lines = (federation / "federation.stderr").read_text().splitlines()
+    per_site = [line for line in lines if "episodes annotated" in line]
+    assert len(per_site) == 2 and all("% right" in line and "task loss" in line for line in per_site), lines
+    assert sum(line.strip().startswith("server") for line in lines) == 1 and not any("true\\pred" in x for x in lines)
+    assert (server / "logs" / "round-0000" / "site-a.log").read_text().count("local-round") >= 1
     # a short rollout of the result
     code, out, err = run("evaluate", server / "global" / "global-0001.pt", "--suite", "tabletop-reach", "--tasks", "0",
                          "-n", "1", "--out", federation / "eval.json", "--json")  # fmt: skip

@@ -11,6 +11,7 @@ from forgevla_cli.federated.algebra import (
     objective,
     projection_coefficients,
     refresh_bank,
+    round_diagnostics,
     sample_weights,
     scaled_eps,
 )
@@ -111,3 +112,75 @@ def test_bank_refresh_keeps_untouched_rows_and_renormalises() -> None:
     assert np.allclose(new[0], want0 / np.linalg.norm(want0))
     assert np.allclose(new[2], protos[0, 2] / np.linalg.norm(protos[0, 2]))
     assert np.allclose(np.linalg.norm(new, axis=1), 1.0)
+
+
+def test_round_diagnostics_match_the_vectors() -> None:
+    rng = np.random.default_rng(5)
+    g = rng.normal(size=(4, 7))
+    g[3] = -g[0]  # one client pulls against another
+    w = sample_weights([10, 20, 30, 40])
+    beta = adaptive_coefficients(g @ g.T, w, 0.1, scaled_eps(g @ g.T, 1e-8))
+    d = round_diagnostics(g @ g.T, w, beta)
+    mean, result = w @ g, beta @ g
+    assert np.isclose(d["fedavg_norm"], np.linalg.norm(mean))
+    assert np.isclose(d["result_norm"], np.linalg.norm(result))
+    assert np.isclose(d["norm_ratio"], np.linalg.norm(result) / np.linalg.norm(mean))
+    unit = g / np.linalg.norm(g, axis=1, keepdims=True)
+    cos = unit @ unit.T
+    assert np.isclose(d["mean_pairwise_cosine"], cos[np.triu_indices(4, 1)].mean())
+    assert np.allclose(d["distance_to_mean"], np.linalg.norm(g - mean, axis=1))
+    # one client: no pair to compare; identical updates: cosine 1, distance 0
+    one = round_diagnostics(g[:1] @ g[:1].T, np.array([1.0]), np.array([1.0]))
+    assert one["mean_pairwise_cosine"] is None and np.isclose(one["norm_ratio"], 1.0)
+    same = np.stack([g[0], g[0]])
+    twin = round_diagnostics(same @ same.T, np.array([0.5, 0.5]), np.array([0.5, 0.5]))
+    assert np.isclose(twin["mean_pairwise_cosine"], 1.0) and np.allclose(twin["distance_to_mean"], 0.0, atol=1e-7)
+    # a zero update has no direction: left out of the cosine, its distance is the mean's norm
+    zero = np.stack([g[0], np.zeros(7)])
+    z = round_diagnostics(zero @ zero.T, np.array([0.5, 0.5]), np.array([0.5, 0.5]))
+    assert z["mean_pairwise_cosine"] is None and np.isclose(z["distance_to_mean"][1], np.linalg.norm(g[0] / 2))
+
+
+def _expected_aggregate(g: np.ndarray, n: np.ndarray, k: int, population: float | None) -> np.ndarray:
+    """E[sum_i w_i g_i] over every way of drawing k of the N clients uniformly (Flower's sampling)."""
+    from itertools import combinations
+    from math import comb
+
+    total = np.zeros(g.shape[1])
+    for chosen in combinations(range(len(n)), k):
+        idx = list(chosen)
+        total += sample_weights(n[idx], k / len(n), population) @ g[idx]
+    return total / comb(len(n), k)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_participation_weights_are_unbiased_only_with_the_population(k: int) -> None:
+    rng = np.random.default_rng(7)
+    g = rng.normal(size=(4, 5))
+    n = np.array([10.0, 20.0, 30.0, 140.0])
+    fedavg = sample_weights(n) @ g
+    # the population's samples known: Horvitz-Thompson, exactly unbiased over every pattern
+    assert np.allclose(_expected_aggregate(g, n, k, float(n.sum())), fedavg, atol=1e-12)
+    # estimated from the round: the ratio estimator, biased when the clients' sizes differ
+    bias = np.linalg.norm(_expected_aggregate(g, n, k, None) - fedavg)
+    assert bias > 0.05 * np.linalg.norm(fedavg)
+    # ... and unbiased when they are all alike
+    equal = np.full(4, 25.0)
+    assert np.allclose(_expected_aggregate(g, equal, k, None), sample_weights(equal) @ g, atol=1e-12)
+
+
+def test_participation_weights_under_independent_sampling() -> None:
+    # each client in with probability p independently (the paper's xi_i): unbiased with the population known
+    from itertools import product
+
+    rng = np.random.default_rng(8)
+    g = rng.normal(size=(3, 4))
+    n = np.array([5.0, 15.0, 80.0])
+    p = 0.3
+    expected = np.zeros(4)
+    for pattern in product([0, 1], repeat=3):
+        idx = [i for i in range(3) if pattern[i]]
+        prob = np.prod([p if x else 1 - p for x in pattern])
+        if idx:
+            expected += prob * (sample_weights(n[idx], p, float(n.sum())) @ g[idx])
+    assert np.allclose(expected, sample_weights(n) @ g, atol=1e-12)

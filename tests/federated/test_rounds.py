@@ -205,3 +205,40 @@ def test_short_forms_with_forgevla_toml(fed: Path, tmp_path: Path) -> None:
     code, _, err = run("aggregate", "updates/lab-a.pt", cwd=server)
     assert code == 0, err
     assert (server / "global" / "global-0001.pt").is_file()
+
+
+def test_init_warm_start_trains_on_the_seed_set(fed: Path, tmp_path: Path) -> None:
+    from forgevla_cli.models.policy import policy_from_checkpoint
+    from forgevla_cli.training.policy import action_error, site_data
+
+    code, out, err = run("init", "--instructions", fed / "tasks.txt", "--seed-set", fed / "seed", "--out",
+                         tmp_path / "warm.pt", "-j", "1", "--json", "--pretrain-epochs", "8")  # fmt: skip
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["pretrain"]["epochs"] == 8 and summary["pretrain"]["steps"] > 0
+    cold, warm = load_checkpoint(fed / "global" / "global-0000.pt"), load_checkpoint(tmp_path / "warm.pt")
+    errors = []
+    for ckpt in (cold, warm):
+        model = policy_from_checkpoint(ckpt)
+        errors.append(action_error(model, site_data(ckpt, fed / "seed", model), TASKS))
+    assert errors[1] < 0.85 * errors[0], errors
+    assert not torch.equal(cold["bank"], warm["bank"])  # the bank comes from the trained model
+    code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "x.pt", "--pretrain-lr", "nan")
+    assert code == 2 and "pretrain-lr" in err and not (tmp_path / "x.pt").exists()
+
+
+def test_local_round_keeps_the_sites_optimiser_state(fed: Path, tmp_path: Path) -> None:
+    state = tmp_path / "site-a" / "optimizer.pt"
+    for r in range(2):  # round 0 twice (the second time as after a lost update): the same start both times
+        code, _, err = run("local-round", fed / "site-a", "--global", fed / "global", "--out", tmp_path / f"u{r}.pt",
+                           "--client", "a", "--optimizer-state", state, *QUICK)  # fmt: skip
+        assert code == 0, err
+        data = torch.load(state, weights_only=True)
+        assert data["round"] == 0 and {float(s["step"]) for s in data["after"]["state"].values()} == {3.0}
+    update = torch.load(tmp_path / "u1.pt", weights_only=True)
+    assert "exp_avg" not in str(update.keys()) and set(update) >= {"delta", "prototypes"}
+    first = torch.load(tmp_path / "u0.pt", weights_only=True)
+    assert all(torch.equal(first["delta"][k], update["delta"][k]) for k in update["delta"])
+    code, _, err = run("local-round", fed / "site-a", "--global", fed / "global", "--out", tmp_path / "u9.pt",
+                       "--client", "a", "--round-decay", "nan", *QUICK)  # fmt: skip
+    assert code == 2 and "round-decay" in err and not (tmp_path / "u9.pt").exists()

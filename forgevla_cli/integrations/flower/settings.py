@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from forgevla_cli.errors import ConfigError
+from forgevla_cli.errors import ConfigError, UsageError
 from forgevla_cli.federated.options import DEFAULTS as SERVER
-from forgevla_cli.federated.options import STRATEGIES
+from forgevla_cli.federated.options import STRATEGIES, aggregate_options
 from forgevla_cli.training.options import DEFAULTS as LOCAL
 
 RUN_DEFAULTS: dict[str, bool | int | float | str] = {
@@ -34,6 +34,12 @@ RUN_DEFAULTS: dict[str, bool | int | float | str] = {
     "eps-ag": SERVER.eps_ag,
     "max-update-norm": 0.0,
     "clip-update-norm": 0.0,
+    "server-opt": SERVER.server_opt,
+    "server-lr": 0.0,  # the server optimiser's default
+    "server-momentum": SERVER.server_momentum,
+    "server-beta1": SERVER.server_beta1,
+    "server-beta2": SERVER.server_beta2,
+    "server-tau": SERVER.server_tau,
     # forgevla local-round
     "epochs": LOCAL.epochs,
     "max-steps": 0,
@@ -48,7 +54,9 @@ RUN_DEFAULTS: dict[str, bool | int | float | str] = {
 }
 """Every run config key with its default (what ``forgevla flower app`` writes into the pyproject)."""
 
-UNSET_AS_ZERO = frozenset({"population-samples", "max-update-norm", "clip-update-norm", "max-steps", "lr-encoder"})
+UNSET_AS_ZERO = frozenset(
+    {"population-samples", "max-update-norm", "clip-update-norm", "max-steps", "lr-encoder", "server-lr"}
+)
 """Optional numbers: 0 in the run config means unset (None in the options)."""
 RENAMES = {"num-server-rounds": "rounds", "global": "global_path"}
 
@@ -87,6 +95,12 @@ class RunSettings:
     eps_ag: float
     max_update_norm: float | None
     clip_update_norm: float | None
+    server_opt: str
+    server_lr: float | None
+    server_momentum: float
+    server_beta1: float
+    server_beta2: float
+    server_tau: float
     epochs: int
     max_steps: int | None
     batch_size: int
@@ -124,6 +138,10 @@ class RunSettings:
         }
         values["global_path"] = Path(f["global"]).expanduser()
         values["updates"] = Path(f["updates"]).expanduser() if f["updates"] else None
+        try:  # the server optimiser's settings, checked as forgevla aggregate checks them
+            aggregate_options(values)
+        except UsageError as err:
+            raise ConfigError(f"{where}: {str(err).removeprefix('--')}") from err
         return cls(**values)
 
 

@@ -9,9 +9,10 @@ dropped with a log line; a round left with no valid update keeps the global mode
 
 Client sampling: each round ``K = max(floor(fraction_train * N), min_train_nodes)`` of the N connected
 sites are drawn uniformly (seeded by the run's seed and the round). Each site then takes part with
-probability ``p = K / N``, and the aggregation uses the unbiased weights ``w_i / p`` of the paper's
-appendix (:func:`~forgevla_cli.federated.algebra.sample_weights`), with ``w_i = n_i / population-samples``
-(estimated as ``sum n_i / p`` when not given).
+probability ``p = K / N``, and the aggregation uses the weights ``w_i / p`` of the paper's appendix
+(:func:`~forgevla_cli.federated.algebra.sample_weights`), with ``w_i = n_i / population-samples``: unbiased.
+Without ``population-samples`` the total is estimated as ``sum n_i / p`` (a ratio estimator, biased when
+the sites' sizes differ).
 """
 
 from __future__ import annotations
@@ -202,7 +203,11 @@ def _round_metrics(report: dict[str, Any], dropped: int) -> dict[str, MetricReco
         "num-examples": n,
         "result-norm": float(report["result_norm"]),
         "fedavg-norm": float(report["fedavg_norm"]),
+        "server-step-norm": float(report["server_step_norm"]),
     }
+    for key in ("norm_ratio", "mean_pairwise_cosine"):
+        if report.get(key) is not None:
+            out[key.replace("_", "-")] = float(report[key])
     for key in ("loss", "task_loss", "cp_loss"):
         values = [(c["num_samples"], c["metrics"].get(key)) for c in clients]
         if all(isinstance(v, int | float) for _, v in values):
