@@ -48,6 +48,10 @@ RECIPES: dict[str, dict[str, Any]] = {
 }
 
 
+MARK_BEGIN, MARK_END = "<!-- recipe-sweep: begin -->", "<!-- recipe-sweep: end -->"
+"""The part of pipelines/experiments/RESULTS.md this script writes (--write)."""
+
+
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% interval of a success rate over n rollouts (Wilson score)."""
     if n == 0:
@@ -167,6 +171,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default="", help="Comma-separated recipe numbers (1-based) to run.")
+    ap.add_argument(
+        "--write", type=Path, help="Also replace the recipe table in this RESULTS.md and copy results.json beside it."
+    )
     a = ap.parse_args()
     for site in SITES:
         if not (a.demo / "sites" / site / "triplets" / "meta" / "info.json").is_file():
@@ -190,8 +197,14 @@ def main() -> int:
                for i in range(len(RECIPES)) if (a.out / f"recipe-{i + 1:02d}" / "result.json").exists()]  # fmt: skip
     (a.out / "results.json").write_text(json.dumps(results, indent=2))
     machine = f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, torch 1 thread per recipe"
-    (a.out / "RECIPES.md").write_text(table(results, machine))
-    print(table(results, machine))
+    text = table(results, machine)
+    (a.out / "RECIPES.md").write_text(text)
+    print(text)
+    if a.write is not None:
+        doc = a.write.read_text()
+        begin, end = doc.index(MARK_BEGIN) + len(MARK_BEGIN), doc.index(MARK_END)
+        a.write.write_text(doc[:begin] + "\n" + text + doc[end:])
+        (a.write.parent / "recipes.json").write_text(json.dumps(results, indent=2) + "\n")
     return 0
 
 

@@ -138,8 +138,9 @@ class RunSettings:
         }
         values["global_path"] = Path(f["global"]).expanduser()
         values["updates"] = Path(f["updates"]).expanduser() if f["updates"] else None
-        try:  # the server optimiser's settings, checked as forgevla aggregate checks them
-            aggregate_options(values)
+        try:  # the server optimiser's settings, checked as forgevla aggregate checks them (the participation
+            # probability comes with each round's sampling)
+            aggregate_options({**values, "population_samples": None})
         except UsageError as err:
             raise ConfigError(f"{where}: {str(err).removeprefix('--')}") from err
         return cls(**values)
