@@ -68,6 +68,13 @@ def check_policy_source(source: str, suite_name: str) -> None:
 
 
 _CACHE: dict[str, Any] = {}
+"""A worker's policy and simulator, reused across its episodes; each keyed by what it was built for, so
+that one process evaluating several checkpoints or suites in turn never reuses the wrong one."""
+
+
+def _file_key(source: str) -> tuple[str, int, int]:
+    st = Path(source).stat()
+    return (str(Path(source).resolve()), st.st_size, st.st_mtime_ns)
 
 
 def _policy(source: str, suite_name: str) -> Any:
@@ -75,7 +82,8 @@ def _policy(source: str, suite_name: str) -> Any:
         from forgevla_cli.sim.experts import expert_for
 
         return expert_for(suite_name, noise=0.0)
-    if "policy" not in _CACHE:
+    key = _file_key(source)
+    if _CACHE.get("policy_key") != key:
         import torch
 
         from forgevla_cli.federated.checkpoint import load_checkpoint
@@ -83,6 +91,7 @@ def _policy(source: str, suite_name: str) -> Any:
 
         torch.set_num_threads(1)
         _CACHE["policy"] = CheckpointPolicy(load_checkpoint(Path(source)))
+        _CACHE["policy_key"] = key
     return _CACHE["policy"]
 
 
@@ -96,8 +105,10 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
     seed = episode_seed(options, task_index, j)
     video = options.video_dir is not None and j == 0
     try:
-        if "env" not in _CACHE:
+        env_key = (suite.name, options.render_quality)
+        if _CACHE.get("env_key") != env_key:
             _CACHE["env"] = suite.make_env(fast_render=options.render_quality != "high")
+            _CACHE["env_key"] = env_key
         result = run_episode(
             _CACHE["env"],
             suite,
@@ -116,7 +127,7 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
     except UsageError:
         raise
     except Exception as err:
-        _CACHE.pop("env", None)  # rebuild the simulator for the next episode
+        _CACHE.pop("env_key", None)  # rebuild the simulator for the next episode
         line = traceback.format_exc(limit=-1).strip().splitlines()[-1]
         return RolloutOutcome(task_index, j, seed, False, 0, 0.0, error=f"{type(err).__name__}: {err} ({line})")
 

@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from forgevla_cli.dataset import open_dataset
-from forgevla_cli.federated.checkpoint import fresh_checkpoint, save_checkpoint
+from forgevla_cli.errors import UsageError
+from forgevla_cli.federated.checkpoint import fresh_checkpoint, load_checkpoint, save_checkpoint
 from forgevla_cli.jobs.evaluate import EvalOptions, evaluate, evaluate_offline
 from forgevla_cli.jobs.ingest import ingest
 from forgevla_cli.jobs.simulate import SimulateOptions, sim_ingest_options, simulate
@@ -252,3 +253,16 @@ def test_evaluation_goes_on_after_a_simulator_crash(monkeypatch: pytest.MonkeyPa
     assert task["successes"] == 2 and report["failed_episodes"] == 1
     assert task["success_rate"] == pytest.approx(2 / 3) and "simulation unstable" in task["errors"][0]
     eval_job._CACHE.clear()
+
+
+def test_one_process_evaluating_two_checkpoints_rolls_out_each(tmp_path: Path) -> None:
+    """Inline evaluation (one worker) caches the policy per checkpoint file, not once per process."""
+    first = _random_checkpoint(tmp_path / "a" / "global-0000.pt")
+    other = tmp_path / "b" / "global-0000.pt"
+    ckpt = load_checkpoint(first)
+    ckpt["instructions"] = [f"do task {i}" for i in range(len(ckpt["instructions"]))]  # knows no suite task
+    save_checkpoint(other, ckpt)
+    options = EvalOptions(SUITE, (0,), 1)
+    assert evaluate(str(first), options, 1)["episodes"] == 1
+    with pytest.raises(UsageError, match="does not know the instruction"):
+        evaluate(str(other), options, 1)
