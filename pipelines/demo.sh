@@ -10,17 +10,17 @@
 # Settings (environment): ROUNDS (10), EPOCHS (1, local epochs per round),
 # PRETRAIN_EPOCHS (20, the server's warm start on the seed set), EVAL_EPISODES (5 per task),
 # ROUND_EVAL (1 rollout per task for each round's model), CLASSIFIER_EPOCHS (20), THREADS (torch threads
-# per command; default: one per core), AGGREGATE (the server's options, "--strategy fedavg --server-lr 3").
+# per command; default: one per core), AGGREGATE (the server's options, "--strategy forgevla").
 set -euo pipefail
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then
   awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0
 fi
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 out="$(mkdir -p "${1:-$repo/build/demo}" && cd "${1:-$repo/build/demo}" && pwd)"
-# the recipe (pipelines/experiments/RESULTS.md, "The recipe"): a warm start on the seed set, short local
-# rounds, each site keeping its optimiser state
+# the recipe (pipelines/experiments/RESULTS.md, "The recipe on the demo's data"): a warm start on the seed
+# set, short local rounds, each site keeping its optimiser state, adaptive aggregation
 rounds="${ROUNDS:-10}" epochs="${EPOCHS:-1}" pretrain="${PRETRAIN_EPOCHS:-20}"
-aggregate="${AGGREGATE:---strategy fedavg --server-lr 3}"
+aggregate="${AGGREGATE:---strategy forgevla}"
 eval_episodes="${EVAL_EPISODES:-5}" round_eval="${ROUND_EVAL:-1}"
 threads=()
 [[ -n "${THREADS:-}" ]] && threads=(--workers "$THREADS")
