@@ -247,7 +247,7 @@ def test_evaluation_goes_on_after_a_simulator_crash(monkeypatch: pytest.MonkeyPa
     eval_job._CACHE.clear()
     env = get_suite(SUITE).make_env()
     _crash_on_step(monkeypatch, env, 2)
-    eval_job._CACHE["env"] = env
+    eval_job._CACHE.update(env=env, env_key=(SUITE, "fast"))  # the worker's simulator, for this suite
     report = evaluate("expert", EvalOptions(SUITE, (4,), 3, ks=(1,)), workers=1)
     (task,) = report["per_task"]
     assert task["successes"] == 2 and report["failed_episodes"] == 1
