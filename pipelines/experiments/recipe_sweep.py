@@ -196,7 +196,8 @@ def main() -> int:
     results = [json.loads((a.out / f"recipe-{i + 1:02d}" / "result.json").read_text())
                for i in range(len(RECIPES)) if (a.out / f"recipe-{i + 1:02d}" / "result.json").exists()]  # fmt: skip
     (a.out / "results.json").write_text(json.dumps(results, indent=2))
-    machine = f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, torch 1 thread per recipe"
+    threads = "torch 1 thread per recipe (the warm starts: torch's default threads)"
+    machine = f"{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, {threads}"
     text = table(results, machine)
     (a.out / "RECIPES.md").write_text(text)
     print(text)
