@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,8 @@ BASE_METHODS = (
 )  # fmt: skip
 SERVER_OPT_METHODS = ("fedavgm", "fedadam", "fedyogi")
 """FedAvg's local training with that server optimiser (the other methods use ``server_opt``)."""
+SWEEPABLE = ("fedavg", "forgevla", "cp-only", "ag-only", *SERVER_OPT_METHODS)
+"""Methods whose server learning rate ``[methods] server_lrs`` may sweep."""
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,8 @@ class Method:
     prox_mu: float = 0.0
     centralized: bool = False
     server_opt: str = "sgd"
+    server_lr: float | None = None  # None: the config's server_lr
+    base: str = ""  # the method a server-lr sweep row varies ("" : itself)
 
     @property
     def cp(self) -> bool:
@@ -76,6 +81,7 @@ class ExperimentConfig:
     # methods
     methods: tuple[str, ...] = BASE_METHODS
     fedprox_mu: tuple[float, ...] = (0.01, 0.1)
+    server_lrs: dict[str, tuple[float, ...]] = field(default_factory=dict)  # method -> server lrs to sweep
     # evaluation
     rollouts: bool = True
     eval_episodes_per_task: int = 5
@@ -87,10 +93,17 @@ class ExperimentConfig:
     policy: dict[str, Any] = field(default_factory=dict)
 
     def grid(self) -> list[Method]:
-        """The methods to run, FedProx once per mu."""
+        """The methods to run, FedProx once per mu, then each server-lr sweep row (``NAME-lrX``)."""
+        out = self._methods(self.methods)
+        for name, lrs in self.server_lrs.items():
+            (method,) = self._methods((name,))
+            out += [replace(method, name=f"{name}-lr{lr:g}", server_lr=float(lr), base=name) for lr in lrs]
+        return out
+
+    def _methods(self, names: tuple[str, ...]) -> list[Method]:
         out: list[Method] = []
         opt = self.server_opt
-        for name in self.methods:
+        for name in names:
             if name == "centralized":
                 out.append(Method(name, 0.0, "fedavg", centralized=True))
             elif name == "fedavg":
@@ -134,7 +147,7 @@ TABLES = {
         "server_lr",
         "server_momentum",
     ),
-    "methods": ("methods", "fedprox_mu"),
+    "methods": ("methods", "fedprox_mu", "server_lrs"),
     "evaluate": ("rollouts", "eval_episodes_per_task", "ks", "diagnose", "tsne", "tsne_points", "workers"),
     "policy": (),
 }
@@ -161,6 +174,9 @@ def load_experiment(path: Path) -> ExperimentConfig:
                 name = RENAMES.get((key, k)) or str(k)
                 if name not in TABLES[key] and (key, k) not in RENAMES:
                     raise UsageError(f"{path}: unknown key {k!r} in [{key}]")
+                if name == "server_lrs":
+                    values[name] = _server_lrs(v, path)
+                    continue
                 values[name] = tuple(v) if isinstance(v, list) else v
         elif key in TABLES[""]:
             values[key] = tuple(value) if isinstance(value, list) else value
@@ -172,6 +188,21 @@ def load_experiment(path: Path) -> ExperimentConfig:
     cfg = ExperimentConfig(**values)
     check(cfg, path)
     return cfg
+
+
+def _server_lrs(value: Any, path: Path) -> dict[str, tuple[float, ...]]:
+    """``server_lrs = {fedavg = [2, 3], ...}``: known methods, each a list of finite numbers > 0."""
+    if not isinstance(value, dict):
+        raise UsageError(f"{path}: server_lrs should be a table, e.g. {{ fedavg = [2, 3, 5] }}")
+    out: dict[str, tuple[float, ...]] = {}
+    for name, lrs in value.items():
+        if name not in SWEEPABLE:
+            raise UsageError(f"{path}: server_lrs.{name}: not a method with a server lr ({', '.join(SWEEPABLE)})")
+        ok = isinstance(lrs, list) and lrs and all(_fits(v, float) and 0 < v < math.inf for v in lrs)
+        if not ok or len(set(lrs)) != len(lrs):
+            raise UsageError(f"{path}: server_lrs.{name} = {lrs!r} should be a list of distinct finite numbers > 0")
+        out[name] = tuple(float(v) for v in lrs)
+    return out
 
 
 ITEM_TYPES = {"tasks": int, "methods": str, "fedprox_mu": float, "ks": int}
@@ -190,7 +221,7 @@ def _check_types(values: dict[str, Any], path: Path) -> None:
     """Each value of the kind its field's default has (a list of the right items for the list fields)."""
     defaults = {f.name: f.default for f in fields(ExperimentConfig)}
     for name, value in values.items():
-        if name == "policy":
+        if name in ("policy", "server_lrs"):
             continue
         if name in ITEM_TYPES:
             kind = ITEM_TYPES[name]

@@ -71,6 +71,69 @@ def claims(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _mean_round(result: dict[str, Any], key: str) -> float | None:
+    values = [float(r[key]) for r in result.get("rounds", []) if r.get(key) is not None]
+    return sum(values) / len(values) if values else None
+
+
+def step_sizes(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The server-step comparison: per method its server optimiser and lr, the mean over rounds of
+    |result| / |FedAvg mean|, the best row of each swept method, and each federated method's score
+    as a fraction of centralized's (the recipe's goal)."""
+    rows = {
+        n: {
+            "base": r.get("base", n),
+            "server_opt": r.get("server_opt"),
+            "server_lr": r.get("server_lr"),
+            "score": score(r)[1],
+            "norm_ratio": _mean_round(r, "norm_ratio"),
+            "server_step_norm": _mean_round(r, "server_step_norm"),
+        }
+        for n, r in results.items()
+        if not r.get("centralized")
+    }
+    best: dict[str, str] = {}
+    for n, row in rows.items():
+        b = row["base"]
+        if b not in best or row["score"] > rows[best[b]]["score"]:
+            best[b] = n
+    out: dict[str, Any] = {"rows": rows, "best": best}
+    if "centralized" in results and rows:
+        c = score(results["centralized"])[1]
+        label = score(results["centralized"])[0]
+        if label == "success rate" and c > 0:
+            out["of_centralized"] = {n: row["score"] / c for n, row in rows.items()}
+    return out
+
+
+def _step_lines(steps: dict[str, Any]) -> list[str]:
+    rows, best = steps["rows"], steps["best"]
+    if not any(r["base"] != n for n, r in rows.items()):
+        return []
+    lines = [
+        "",
+        "## Server step",
+        "",
+        "Per federated method: its server optimiser and learning rate (empty: the optimiser's default), its score, "
+        "the mean over rounds of |aggregate| / |FedAvg mean| (eq. 6's step against FedAvg's, before the server "
+        "optimiser) and of the server step's norm. **Bold**: the best row of each swept method.",
+        "",
+        "| Method | Server opt | Server lr | Score | Of centralized | Result / mean norm | Server step norm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    share = steps.get("of_centralized", {})
+    for n, r in rows.items():
+        swept = any(x["base"] == r["base"] and x is not r for x in rows.values())
+        name = f"**{n}**" if swept and best.get(r["base"]) == n else n
+        lr = "" if r["server_lr"] is None else f"{r['server_lr']:g}"
+        pct = f"{100 * share[n]:.0f}%" if n in share else "-"
+        lines.append(
+            f"| {name} | {r['server_opt'] or ''} | {lr} | {_num(r['score'], 3)} | {pct} | "
+            f"{_num(r['norm_ratio'], 2)} | {_num(r['server_step_norm'], 3)} |"
+        )
+    return lines
+
+
 def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked: list[dict[str, Any]]) -> str:
     ks = [str(k) for k in cfg.ks]
     lines = [
@@ -115,6 +178,7 @@ def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked:
             lines.append(
                 marks + f"{_pct(r.get('success_rate'))} | {_num(r.get('action_error'))} | {_num(r.get('margin'), 2)} |"
             )
+    lines += _step_lines(step_sizes(results))
     if checked:
         lines += ["", "## Claims", ""]
         for c in checked:
@@ -146,7 +210,7 @@ def write_report(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, 
     from forgevla_cli.plots import plot_bars, plot_lines
 
     checked = claims(results)
-    summary = {"config": asdict(cfg), "methods": results, "claims": checked}
+    summary = {"config": asdict(cfg), "methods": results, "claims": checked, "server_step": step_sizes(results)}
     atomic_write_json(out / "results.json", summary)
     atomic_write_bytes(out / "RESULTS.md", markdown(cfg, results, checked).encode())
     if results:

@@ -24,7 +24,7 @@ from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 LOCK = ".forgevla-experiment.lock"
 ROUND_DIAGNOSTICS = ("fedavg_norm", "result_norm", "norm_ratio", "mean_pairwise_cosine", "server_step_norm")
 """What each federated round's report says about the aggregation, kept per round in result.json."""
-RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu"}
+RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu", "server_lrs"}
 """Config keys a resumed run may change: parallelism, and which methods run (adding one to a finished
 grid does not change the others' results)."""
 
@@ -265,7 +265,10 @@ class Experiment:
             for bad, reason in rejected:
                 self.log(f"{method.name} round {r + 1}: left out {bad}: {reason}")
 
-        options = aggregate_options({**asdict(self.cfg), "strategy": method.strategy, "server_opt": method.server_opt})
+        lr = self.cfg.server_lr if method.server_lr is None else method.server_lr
+        options = aggregate_options(
+            {**asdict(self.cfg), "strategy": method.strategy, "server_opt": method.server_opt, "server_lr": lr}
+        )
         try:
             done = server_step(path, ckpt, sha, files, options, skip_invalid=True, on_rejected=left_out)
         except (NothingValid, NoValidUpdate) as err:
@@ -330,6 +333,9 @@ class Experiment:
             "ag": method.ag,
             "prox_mu": method.prox_mu,
             "centralized": method.centralized,
+            "server_opt": method.server_opt,
+            "server_lr": self.cfg.server_lr if method.server_lr is None else method.server_lr,
+            "base": method.base or method.name,
             "checkpoint": str(final.relative_to(self.out)),
             "train_s": round(train_s, 1),
             "params": sum(p.numel() for p in model.parameters()),
