@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from forgevla_cli.errors import ConfigError, UsageError
+from forgevla_cli.validate import check_name
 
 CONFIG_NAME = "forgevla.toml"
 
@@ -67,9 +68,7 @@ def _setting(value: Any, kind: str, where: str, folder: Path) -> Any:
             raise ConfigError(f"{where} must be a path (a string)")
         return folder / Path(value).expanduser()
     if kind == "name":
-        if not isinstance(value, str) or not value.strip():
-            raise ConfigError(f"{where} must be a non-empty string")
-        return value.strip()
+        return check_name(value, where, ConfigError)
     if kind == "fraction":
         if not isinstance(value, int | float) or isinstance(value, bool) or not 0 <= value <= 1:
             raise ConfigError(f"{where} must be a number between 0 and 1")

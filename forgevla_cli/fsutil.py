@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
-from forgevla_cli.errors import UsageError
+from forgevla_cli.errors import ForgevlaError, UsageError
 
 
 def fsync_dir(folder: Path) -> None:
@@ -77,11 +77,20 @@ def link_or_copy(src: Path, folder: Path) -> Path:
     return target
 
 
+def resolved(path: Path, error: type[ForgevlaError] = UsageError) -> Path:
+    """``path`` with every symlink resolved; a symlink loop (RuntimeError before Python 3.13) or an
+    unreadable parent is one line, not a traceback."""
+    try:
+        return path.resolve()
+    except (OSError, RuntimeError) as err:
+        raise error(f"{path}: cannot resolve ({err})") from err
+
+
 def check_output_paths(inputs: Sequence[Path], out: Path) -> None:
     """Refuse an output folder that is, or holds, one of the inputs (a re-run would read its own output)."""
-    target = out.resolve()
+    target = resolved(out)
     for path in inputs:
-        src = path.resolve()
+        src = resolved(path)
         if src == target or target in src.parents:
             raise UsageError(f"{out}: the output folder is (or holds) the input {path}")
 

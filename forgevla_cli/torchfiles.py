@@ -5,11 +5,29 @@ Only ``torch.load(weights_only=True)`` is ever used: tensors and plain values, n
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import ForgevlaError
+
+GLOBAL = re.compile(r"GLOBAL (\S+)")
+
+
+def _load_problem(err: Exception, what: str) -> str:
+    """Why torch.load(weights_only=True) refused a file, in one line: a pickled object (named, never
+    run) or a foreign/damaged file."""
+    import pickle
+
+    text = " ".join(str(err).split())
+    found = GLOBAL.search(text)
+    if isinstance(err, pickle.UnpicklingError) and found:
+        return (
+            f"holds a pickled {found.group(1)}, not only tensors and plain values; refused without running it "
+            f"(not a forgevla {what})"
+        )
+    return f"not a forgevla {what} ({type(err).__name__}: {text[:160]})"
 
 
 def load_format_file(
@@ -26,18 +44,14 @@ def load_format_file(
     """
     import torch
 
+    if path.is_dir():
+        raise error(f"{path}: is a folder, not a file (expected a forgevla {what})")
     if not path.is_file():
         raise error(f"{path}: no such {what} file")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as err:  # torch raises many kinds for a foreign, damaged or pickled file
-        if "Unsupported global" in str(err):  # a pickled object, refused by the weights-only unpickler
-            raise error(
-                f"{path}: not loadable with weights_only=True (it holds pickled objects, not only tensors and plain "
-                "values); refused"
-            ) from err
-        text = " ".join(str(err).split())[:160]
-        raise error(f"{path}: not a forgevla {what} ({type(err).__name__}: {text})") from err
+        raise error(f"{path}: {_load_problem(err, what)}") from err
     if not isinstance(data, dict) or not isinstance(data.get("format"), dict):
         raise error(f"{path}: not a forgevla {what} (no format record)")
     found = data["format"]
@@ -49,3 +63,36 @@ def load_format_file(
     if missing:
         raise error(f"{path}: {what} lacks {', '.join(missing)}")
     return data
+
+
+def first_non_finite(value: Any, where: str = "") -> str | None:
+    """The key path of the first NaN or infinity in ``value`` (tensors, floats, nested dicts and lists),
+    or None: what every writer of a torch file checks before anything is written."""
+    import math
+
+    import torch
+
+    if isinstance(value, torch.Tensor):
+        if value.is_floating_point() or value.is_complex():
+            return None if bool(torch.isfinite(value).all()) else where or "value"
+        return None
+    if isinstance(value, float):
+        return None if math.isfinite(value) else where or "value"
+    if isinstance(value, dict):
+        items: Any = value.items()
+    elif isinstance(value, list | tuple):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        found = first_non_finite(item, f"{where}.{key}" if where else str(key))
+        if found is not None:
+            return found
+    return None
+
+
+def check_finite(value: Any, path: Path, what: str, error: type[ForgevlaError]) -> None:
+    """Refuse to write a ``what`` holding a NaN or infinity (one line naming the first such entry)."""
+    found = first_non_finite(value)
+    if found is not None:
+        raise error(f"{path}: the {what} holds NaN or infinity (in {found}); nothing written")

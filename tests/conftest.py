@@ -109,3 +109,11 @@ def write_task_logs(
 
 
 TASK_TOML = f'[ingest]\ncameras = ["{CAMERA}:front"]\nactions = ["/action"]\n'
+
+
+@pytest.fixture(scope="session")
+def fed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The session's small federation (tests/fedfixture.py); copy before changing it."""
+    from tests.fedfixture import make_fed
+
+    return make_fed(tmp_path_factory.mktemp("fed"))

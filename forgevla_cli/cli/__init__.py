@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Any
 
@@ -9,7 +10,7 @@ import click
 
 from forgevla_cli import __version__
 from forgevla_cli.cli.common import AppState, fail
-from forgevla_cli.errors import ForgevlaError
+from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, os_error_line
 
 EPILOG = """\b
 Shell completion (bash; use zsh_source / fish_source for zsh / fish):
@@ -57,6 +58,11 @@ class ForgevlaGroup(click.Group):
             return super().invoke(ctx)
         except ForgevlaError as err:
             fail(err)
+        except BrokenPipeError:  # `forgevla ... | head`: the reader left; say nothing more
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - so that the interpreter's final flush is quiet
+            sys.exit(EXIT_FAILURE)
+        except OSError as err:  # the file system said no (not a folder, permission, disk full, a symlink loop)
+            fail(ForgevlaError(os_error_line(err)))
         except KeyboardInterrupt:
             click.echo("interrupted; finished work is kept and a re-run resumes", err=True)
             sys.exit(130)

@@ -8,9 +8,9 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info
-from forgevla_cli.cli.options import FiniteFloatRange, json_option
+from forgevla_cli.cli.options import bounded, json_option
 from forgevla_cli.errors import EXIT_FAILURE
-from forgevla_cli.federated.options import DEFAULTS, SERVER_OPTIMIZERS, STRATEGIES
+from forgevla_cli.federated.options import BOUNDS, DEFAULTS, SERVER_OPTIMIZERS, STRATEGIES
 
 EXAMPLE = """\b
 Examples:
@@ -31,22 +31,22 @@ file); the report goes beside it as global-NNNN.json.
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--out", "-o", type=click.Path(path_type=Path), help="Checkpoint to write [default: the next one].")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default=DEFAULTS.strategy, show_default=True)
-@click.option("--alpha-ag", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.alpha_ag, show_default=True)
+@click.option("--alpha-ag", type=bounded(BOUNDS["alpha_ag"]), default=DEFAULTS.alpha_ag, show_default=True)
 @click.option(
     "--eps-ag",
-    type=FiniteFloatRange(min=0),
+    type=bounded(BOUNDS["eps_ag"]),
     default=DEFAULTS.eps_ag,
     show_default=True,
     help="Regulariser of ||g_i||^2, relative to the updates' mean squared norm.",
 )
 @click.option(
     "--participation-prob",
-    type=FiniteFloatRange(0, 1, min_open=True),
+    type=bounded(BOUNDS["participation_prob"]),
     help="Clients were sampled with this probability: weights w_i / p (unbiased with --population-samples).",
 )
 @click.option(
     "--population-samples",
-    type=click.IntRange(min=1),
+    type=bounded(BOUNDS["population_samples"]),
     help="Samples of all clients (sampled or not) [default: the participants' / p, a biased ratio estimate].",
 )
 @click.option(
@@ -58,20 +58,20 @@ file); the report goes beside it as global-NNNN.json.
 )
 @click.option(
     "--server-lr",
-    type=FiniteFloatRange(min=0, min_open=True),
+    type=bounded(BOUNDS["server_lr"]),
     help="Server learning rate [default: 1 sgd and fedavgm, 0.1 fedadam, 0.01 fedyogi].",
 )
-@click.option("--server-momentum", type=FiniteFloatRange(0, 1, max_open=True), default=DEFAULTS.server_momentum,
+@click.option("--server-momentum", type=bounded(BOUNDS["server_momentum"]), default=DEFAULTS.server_momentum,
               show_default=True, help="FedAvgM's momentum.")  # fmt: skip
-@click.option("--server-beta1", type=FiniteFloatRange(0, 1, max_open=True), default=DEFAULTS.server_beta1,
+@click.option("--server-beta1", type=bounded(BOUNDS["server_beta1"]), default=DEFAULTS.server_beta1,
               show_default=True, help="FedAdam/FedYogi first-moment decay.")  # fmt: skip
-@click.option("--server-beta2", type=FiniteFloatRange(0, 1, max_open=True), default=DEFAULTS.server_beta2,
+@click.option("--server-beta2", type=bounded(BOUNDS["server_beta2"]), default=DEFAULTS.server_beta2,
               show_default=True, help="FedAdam/FedYogi second-moment decay.")  # fmt: skip
-@click.option("--server-tau", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.server_tau,
+@click.option("--server-tau", type=bounded(BOUNDS["server_tau"]), default=DEFAULTS.server_tau,
               show_default=True, help="FedAdam/FedYogi adaptivity (added to sqrt(v)).")  # fmt: skip
 @click.option("--skip-invalid", is_flag=True, help="Aggregate the valid updates, list the others, exit 1.")
-@click.option("--max-update-norm", type=FiniteFloatRange(min=0, min_open=True), help="Reject larger updates.")
-@click.option("--clip-update-norm", type=FiniteFloatRange(min=0, min_open=True), help="Scale larger updates down.")
+@click.option("--max-update-norm", type=bounded(BOUNDS["max_update_norm"]), help="Reject larger updates.")
+@click.option("--clip-update-norm", type=bounded(BOUNDS["clip_update_norm"]), help="Scale larger updates down.")
 @json_option
 def aggregate_command(
     updates: tuple[Path, ...],
@@ -122,7 +122,7 @@ def aggregate_command(
             "server_tau": server_tau,
         }
     )
-    path, ckpt, sha = global_checkpoint(global_path)
+    path, ckpt, sha = global_checkpoint(global_path, verify=True)
 
     def listed(rejected: list[tuple[str, str]]) -> None:
         for _, reason in rejected:

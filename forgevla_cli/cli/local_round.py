@@ -8,10 +8,11 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info, progress
-from forgevla_cli.cli.options import FiniteFloatRange, default_workers, json_option, workers_option
+from forgevla_cli.cli.options import bounded, default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.errors import UsageError
-from forgevla_cli.training.options import COMPACT_LR_ENCODER, DEFAULTS, HF_LR_ENCODER, SCHEDULES
+from forgevla_cli.training.options import BOUNDS, COMPACT_LR_ENCODER, DEFAULTS, HF_LR_ENCODER, SCHEDULES
+from forgevla_cli.validate import check_name
 
 EXAMPLE = """\b
 Examples:
@@ -40,31 +41,29 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--client", help="This site's id [default: [federation] client, else the host name].")
 @click.option(
-    "--epochs", type=click.IntRange(min=1), default=DEFAULTS.epochs, show_default=True, help="Local epochs P."
+    "--epochs", type=bounded(BOUNDS["epochs"]), default=DEFAULTS.epochs, show_default=True, help="Local epochs P."
 )
-@click.option("--max-steps", type=click.IntRange(min=1), help="Stop after this many optimizer steps.")
-@click.option("--batch-size", type=click.IntRange(min=1), default=DEFAULTS.batch_size, show_default=True)
+@click.option("--max-steps", type=bounded(BOUNDS["max_steps"]), help="Stop after this many optimizer steps.")
+@click.option("--batch-size", type=bounded(BOUNDS["batch_size"]), default=DEFAULTS.batch_size, show_default=True)
 @click.option(
     "--lr-encoder",
-    type=FiniteFloatRange(min=0, min_open=True),
+    type=bounded(BOUNDS["lr_encoder"]),
     help=f"Encoder learning rate [default: {COMPACT_LR_ENCODER:g} compact, {HF_LR_ENCODER:g} hf (LoRA)].",
 )
-@click.option(
-    "--lr-decoder", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.lr_decoder, show_default=True
-)
+@click.option("--lr-decoder", type=bounded(BOUNDS["lr_decoder"]), default=DEFAULTS.lr_decoder, show_default=True)
 @click.option(
     "--warmup-steps",
-    type=click.IntRange(min=0),
+    type=bounded(BOUNDS["warmup_steps"]),
     default=DEFAULTS.warmup_steps,
     show_default=True,
     help="Linear warmup.",
 )
 @click.option(
-    "--alpha-cp", type=FiniteFloatRange(min=0), default=DEFAULTS.alpha_cp, show_default=True, help="CP loss weight."
+    "--alpha-cp", type=bounded(BOUNDS["alpha_cp"]), default=DEFAULTS.alpha_cp, show_default=True, help="CP loss weight."
 )
-@click.option("--tau", type=FiniteFloatRange(min=0, min_open=True), default=DEFAULTS.tau, show_default=True)
+@click.option("--tau", type=bounded(BOUNDS["tau"]), default=DEFAULTS.tau, show_default=True)
 @click.option(
-    "--prox-mu", type=FiniteFloatRange(min=0), default=DEFAULTS.prox_mu, show_default=True, help="FedProx term."
+    "--prox-mu", type=bounded(BOUNDS["prox_mu"]), default=DEFAULTS.prox_mu, show_default=True, help="FedProx term."
 )
 @click.option("--seed", type=int, default=DEFAULTS.seed, show_default=True, help="Seeds batches and augmentation.")
 @click.option(
@@ -76,7 +75,7 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 )
 @click.option(
     "--round-decay",
-    type=FiniteFloatRange(0, 1, min_open=True),
+    type=bounded(BOUNDS["round_decay"]),
     default=DEFAULTS.round_decay,
     show_default=True,
     help="Across rounds: the learning rates are multiplied by this to the power of the global round.",
@@ -130,7 +129,10 @@ def local_round_command(
 
     torch.set_num_threads(default_workers(workers))
     path, ckpt, sha = global_checkpoint(global_path)
-    site = client or load_config().get("federation", "client") or socket.gethostname()
+    site = check_name(
+        client if client is not None else load_config().get("federation", "client") or socket.gethostname(),
+        "--client" if client is not None else "client id (from [federation] client or the host name)",
+    )
     out = update_path(out, int(ckpt["round"]), site)
     if out.exists() and skip_existing and not force:
         info(f"{out}: exists; round {ckpt['round']} of {site} is done")
@@ -141,6 +143,7 @@ def local_round_command(
         return
     if out.exists() and not force:
         raise UsageError(f"{out}: exists; use --force to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)  # an --out that cannot be written fails before the training
     settings = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr_encoder": lr_encoder,
                 "lr_decoder": lr_decoder, "warmup_steps": warmup_steps, "alpha_cp": alpha_cp, "tau": tau,
                 "prox_mu": prox_mu, "seed": seed, "schedule": lr_schedule, "round_decay": round_decay}  # fmt: skip

@@ -10,7 +10,10 @@ from typing import Any
 import click
 
 from forgevla_cli.config import load_config, parse_image_size
+from forgevla_cli.logs.episode import BOUNDS as INGEST
 from forgevla_cli.logs.episode import ExtractOptions, extract_options_from
+from forgevla_cli.logs.mapping import check_camera_names
+from forgevla_cli.validate import Bound
 
 
 class FiniteFloatRange(click.FloatRange):
@@ -22,6 +25,18 @@ class FiniteFloatRange(click.FloatRange):
         if not math.isfinite(rv):
             self.fail(f"{value!r} is not a finite number.", param, ctx)
         return rv
+
+
+def bounded(bound: Bound) -> click.ParamType:
+    """The click type of a :class:`~forgevla_cli.validate.Bound` (the same range a config key has)."""
+    if bound.integer:
+        return click.IntRange(
+            None if bound.low is None else int(bound.low),
+            None if bound.high is None else int(bound.high),
+            min_open=bound.low_open,
+            max_open=bound.high_open,
+        )
+    return FiniteFloatRange(bound.low, bound.high, min_open=bound.low_open, max_open=bound.high_open)
 
 
 json_option = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
@@ -75,6 +90,7 @@ def config_extract_options() -> ExtractOptions:
 def extract_options(flags: dict[str, Any]) -> ExtractOptions:
     """Flags (the :data:`MAPPING_KEYS` of a command's arguments) over ./forgevla.toml over the defaults."""
     values = {k: flags[k] for k in MAPPING_KEYS}
+    check_camera_names(values["cameras"] or (), "--camera")
     values["time"] = values.pop("time_source")
     values["image_size"] = parse_image_size(values["image_size"], "--image-size")
     return replace(config_extract_options(), **{k: v for k, v in values.items() if v is not None and v != ()})
@@ -105,13 +121,13 @@ _MAPPING = [
     click.option("--no-state", is_flag=True, default=None, help="Store no state even if a state topic exists."),
     click.option(
         "--rate",
-        type=FiniteFloatRange(min=0, min_open=True),
+        type=bounded(INGEST["rate"]),
         metavar="HZ",
         help="Sample at this fixed rate instead of at the first camera's frames.",
     ),
     click.option(
         "--max-age",
-        type=FiniteFloatRange(min=0),
+        type=bounded(INGEST["max_age"]),
         metavar="SECONDS",
         help="Oldest message a sample may use from each stream [default: 0.2].",
     ),
@@ -123,7 +139,7 @@ _MAPPING = [
     ),
     click.option(
         "--split-gap",
-        type=FiniteFloatRange(min=0, min_open=True),
+        type=bounded(INGEST["split_gap"]),
         metavar="SECONDS",
         help="Start a new episode where the reference stream pauses longer than this.",
     ),
@@ -133,7 +149,7 @@ _MAPPING = [
     ),
     click.option(
         "--hdf5-fps",
-        type=FiniteFloatRange(min=0, min_open=True),
+        type=bounded(INGEST["hdf5_fps"]),
         help="Frame rate of HDF5 demos without an fps attribute [default: 20].",
     ),
 ]

@@ -11,6 +11,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.options import DEFAULTS as SERVER
 from forgevla_cli.training.options import DEFAULTS as LOCAL
+from forgevla_cli.validate import NON_NEGATIVE_COUNT, POSITIVE, check_value
 
 BASE_METHODS = (
     "centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only", "fedavgm", "fedadam", "fedyogi"
@@ -206,12 +207,12 @@ def _server_lrs(value: Any, path: Path) -> dict[str, tuple[float, ...]]:
 
 
 ITEM_TYPES = {"tasks": int, "methods": str, "fedprox_mu": float, "ks": int}
-KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
+KIND_NAMES = {int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
 
 
 def _fits(value: Any, kind: type) -> bool:
-    if kind is float:
-        return isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is float:  # finite: NaN and infinity compare False with every bound
+        return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
     if kind is int:
         return isinstance(value, int) and not isinstance(value, bool)
     return isinstance(value, kind)
@@ -248,11 +249,16 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     from dataclasses import asdict
 
     from forgevla_cli.federated.options import aggregate_options
+    from forgevla_cli.training.options import round_options
 
-    try:
-        aggregate_options(asdict(cfg))
-    except UsageError as err:
-        raise UsageError(f"{path}: {str(err).removeprefix('--')}") from err
+    def label(name: str) -> str:
+        return f"{path}: {name}"
+
+    values = asdict(cfg)
+    aggregate_options(values, label)  # the same ranges as forgevla aggregate's and local-round's flags
+    round_options({**values, "epochs": cfg.local_epochs, "schedule": cfg.lr_schedule}, None, label)
+    check_value(cfg.pretrain_lr, POSITIVE, label("pretrain_lr"))
+    check_value(cfg.pretrain_epochs, NON_NEGATIVE_COUNT, label("pretrain_epochs"))
     unknown = [n for n in cfg.methods if n not in BASE_METHODS]
     if unknown:
         raise UsageError(f"{path}: unknown method(s) {', '.join(unknown)} (known: {', '.join(BASE_METHODS)})")

@@ -244,7 +244,7 @@ class Experiment:
         from forgevla_cli.jobs.local_round import local_round, save_carried
 
         path = checkpoint_path(folder / "global", r)
-        ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
+        ckpt, sha = load_checkpoint(path), checkpoint_sha256(path, verify=True)
         updates = folder / "updates" / f"{r:04d}"
         t0 = time.perf_counter()
         files = []

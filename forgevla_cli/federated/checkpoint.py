@@ -2,9 +2,9 @@
 
 Read with ``torch.load(weights_only=True, mmap=True)`` only: nothing but tensors and plain values is
 ever unpickled. Its sha256 (what updates name as ``base_sha256``) is computed while it is written and
-kept beside it in ``global-NNNN.pt.sha256`` with the file's size and mtime, so that the server and the
-sites do not re-read a multi-gigabyte checkpoint every round; a file whose size or mtime changed is
-hashed again.
+kept beside it in ``global-NNNN.pt.sha256`` with the file's size and mtime, so that the sites do not
+re-read a multi-gigabyte checkpoint every round; a file whose size or mtime changed is hashed again.
+The server never trusts the sidecar: it hashes the checkpoint it aggregates onto.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import IO, Any
 
 from forgevla_cli.errors import ForgevlaError, UsageError
 from forgevla_cli.fsutil import atomic_file, atomic_write_json, hash_files
-from forgevla_cli.torchfiles import load_format_file
+from forgevla_cli.torchfiles import check_finite, load_format_file
 
 FORMAT = {"name": "forgevla-global", "version": 1}
 REQUIRED = ("format", "round", "config", "instructions", "params", "trainable", "bank", "norm")
@@ -124,18 +124,23 @@ def _stamp(path: Path) -> dict[str, int]:
     return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
-def checkpoint_sha256(path: Path) -> str:
-    """The file's sha256, from its sidecar when size and mtime still match, else computed (and recorded)."""
+def checkpoint_sha256(path: Path, verify: bool = False) -> str:
+    """The file's sha256, from its sidecar when size and mtime still match, else computed (and recorded).
+
+    ``verify`` always hashes the file, and rewrites a sidecar that disagrees: the server verifies, so
+    that a stale or edited sidecar cannot make every good update look trained from another checkpoint."""
     side = _sidecar(path)
-    try:
-        cached = json.loads(side.read_text(encoding="utf-8"))
-        if cached.get("stat") == _stamp(path) and isinstance(cached.get("sha256"), str):
-            return str(cached["sha256"])
-    except (OSError, ValueError, AttributeError):
-        pass
+    cached: Any = None
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        record = json.loads(side.read_text(encoding="utf-8"))
+        if record.get("stat") == _stamp(path) and isinstance(record.get("sha256"), str):
+            cached = str(record["sha256"])
+    if cached is not None and not verify:
+        return str(cached)
     digest = hash_files([path], with_names=False)
-    with contextlib.suppress(OSError):  # a read-only folder: hash again next time
-        atomic_write_json(side, {"sha256": digest, "stat": _stamp(path)})
+    if digest != cached:
+        with contextlib.suppress(OSError):  # a read-only folder: hash again next time
+            atomic_write_json(side, {"sha256": digest, "stat": _stamp(path)})
     return digest
 
 
@@ -145,6 +150,7 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> str:
 
     if path.exists():
         raise CheckpointError(f"{path}: exists; refusing to overwrite")
+    check_finite(checkpoint, path, "checkpoint", CheckpointError)  # never publish a NaN to every site
     with atomic_file(path) as f:
         hashing = _Hashing(f)
         torch.save(checkpoint, hashing)  # type: ignore[arg-type]

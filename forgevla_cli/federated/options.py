@@ -3,13 +3,13 @@ the experiment, the Flower strategy). Free of torch, so that command help stays 
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from forgevla_cli.config import options_from
 from forgevla_cli.errors import UsageError
+from forgevla_cli.validate import COUNT, NON_NEGATIVE, POSITIVE, Bound, check_bounds, flag_label
 
 STRATEGIES = ("forgevla", "fedavg")
 SERVER_OPTIMIZERS = ("sgd", "fedavgm", "fedadam", "fedyogi")
@@ -47,27 +47,36 @@ class AggregateOptions:
 
 
 DEFAULTS = AggregateOptions()
+BOUNDS: dict[str, Bound] = {
+    "alpha_ag": POSITIVE,
+    "eps_ag": NON_NEGATIVE,
+    "participation_prob": Bound(0, 1, low_open=True),
+    "population_samples": COUNT,
+    "max_update_norm": POSITIVE,
+    "clip_update_norm": POSITIVE,
+    "server_lr": POSITIVE,
+    "server_momentum": Bound(0, 1, high_open=True),
+    "server_beta1": Bound(0, 1, high_open=True),
+    "server_beta2": Bound(0, 1, high_open=True),
+    "server_tau": POSITIVE,
+}
+"""The range of each option: the flags, the experiment config and the Flower run config check these."""
 
 
-def aggregate_options(settings: Mapping[str, Any]) -> AggregateOptions:
-    """AggregateOptions from a settings mapping (None: the default), checked for consistency."""
+def aggregate_options(settings: Mapping[str, Any], label: Callable[[str], str] = flag_label) -> AggregateOptions:
+    """AggregateOptions from a settings mapping (None: the default), each value checked against
+    :data:`BOUNDS` and for consistency (errors name the value by ``label``: a flag, a config key)."""
     options = options_from(AggregateOptions, settings)
     if options.strategy not in STRATEGIES:
-        raise UsageError(f"unknown strategy {options.strategy!r} (known: {', '.join(STRATEGIES)})")
-    if options.population_samples is not None and options.participation_prob is None:
-        raise UsageError("--population-samples needs --participation-prob")
+        raise UsageError(f"{label('strategy')}: unknown strategy {options.strategy!r} (known: {', '.join(STRATEGIES)})")
     if options.server_opt not in SERVER_OPTIMIZERS:
-        raise UsageError(f"unknown server optimiser {options.server_opt!r} (known: {', '.join(SERVER_OPTIMIZERS)})")
-    checks = (
-        ("server_lr", options.server_lr is None or 0 < options.server_lr < math.inf, "a finite number > 0"),
-        ("server_momentum", 0 <= options.server_momentum < 1, "in [0, 1)"),
-        ("server_beta1", 0 <= options.server_beta1 < 1, "in [0, 1)"),
-        ("server_beta2", 0 <= options.server_beta2 < 1, "in [0, 1)"),
-        ("server_tau", 0 < options.server_tau < math.inf, "a finite number > 0"),
-    )
-    for name, ok, wanted in checks:
-        if not ok:
-            raise UsageError(f"--{name.replace('_', '-')} must be {wanted}, not {getattr(options, name)!r}")
+        raise UsageError(
+            f"{label('server_opt')}: unknown server optimiser {options.server_opt!r} "
+            f"(known: {', '.join(SERVER_OPTIMIZERS)})"
+        )
+    check_bounds(options, BOUNDS, label)
+    if options.population_samples is not None and options.participation_prob is None:
+        raise UsageError(f"{label('population_samples')} needs {label('participation_prob')}")
     return options
 
 

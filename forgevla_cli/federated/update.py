@@ -15,8 +15,9 @@ from typing import Any
 import torch
 
 from forgevla_cli.errors import ForgevlaError
-from forgevla_cli.fsutil import atomic_file
-from forgevla_cli.torchfiles import load_format_file
+from forgevla_cli.fsutil import atomic_file, resolved
+from forgevla_cli.torchfiles import check_finite, load_format_file
+from forgevla_cli.validate import is_name
 
 FORMAT = {"name": "forgevla-update", "version": 1}
 REQUIRED = (
@@ -68,6 +69,7 @@ def save_update(path: Path, update: dict[str, Any], force: bool = False) -> None
     """Write atomically; refuses to overwrite unless ``force``."""
     if path.exists() and not force:
         raise UpdateError(f"{path}: exists; use --force to replace it")
+    check_finite(update, path, "update", UpdateError)
     with atomic_file(path) as f:
         torch.save(update, f)
 
@@ -113,12 +115,16 @@ def validate_update(
         return UpdateError(f"{path}: {problem}")
 
     if data["base_sha256"] != base_sha256:
-        raise bad("was trained from another global checkpoint (base_sha256 does not match)")
+        theirs = data["base_sha256"]
+        shown = f"{theirs[:12]}..." if isinstance(theirs, str) else repr(theirs)
+        raise bad(
+            f"was trained from another global checkpoint (base_sha256 {shown}, the global's is {base_sha256[:12]}...)"
+        )
     if not isinstance(data["round"], int) or isinstance(data["round"], bool) or data["round"] != checkpoint["round"]:
         raise bad(f"is for round {data['round']!r}, the global checkpoint is round {checkpoint['round']}")
     client = data["client"]
-    if not isinstance(client, str) or not client.strip():
-        raise bad("client id is missing or not a string")
+    if not is_name(client):  # it names the client in reports and log files: never a path
+        raise bad(f"client id {client!r} is not a valid name (1-128 letters, digits, '_', '.', '-')")
     n = data["num_samples"]
     if not isinstance(n, int) or isinstance(n, bool) or n <= 0:
         raise bad(f"num_samples must be a positive integer, not {n!r}")
@@ -167,7 +173,7 @@ def validate_update(
     for key, value in metrics.items():
         if isinstance(value, float) and not math.isfinite(value):
             raise bad(f"metric {key} is NaN or Inf")
-    return ValidUpdate(path, client.strip(), n, protos.clone(), counts.clone(), metrics)
+    return ValidUpdate(path, client, n, protos.clone(), counts.clone(), metrics)
 
 
 @dataclass
@@ -186,12 +192,10 @@ def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> G
     seen_client: dict[str, Path] = {}
     for path in paths:
         try:
-            real = path.resolve()
+            real = resolved(path, UpdateError)
             if real in seen_paths:
                 raise UpdateError(f"{path}: given twice")
             seen_paths[real] = path
-            if not path.is_file():
-                raise UpdateError(f"{path}: no such update file")
             update = validate_update(path, load_update(path), checkpoint, base_sha256, check_values=False)
             if update.client in seen_client:
                 raise UpdateError(f"{path}: client {update.client!r} already sent {seen_client[update.client]}")

@@ -13,9 +13,10 @@ from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.update import make_update
 from forgevla_cli.fsutil import atomic_file
 from forgevla_cli.models.policy import VLAPolicy, policy_from_checkpoint
-from forgevla_cli.torchfiles import load_format_file
+from forgevla_cli.torchfiles import check_finite, load_format_file
 from forgevla_cli.training.options import RoundOptions, for_round
 from forgevla_cli.training.policy import CarriedOptimizer, PolicyData, mean_latents, train_round
+from forgevla_cli.validate import check_name, fill_template
 
 
 def local_round(
@@ -46,11 +47,10 @@ def local_round(
 
 
 def update_path(template: Path, round_index: int, client: str) -> Path:
-    """``--out`` with ``{round}`` (4 digits) and ``{client}`` filled in."""
-    try:
-        return Path(str(template).format(round=f"{round_index:04d}", client=client))
-    except (KeyError, IndexError, ValueError) as err:
-        raise UsageError(f"--out {template}: only {{round}} and {{client}} can be filled in ({err})") from err
+    """``--out`` with ``{round}`` (4 digits) and ``{client}`` (a checked name, so never ``..`` or a
+    separator) filled in by plain substitution."""
+    values = {"round": f"{round_index:04d}", "client": check_name(client, "client id")}
+    return Path(fill_template(str(template), values, "--out"))
 
 
 SITE_OPTIMIZER = {"name": "forgevla-site-optimizer", "version": 1}
@@ -83,7 +83,7 @@ def save_carried(path: Path, carried: CarriedOptimizer, round_index: int) -> Non
     update file, so a kill in between runs the round again from the same state."""
     import torch
 
+    state = {"format": dict(SITE_OPTIMIZER), "round": round_index, "before": carried.start, "after": carried.state}
+    check_finite(state, path, "site optimiser state", UsageError)
     with atomic_file(path) as f:
-        torch.save(
-            {"format": dict(SITE_OPTIMIZER), "round": round_index, "before": carried.start, "after": carried.state}, f
-        )
+        torch.save(state, f)

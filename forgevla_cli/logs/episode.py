@@ -12,8 +12,9 @@ import numpy.typing as npt
 
 from forgevla_cli.config import parse_image_size
 from forgevla_cli.errors import ConfigError, UsageError
-from forgevla_cli.logs.mapping import StreamMapping
+from forgevla_cli.logs.mapping import StreamMapping, check_camera_names
 from forgevla_cli.logs.readers import LogFile
+from forgevla_cli.validate import NON_NEGATIVE, POSITIVE, Bound
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,10 @@ class ExtractOptions:
             "rotate_180": self.rotate_180,
             "hdf5_fps": self.hdf5_fps,
         }
+
+
+BOUNDS: dict[str, Bound] = {"rate": POSITIVE, "max_age": NON_NEGATIVE, "split_gap": POSITIVE, "hdf5_fps": POSITIVE}
+"""The ranges of the numeric options: ``ingest``'s flags and the ``[ingest]`` table check these."""
 
 
 @dataclass
@@ -100,9 +105,11 @@ def extract_options_from(table: dict[str, Any], path: Path | None) -> ExtractOpt
             raise ConfigError(f"{path}: unknown key {raw_key!r} in [ingest]")
         if key in ("cameras", "actions", "states"):
             values[key] = _as_tuple(value, raw_key, path)
-        elif key in ("rate", "max_age", "split_gap", "hdf5_fps"):
-            if not isinstance(value, int | float) or isinstance(value, bool) or value < 0:
-                raise ConfigError(f"{path}: [ingest] {raw_key} must be a non-negative number")
+            if key == "cameras":
+                check_camera_names(values[key], f"{path}: [ingest] {raw_key}", ConfigError)
+        elif key in BOUNDS:
+            if not BOUNDS[key].holds(value):
+                raise ConfigError(f"{path}: [ingest] {raw_key} must be {BOUNDS[key].describe()}, not {value!r}")
             values[key] = float(value)
         elif key in ("no_state", "rotate_180"):
             if not isinstance(value, bool):

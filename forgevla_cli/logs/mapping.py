@@ -7,8 +7,9 @@ from collections.abc import Mapping as MappingType
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from forgevla_cli.errors import LogError, MappingError
+from forgevla_cli.errors import ForgevlaError, LogError, MappingError, UsageError
 from forgevla_cli.logs.messages import IMAGE_TYPES, VECTOR_TYPES, normalize_msgtype
+from forgevla_cli.validate import check_name
 
 ACTION_NAME = re.compile(r"action|cmd|command", re.IGNORECASE)
 _CAMERA_SUFFIXES = {"image_raw", "image", "compressed", "image_color", "image_rect", "image_rect_color", "rgb"}
@@ -55,8 +56,19 @@ def camera_name(topic: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", name)
 
 
+def check_camera_names(cameras: Sequence[str], label: str, error: type[ForgevlaError] = UsageError) -> None:
+    """Each ``TOPIC:NAME`` camera's NAME a safe name (it becomes a column and a file name): checked
+    when the flags or forgevla.toml are read, before any log or output folder is touched."""
+    for text in cameras:
+        name = text.partition(":")[2]
+        if name:
+            check_name(name, f"{label}: camera name", error)
+
+
 def _named_cameras(specs: Sequence[StreamSpec]) -> tuple[StreamSpec, ...]:
-    names = [s.field or camera_name(s.topic) for s in specs]
+    """Each camera's name: the ``:NAME`` given (a checked name: it becomes a column and a file name), else
+    one made from its topic."""
+    names = [check_name(s.field, "camera name") if s.field else camera_name(s.topic) for s in specs]
     if len(set(names)) != len(names):
         names = [re.sub(r"[^A-Za-z0-9_]", "_", s.topic.strip("/")) for s in specs]
     return tuple(StreamSpec(s.topic, None, n) for s, n in zip(specs, names, strict=True))

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
 from forgevla_cli.errors import LogError, UsageError
+from forgevla_cli.fsutil import resolved
 
 ROS1 = "ros1"
 ROS2_SQLITE3 = "ros2-sqlite3"
@@ -65,7 +66,7 @@ def discover(paths: Iterable[Path]) -> list[LogFile]:
     found: dict[Path, LogFile] = {}
 
     def add(path: Path, storage: str) -> None:
-        found.setdefault(path.resolve(), LogFile(path, storage))
+        found.setdefault(resolved(path), LogFile(path, storage))
 
     for path in paths:
         if not path.exists():

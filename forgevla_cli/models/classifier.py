@@ -21,7 +21,7 @@ from forgevla_cli.errors import ForgevlaError
 from forgevla_cli.fsutil import atomic_file
 from forgevla_cli.models.backbones import Backbone, build_backbone
 from forgevla_cli.models.inputs import EpisodeInputs, window_batch
-from forgevla_cli.torchfiles import load_format_file
+from forgevla_cli.torchfiles import check_finite, load_format_file
 
 FORMAT = {"name": "forgevla-classifier", "version": 1}
 REQUIRED = ("format", "instructions", "backbone", "head", "params", "norm")
@@ -193,7 +193,8 @@ def classifier_payload(
 
 
 def save_classifier(path: Path, payload: dict[str, Any]) -> None:
-    """Write atomically (temp file beside it, fsync, rename)."""
+    """Write atomically (temp file beside it, fsync, rename); a NaN or infinity is refused first."""
+    check_finite(payload, path, "classifier", ClassifierFileError)
     with atomic_file(path) as f:
         torch.save(payload, f)
 

@@ -3,13 +3,13 @@ the experiment, the Flower apps). Free of torch, so that command help stays fast
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from typing import Any
 
 from forgevla_cli.config import options_from
 from forgevla_cli.errors import UsageError
+from forgevla_cli.validate import COUNT, NON_NEGATIVE, NON_NEGATIVE_COUNT, POSITIVE, Bound, check_bounds, flag_label
 
 COMPACT_LR_ENCODER = 3e-4
 HF_LR_ENCODER = 1e-5  # LoRA on a pretrained VLM
@@ -36,6 +36,21 @@ class RoundOptions:
 
 
 DEFAULTS = RoundOptions()
+BOUNDS: dict[str, Bound] = {
+    "epochs": COUNT,
+    "max_steps": COUNT,
+    "batch_size": COUNT,
+    "lr_encoder": POSITIVE,
+    "lr_decoder": POSITIVE,
+    "warmup_steps": NON_NEGATIVE_COUNT,
+    "alpha_cp": NON_NEGATIVE,
+    "tau": POSITIVE,
+    "prox_mu": NON_NEGATIVE,
+    "shift": NON_NEGATIVE_COUNT,
+    "seed": Bound(integer=True),
+    "round_decay": Bound(0, 1, low_open=True),
+}
+"""The range of each option: the flags, the experiment config and the Flower run config check these."""
 
 
 def default_lr_encoder(checkpoint: Mapping[str, Any]) -> float:
@@ -43,18 +58,20 @@ def default_lr_encoder(checkpoint: Mapping[str, Any]) -> float:
     return HF_LR_ENCODER if checkpoint["config"]["backbone"].get("kind") == "hf" else COMPACT_LR_ENCODER
 
 
-def round_options(settings: Mapping[str, Any], checkpoint: Mapping[str, Any] | None = None) -> RoundOptions:
-    """RoundOptions from a settings mapping (None: the default); without an ``lr_encoder`` the
+def round_options(
+    settings: Mapping[str, Any],
+    checkpoint: Mapping[str, Any] | None = None,
+    label: Callable[[str], str] = flag_label,
+) -> RoundOptions:
+    """RoundOptions from a settings mapping (None: the default), each value checked against
+    :data:`BOUNDS` (errors name it by ``label``: a flag, a config key); without an ``lr_encoder`` the
     checkpoint's backbone chooses it."""
     options = options_from(RoundOptions, settings)
-    for f in fields(RoundOptions):
-        value = getattr(options, f.name)
-        if isinstance(value, float) and not math.isfinite(value):
-            raise UsageError(f"--{f.name.replace('_', '-')} must be a finite number, not {value!r}")
+    check_bounds(options, BOUNDS, label)
     if options.schedule not in SCHEDULES:
-        raise UsageError(f"unknown learning-rate schedule {options.schedule!r} (known: {', '.join(SCHEDULES)})")
-    if not 0 < options.round_decay <= 1:
-        raise UsageError(f"--round-decay must be in (0, 1], not {options.round_decay!r}")
+        raise UsageError(
+            f"{label('schedule')}: unknown learning-rate schedule {options.schedule!r} (known: {', '.join(SCHEDULES)})"
+        )
     if settings.get("lr_encoder") is None and checkpoint is not None:
         options = replace(options, lr_encoder=default_lr_encoder(checkpoint))
     return options

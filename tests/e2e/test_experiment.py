@@ -186,3 +186,47 @@ def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_pa
     rounds = json.loads((whole / "results.json").read_text())["methods"]["forgevla"]["rounds"]
     assert all(r["norm_ratio"] > 0 and "mean_pairwise_cosine" in r and r["server_step_norm"] > 0 for r in rounds)
     assert (whole / "plots" / "norm-ratio.png").is_file()
+
+
+def test_server_lr_sweep_rows(tmp_path: Path) -> None:
+    """``server_lrs`` adds one row per learning rate of a method; bad sweeps are one clear error."""
+    from forgevla_cli.experiment.config import load_experiment
+    from forgevla_cli.experiment.report import step_sizes
+
+    config = tmp_path / "sweep.toml"
+    config.write_text(TINY.format(rollouts="false").replace(
+        'run = ["centralized", "fedavg", "forgevla"]',
+        'run = ["centralized", "fedavg"]\nserver_lrs = { fedavg = [3, 0.5], fedavgm = [1] }',
+    ))  # fmt: skip
+    grid = load_experiment(config).grid()
+    assert [(m.name, m.server_opt, m.server_lr, m.base) for m in grid] == [
+        ("centralized", "sgd", None, ""),
+        ("fedavg", "sgd", None, ""),
+        ("fedavg-lr3", "sgd", 3.0, "fedavg"),
+        ("fedavg-lr0.5", "sgd", 0.5, "fedavg"),
+        ("fedavgm-lr1", "fedavgm", 1.0, "fedavgm"),
+    ]
+    for sweep, message in (
+        ("{ fedprox = [2] }", "server_lrs.fedprox: not a method with a server lr"),
+        ("{ fedavg = [2, nan] }", "server_lrs.fedavg = [2, nan] should be a list of distinct finite numbers > 0"),
+        ("{ fedavg = [0] }", "should be a list of distinct finite numbers > 0"),
+        ("{ fedavg = [2, 2] }", "distinct"),
+        ("[2, 3]", "server_lrs should be a table"),
+    ):
+        config.write_text(TINY.format(rollouts="false").replace('run = ["centralized", "fedavg", "forgevla"]',
+                                                                f"run = []\nserver_lrs = {sweep}"))  # fmt: skip
+        code, _, err = run("experiment", config, "--out", tmp_path / "x")
+        assert code == 2 and message in err, err
+    # the best row of each swept method, and each row's share of centralized's success
+    rounds = [{"round": 1, "norm_ratio": 2.0, "server_step_norm": 0.1}]
+    results = {
+        "centralized": {"centralized": True, "success_rate": 0.8, "action_error": 0.1, "rounds": []},
+        "fedavg": {"base": "fedavg", "server_opt": "sgd", "server_lr": None, "success_rate": 0.2,
+                   "action_error": 0.2, "rounds": rounds},
+        "fedavg-lr3": {"base": "fedavg", "server_opt": "sgd", "server_lr": 3.0, "success_rate": 0.6,
+                       "action_error": 0.2, "rounds": rounds},
+    }  # fmt: skip
+    steps = step_sizes(results)
+    assert steps["best"] == {"fedavg": "fedavg-lr3"}
+    assert steps["of_centralized"] == pytest.approx({"fedavg": 0.25, "fedavg-lr3": 0.75})
+    assert steps["rows"]["fedavg-lr3"]["norm_ratio"] == 2.0

@@ -14,30 +14,9 @@ import torch
 from forgevla_cli.federated.checkpoint import load_checkpoint
 from forgevla_cli.fsutil import file_sha256
 from tests.cli.test_cli import run
+from tests.fedfixture import FED_QUICK, FED_TASKS
 
-TASKS = ["touch the red cube", "touch the green cube", "touch the blue cube"]
-QUICK = ("--max-steps", "3", "--batch-size", "8", "-j", "1")
-
-
-@pytest.fixture(scope="module")
-def fed(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A seed set and two sites (tabletop-reach, annotated by the simulator), a round-0 checkpoint and two
-    updates."""
-    root = tmp_path_factory.mktemp("fed")
-    for name, tasks, seed in (("seed", "0,1", 7), ("site-a", "0,1", 200), ("site-b", "1,2", 300)):
-        code, _, err = run("-q", "simulate", "--suite", "tabletop-reach", "--tasks", tasks, "-n", "4", "--annotated",
-                           "--seed", str(seed), "--out", root / name, "-j", "1")  # fmt: skip
-        assert code == 0, err
-    (root / "tasks.txt").write_text("\n".join(TASKS) + "\n")
-    code, out, err = run("init", "--instructions", root / "tasks.txt", "--seed-set", root / "seed", "--out",
-                         root / "global" / "global-0000.pt", "-j", "1", "--json")  # fmt: skip
-    assert code == 0, err
-    assert json.loads(out)["bank_source"] == "seed set"
-    for site in ("a", "b"):
-        code, _, err = run("local-round", root / f"site-{site}", "--global", root / "global", "--out",
-                           root / "updates" / f"{site}.pt", "--client", site, *QUICK)  # fmt: skip
-        assert code == 0, err
-    return root
+TASKS, QUICK = FED_TASKS, FED_QUICK
 
 
 def test_init_checkpoint(fed: Path) -> None:
@@ -114,7 +93,7 @@ def _first(d: dict[str, Any]) -> str:
 
 BAD: dict[str, tuple[Any, str]] = {
     "format": (lambda d: d.update(format={"name": "other", "version": 1}), "is a 'other' file, not a forgevla update"),
-    "base": (lambda d: d.update(base_sha256="0" * 64), "base_sha256 does not match"),
+    "base": (lambda d: d.update(base_sha256="0" * 64), "another global checkpoint (base_sha256 000000000000..., the global"),
     "round": (lambda d: d.update(round=3), "is for round 3, the global checkpoint is round 0"),
     "missing": (lambda d: d["delta"].pop(_first(d)), "delta lacks 1 trainable tensor"),
     "extra": (lambda d: d["delta"].update(intruder=torch.zeros(2)), "not trainable, e.g. intruder"),

@@ -195,7 +195,7 @@ def test_invalid_replies_are_dropped_not_fatal(fed: Path, tmp_path: Path, caplog
     assert [c["client"] for c in report["clients"]] == ["a"]
     reasons = [r["reason"] for r in report["rejected"]]
     assert len(reasons) == 3
-    assert any("holds NaN or Inf" in r for r in reasons)
+    assert any("holds nan or inf" in r.lower() for r in reasons)
     assert any("reply of node 3: has no ConfigRecord 'update'" in r for r in reasons)
     assert any("reply of node 4: the site failed: the site ran out of memory" in r for r in reasons)
     assert sum("round 1: dropped" in rec.getMessage() for rec in caplog.records) == 3
@@ -228,8 +228,8 @@ def test_run_and_node_config_are_checked(fed: Path) -> None:
     assert RunSettings.from_config({"global": "/g"}).max_steps is None  # 0: no step limit
     for bad, message in (
         ({}, "global must name the global checkpoint"),
-        ({"global": "/g", "fraction-train": 0.0}, "fraction-train must be in (0, 1]"),
-        ({"global": "/g", "strategy": "krum"}, "strategy must be forgevla or fedavg"),
+        ({"global": "/g", "fraction-train": 0.0}, "fraction-train must be a finite number in (0, 1]"),
+        ({"global": "/g", "strategy": "krum"}, "run config: strategy: unknown strategy 'krum'"),
         ({"global": "/g", "epochs": "5"}, "epochs must be int"),
         ({"global": "/g", "alpah-ag": 0.1}, "unknown key 'alpah-ag'"),
     ):
@@ -260,7 +260,7 @@ def test_flower_app_command(fed: Path, tmp_path: Path) -> None:
     code, _, err = run("flower", "app", app, "--global", fed / "global")
     assert code == 2 and "exists; use --force" in err
     code, _, err = run("flower", "app", app, "--global", fed / "global", "--set", "epochs=0", "--force")
-    assert code == 2 and "epochs must be > 0" in err
+    assert code == 2 and "epochs must be an integer >= 1, not 0" in err
     code, out, _ = run("flower", "app", "--help")
     assert code == 0 and "Examples:" in out and "forgevla flower app " in out
 

@@ -16,8 +16,10 @@ from typing import Any
 
 from forgevla_cli.errors import ConfigError, UsageError
 from forgevla_cli.federated.options import DEFAULTS as SERVER
-from forgevla_cli.federated.options import STRATEGIES, aggregate_options
+from forgevla_cli.federated.options import aggregate_options
 from forgevla_cli.training.options import DEFAULTS as LOCAL
+from forgevla_cli.training.options import round_options
+from forgevla_cli.validate import COUNT, NON_NEGATIVE_COUNT, POSITIVE, Bound, check_name, check_value
 
 RUN_DEFAULTS: dict[str, bool | int | float | str] = {
     "num-server-rounds": 3,
@@ -72,9 +74,15 @@ def _get(config: Mapping[str, Any], key: str, kind: type, where: str) -> Any:
     return value
 
 
-def _positive(value: float, key: str, where: str, allow_zero: bool = False) -> None:
-    if value < 0 or (value == 0 and not allow_zero):
-        raise ConfigError(f"{where}: {key} must be {'>= 0' if allow_zero else '> 0'}, not {value!r}")
+RUN_BOUNDS: dict[str, Bound] = {
+    "num-server-rounds": COUNT,
+    "fraction-train": Bound(0, 1, low_open=True),
+    "min-nodes": COUNT,
+    "min-train-nodes": NON_NEGATIVE_COUNT,
+    "round-timeout": POSITIVE,
+}
+"""The Flower-only keys' ranges (the others are the options of local-round and aggregate, checked by
+their own factories)."""
 
 
 @dataclass(frozen=True)
@@ -120,29 +128,27 @@ class RunSettings:
         f = {k: _get(config, k, type(v), where) for k, v in RUN_DEFAULTS.items()}
         if not f["global"]:
             raise ConfigError(f"{where}: global must name the global checkpoint (or its folder)")
-        for key in ("num-server-rounds", "min-nodes", "epochs", "batch-size", "round-timeout"):
-            _positive(f[key], key, where)
-        for key in ("min-train-nodes", "population-samples", "max-steps", "warmup-steps", "alpha-cp", "prox-mu"):
-            _positive(f[key], key, where, allow_zero=True)
-        for key in ("alpha-ag", "tau", "lr-decoder"):
-            _positive(f[key], key, where)
-        for key in ("eps-ag", "max-update-norm", "clip-update-norm", "lr-encoder"):
-            _positive(f[key], key, where, allow_zero=True)
-        if not 0 < f["fraction-train"] <= 1:
-            raise ConfigError(f"{where}: fraction-train must be in (0, 1], not {f['fraction-train']!r}")
-        if f["strategy"] not in STRATEGIES:
-            raise ConfigError(f"{where}: strategy must be forgevla or fedavg, not {f['strategy']!r}")
+        for key, bound in RUN_BOUNDS.items():
+            if not bound.holds(f[key]):
+                raise ConfigError(f"{where}: {key} must be {bound.describe()}, not {f[key]!r}")
 
         values: dict[str, Any] = {
             RENAMES.get(k, k.replace("-", "_")): (v or None) if k in UNSET_AS_ZERO else v for k, v in f.items()
         }
         values["global_path"] = Path(f["global"]).expanduser()
         values["updates"] = Path(f["updates"]).expanduser() if f["updates"] else None
-        try:  # the server optimiser's settings, checked as forgevla aggregate checks them (the participation
+
+        def label(name: str) -> str:
+            return f"{where}: {name.replace('_', '-')}"
+
+        try:  # checked as forgevla local-round and aggregate check their flags (the participation
             # probability comes with each round's sampling)
-            aggregate_options({**values, "population_samples": None})
+            aggregate_options({**values, "population_samples": None}, label)
+            round_options(values, None, label)
+            if values["population_samples"] is not None:
+                check_value(values["population_samples"], COUNT, label("population_samples"))
         except UsageError as err:
-            raise ConfigError(f"{where}: {str(err).removeprefix('--')}") from err
+            raise ConfigError(str(err)) from err
         return cls(**values)
 
 
@@ -170,6 +176,6 @@ class NodeSettings:
         return cls(
             triplets=Path(text("triplets")).expanduser(),
             global_path=Path(text("global")).expanduser(),
-            client=text("client", socket.gethostname()),
+            client=check_name(text("client", socket.gethostname()), f"{where}: client", ConfigError),
             threads=threads or os.cpu_count() or 1,
         )

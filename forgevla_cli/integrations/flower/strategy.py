@@ -70,7 +70,7 @@ class ForgevlaStrategy(FedAvg):
         self.settings = settings
         self.path = resolve_global(settings.global_path)
         self.checkpoint = load_checkpoint(self.path)
-        self.sha256 = checkpoint_sha256(self.path)
+        self.sha256 = checkpoint_sha256(self.path, verify=True)
         self.static = static_sha256(self.checkpoint)
         upcoming = next_checkpoint_path(self.path, int(self.checkpoint["round"]))
         if upcoming.exists():

@@ -1,0 +1,285 @@
+"""Hostile and broken input at the border, every command: each case exits with its documented code and one
+``ERROR:`` line naming the problem, writes nothing, and never shows a traceback."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import torch
+
+from forgevla_cli.errors import EXIT_FAILURE, EXIT_USAGE
+from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint
+from forgevla_cli.federated.update import UpdateError, save_update
+from forgevla_cli.integrations.flower.settings import NodeSettings, RunSettings
+from forgevla_cli.validate import Bound, fill_template, inside
+from tests.cli.test_cli import run
+from tests.fedfixture import FED_QUICK
+
+Args = Callable[[Path, Path], list[str | Path]]
+
+
+def _g(fed: Path) -> Path:
+    return fed / "global" / "global-0000.pt"
+
+
+def _round(fed: Path, tmp: Path, *extra: str | Path) -> list[str | Path]:
+    return ["local-round", fed / "site-a", "--global", _g(fed), "--out", tmp / "u.pt", "--client", "a", *FED_QUICK,
+            *extra]  # fmt: skip
+
+
+def _agg(fed: Path, tmp: Path, *extra: str | Path) -> list[str | Path]:
+    return ["aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global", _g(fed), "--out",
+            tmp / "next.pt", *extra]  # fmt: skip
+
+
+CASES: dict[str, tuple[Args, int, str]] = {
+    # non-finite numbers and ranges, on every command that takes a number
+    "aggregate --alpha-ag nan": (lambda f, t: _agg(f, t, "--alpha-ag", "nan"), EXIT_USAGE, "not a finite number"),
+    "aggregate --server-lr inf": (lambda f, t: _agg(f, t, "--server-lr", "inf"), EXIT_USAGE, "not a finite number"),
+    "local-round --tau nan": (lambda f, t: _round(f, t, "--tau", "nan"), EXIT_USAGE, "not a finite number"),
+    "local-round --lr-decoder inf": (lambda f, t: _round(f, t, "--lr-decoder", "inf"), EXIT_USAGE, "finite"),
+    "local-round --round-decay 0": (lambda f, t: _round(f, t, "--round-decay", "0"), EXIT_USAGE, "--round-decay"),
+    "simulate --noise nan": (
+        lambda f, t: ["simulate", "--suite", "tabletop-reach", "-n", "1", "--noise", "nan", "--out", t / "s"],
+        EXIT_USAGE,
+        "not a finite number",
+    ),
+    "init --pretrain-lr nan": (
+        lambda f, t: ["init", "--seed-set", f / "seed", "--out", t / "g.pt", "--pretrain-lr", "nan"],
+        EXIT_USAGE,
+        "not a finite number",
+    ),
+    "ingest --rate 0": (lambda f, t: ["ingest", f / "seed", "--out", t / "e", "--rate", "0"], EXIT_USAGE, "--rate"),
+    # names never become paths; templates are plain substitution
+    "local-round --client ../../x": (
+        lambda f, t: [*_round(f, t), "--client", "../../x", "--out", t / "U" / "{client}.pt"],
+        EXIT_USAGE,
+        "is not a valid name",
+    ),
+    "local-round --client ''": (lambda f, t: [*_round(f, t), "--client", ""], EXIT_USAGE, "'' is not a valid name"),
+    "local-round --out attribute lookup": (
+        lambda f, t: [*_round(f, t), "--out", str(t / "{client.__class__}.pt")],
+        EXIT_USAGE,
+        "only {round} and {client} can be filled in",
+    ),
+    "local-round --out lone brace": (
+        lambda f, t: [*_round(f, t), "--out", str(t / "{round}}.pt")],
+        EXIT_USAGE,
+        "a lone brace",
+    ),
+    "ingest camera name ../x": (
+        lambda f, t: ["ingest", t / "log.bag", "--out", t / "e", "--camera", "/camera/front/image_raw/compressed:../x"],
+        EXIT_USAGE,
+        "camera name '../x' is not a valid name",
+    ),
+    # missing settings are usage errors, files that cannot be used are failures
+    "aggregate without --global": (
+        lambda f, t: ["aggregate", f / "updates" / "a.pt", "--out", t / "n.pt"],
+        EXIT_USAGE,
+        "no global checkpoint",
+    ),
+    "annotate without --classifier": (
+        lambda f, t: ["annotate", t / "log.bag", "--out", t / "tr"],
+        EXIT_USAGE,
+        "no classifier",
+    ),
+    "aggregate a folder as update": (
+        lambda f, t: ["aggregate", f / "updates" / "a.pt", f / "seed", "--global", _g(f), "--out", t / "n.pt"],
+        EXIT_FAILURE,
+        "is a folder, not a file",
+    ),
+    "aggregate --skip-invalid, nothing valid": (
+        lambda f, t: [
+            "aggregate",
+            f / "updates" / "a.pt",
+            "--global",
+            _g(f),
+            "--out",
+            t / "n.pt",
+            "--skip-invalid",
+            "--max-update-norm",
+            "1e-12",
+        ],
+        EXIT_FAILURE,
+        "exceeds --max-update-norm",
+    ),
+    "aggregate --out under a file": (
+        lambda f, t: [*_agg(f, t), "--out", t / "file" / "next.pt"],
+        EXIT_FAILURE,
+        "is a file, not a folder",
+    ),
+    "local-round --out under a file": (
+        lambda f, t: [*_round(f, t), "--out", t / "file" / "u.pt"],
+        EXIT_FAILURE,
+        "is a file, not a folder",
+    ),
+    "ingest --out under a file": (
+        lambda f, t: ["ingest", t / "log.bag", "--out", t / "file" / "e"],
+        EXIT_FAILURE,
+        "Not a directory",
+    ),
+    "aggregate a symlink loop": (
+        lambda f, t: ["aggregate", f / "updates" / "a.pt", t / "loop-a", "--global", _g(f), "--out", t / "n.pt"],
+        EXIT_FAILURE,
+        "cannot resolve",
+    ),
+    "aggregate a pickle": (
+        lambda f, t: ["aggregate", f / "updates" / "a.pt", t / "evil.pt", "--global", _g(f), "--out", t / "n.pt"],
+        EXIT_FAILURE,
+        "holds a pickled posix.system",
+    ),
+}
+
+
+class Evil:
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        return (os.system, ("touch pwned",))
+
+
+def _scene(tmp: Path, basic_log: Callable[..., Path]) -> None:
+    """What the cases point at: a log, a regular file, a symlink loop, a pickle."""
+    shutil.copy(basic_log("ros1"), tmp / "log.bag")
+    (tmp / "file").write_text("a regular file\n")
+    (tmp / "loop-a").symlink_to(tmp / "loop-b")
+    (tmp / "loop-b").symlink_to(tmp / "loop-a")
+    torch.save({"format": {"name": "forgevla-update", "version": 1}, "x": Evil()}, tmp / "evil.pt")
+
+
+def _tree(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*")}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_error_paths_exit_with_one_line(
+    case: str, fed: Path, tmp_path: Path, basic_log: Callable[..., Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    args, code, message = CASES[case]
+    scene = tmp_path / "scene"
+    scene.mkdir()
+    _scene(scene, basic_log)
+    before, fed_before = _tree(scene), _tree(fed)
+    monkeypatch.chdir(scene)
+    got, _, err = run(*args(fed, scene))
+    assert got == code, (case, err)
+    errors = [line for line in err.splitlines() if line.startswith(("ERROR:", "Error:"))]
+    assert len(errors) == 1 and message in errors[0], (case, err)
+    assert "Traceback" not in err
+    assert _tree(scene) == before and _tree(fed) == fed_before, f"{case} wrote something"
+    assert not (scene / "pwned").exists()
+
+
+def test_forgevla_toml_numbers_follow_the_flags_rules(tmp_path: Path, fed: Path) -> None:
+    """``rate = nan``, ``max_age = inf`` and ``rate = 0`` in forgevla.toml fail as the flags do, naming the
+    file and key, before any log is read."""
+    for line in ("rate = nan", "max_age = inf", "rate = 0", "split_gap = -1"):
+        (tmp_path / "forgevla.toml").write_text(f"[ingest]\n{line}\n")
+        code, _, err = run("ingest", fed / "seed", "--out", tmp_path / "e", cwd=tmp_path)
+        key = line.split()[0]
+        assert code == EXIT_USAGE and f"forgevla.toml: [ingest] {key} must be a finite number" in err, err
+        assert not (tmp_path / "e").exists()
+    (tmp_path / "forgevla.toml").write_text('[federation]\nclient = "../up"\n')
+    code, _, err = run(*_round(fed, tmp_path)[: -2 - len(FED_QUICK)], *FED_QUICK, cwd=tmp_path)
+    assert code == EXIT_USAGE and "[federation] client '../up' is not a valid name" in err, err
+
+
+def test_experiment_and_flower_configs_share_the_ranges(tmp_path: Path) -> None:
+    config = tmp_path / "exp.toml"
+    for line, message in (
+        ("lr_encoder = nan", "lr_encoder = nan should be a finite number"),
+        ("alpha_ag = 0", "alpha_ag must be a finite number > 0, not 0"),
+        ("tau = inf", "tau = inf should be a finite number"),
+        ("warmup_steps = -1", "warmup_steps must be an integer >= 0"),
+        ("server_momentum = 1", "server_momentum must be a finite number in [0, 1)"),
+    ):
+        config.write_text(f'suite = "tabletop-reach"\n[federation]\n{line}\n')
+        code, _, err = run("experiment", config, "--out", tmp_path / "x")
+        assert code == EXIT_USAGE and message in err, err
+        assert not (tmp_path / "x").exists()
+    base = {"global": str(tmp_path / "g.pt")}
+    for key, value, message in (
+        ("tau", float("nan"), "run config: tau must be a finite number > 0, not nan"),
+        ("lr-decoder", float("inf"), "run config: lr-decoder must be a finite number > 0"),
+        ("alpha-ag", -1.0, "run config: alpha-ag must be a finite number > 0"),
+        ("fraction-train", 0.0, "run config: fraction-train must be a finite number in (0, 1]"),
+        ("epochs", 0, "run config: epochs must be an integer >= 1"),
+    ):
+        with pytest.raises(Exception, match=re.escape(message)):
+            RunSettings.from_config({**base, key: value})
+    with pytest.raises(Exception, match=re.escape("client '../x' is not a valid name")):
+        NodeSettings.from_config({"triplets": "t", "global": "g", "client": "../x"})
+
+
+def test_nothing_non_finite_is_written(fed: Path, tmp_path: Path) -> None:
+    update = torch.load(fed / "updates" / "a.pt", weights_only=True)
+    name = next(iter(update["delta"]))
+    update["delta"][name] = update["delta"][name].clone().fill_(float("nan"))
+    with pytest.raises(UpdateError, match=rf"holds NaN or infinity \(in delta.{name}\); nothing written"):
+        save_update(tmp_path / "u.pt", update)
+    assert list(tmp_path.iterdir()) == []
+    from forgevla_cli.federated.checkpoint import CheckpointError, save_checkpoint
+
+    ckpt = load_checkpoint(_g(fed))
+    ckpt["bank"] = ckpt["bank"].clone()
+    ckpt["bank"][0, 0] = float("inf")
+    with pytest.raises(CheckpointError, match=r"holds NaN or infinity \(in bank\)"):
+        save_checkpoint(tmp_path / "g.pt", ckpt)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_update_naming_a_path_as_client_is_refused(fed: Path, tmp_path: Path) -> None:
+    update = torch.load(fed / "updates" / "b.pt", weights_only=True)
+    update["client"] = "../../etc"
+    torch.save(update, tmp_path / "b.pt")
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", tmp_path / "b.pt", "--global", _g(fed), "--out",
+                       tmp_path / "n.pt")  # fmt: skip
+    assert code == EXIT_FAILURE and "client id '../../etc' is not a valid name" in err, err
+
+
+def test_an_edited_sidecar_does_not_reject_good_updates(fed: Path, tmp_path: Path) -> None:
+    glob = tmp_path / "global"
+    shutil.copytree(fed / "global", glob)
+    side = glob / "global-0000.pt.sha256"
+    record = json.loads(side.read_text())
+    true = record["sha256"]
+    side.write_text(json.dumps({**record, "sha256": "0" * 64}))  # same size and mtime: the cache would match
+    assert checkpoint_sha256(glob / "global-0000.pt") == "0" * 64  # a site trusting it would be fooled
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global", glob)
+    assert code == 0, err
+    assert json.loads(side.read_text())["sha256"] == true  # the server hashed and repaired it
+
+
+def test_mismatched_base_names_both_hashes(fed: Path, tmp_path: Path) -> None:
+    update = torch.load(fed / "updates" / "b.pt", weights_only=True)
+    update["base_sha256"] = "f" * 64
+    torch.save(update, tmp_path / "b.pt")
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", tmp_path / "b.pt", "--global", _g(fed), "--out",
+                       tmp_path / "n.pt")  # fmt: skip
+    sha = checkpoint_sha256(_g(fed))
+    assert code == EXIT_FAILURE and f"base_sha256 ffffffffffff..., the global's is {sha[:12]}..." in err, err
+
+
+def test_validation_primitives() -> None:
+    assert Bound(0, 1, low_open=True).describe() == "a finite number in (0, 1]"
+    assert not Bound(0).holds(float("nan")) and not Bound().holds(float("inf")) and not Bound().holds(True)
+    assert Bound(1, integer=True).holds(3) and not Bound(1, integer=True).holds(3.0)
+    assert fill_template("o/{round}/{client}.pt", {"round": "0001", "client": "a"}, "--out") == "o/0001/a.pt"
+    for bad in ("{client!r}", "{round:>8}", "{0}", "{client[0]}", "{", "}"):
+        with pytest.raises(Exception, match="only"):
+            fill_template(bad, {"round": "1", "client": "a"}, "--out")
+
+
+def test_paths_read_from_files_stay_inside(tmp_path: Path) -> None:
+    (tmp_path / "ds" / "data").mkdir(parents=True)
+    (tmp_path / "ds" / "data" / "f").write_text("x")
+    (tmp_path / "secret").write_text("x")
+    (tmp_path / "ds" / "data" / "out").symlink_to(tmp_path / "secret")
+    assert inside(tmp_path / "ds", "data/f", "m", UpdateError) == tmp_path / "ds" / "data" / "f"
+    for bad in ("/etc/passwd", "../secret", "data/../../secret", "data/out", "", "a\0b"):
+        with pytest.raises(UpdateError):
+            inside(tmp_path / "ds", bad, "m", UpdateError)
