@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
-from forgevla_cli.dataset.meta import read_info, read_manifest
+from forgevla_cli.dataset.meta import data_path, looks_like_dataset, read_info, read_manifest
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.imaging import DecodeError, decode_image
 
@@ -114,19 +114,42 @@ class Dataset:
         """The manifest rows (episode index, length, source, checksum, task, ...)."""
         return list(self._rows)
 
-    def _file(self, row: dict[str, Any]) -> pq.ParquetFile:
-        path = self.root / row["data_file"]
+    def data_path(self, row: dict[str, Any]) -> Path:
+        """Where a manifest row's data file is: checked again here, as when the manifest was read, to be
+        inside the dataset folder (the one place a data file's path is made)."""
         try:
-            return pq.ParquetFile(path)
+            return data_path(self.root, row["data_file"])
+        except ValueError as err:
+            where = f"{self.root / fmt.EPISODES}: episode {row['episode_index']}"
+            raise DatasetError(f"{where}: 'data_file' {err}") from err
+
+    def _schema_problem(self, schema: pa.Schema) -> str | None:
+        """What a data file lacks of the columns info.json promises (a reader indexes them blindly)."""
+        wanted = fmt.sample_schema(self.cameras, int(self.info["action_dim"]), self.info.get("state_dim"))
+        for col in wanted:
+            if col.name not in schema.names:
+                return f"lacks column {col.name!r}"
+            if schema.field(col.name).type != col.type:
+                return f"column {col.name!r} is {schema.field(col.name).type}, expected {col.type}"
+        return None
+
+    def _file(self, row: dict[str, Any]) -> pq.ParquetFile:
+        path = self.data_path(row)
+        try:
+            pf = pq.ParquetFile(path)
         except (OSError, pa.ArrowException) as err:
             raise DatasetError(f"{path}: cannot read episode {row['episode_index']}: {err}") from err
+        problem = self._schema_problem(pf.schema_arrow)
+        if problem:
+            raise DatasetError(f"{path}: episode {row['episode_index']}: {problem}")
+        return pf
 
     def episode(self, index: int) -> EpisodeRecord:
         """Episode ``index`` (its position in the manifest)."""
         if not 0 <= index < len(self._rows):
             raise DatasetError(f"{self.root}: no episode {index} (it has {len(self._rows)})")
         row = self._rows[index]
-        path = self.root / row["data_file"]
+        path = self.data_path(row)
         try:
             table = self._file(row).read()
         except (OSError, pa.ArrowException) as err:
@@ -183,8 +206,9 @@ class Dataset:
 
 
 def is_dataset(path: Path) -> bool:
-    """Whether ``path`` looks like a dataset folder (has ``meta/info.json``)."""
-    return (path / fmt.INFO).is_file()
+    """Whether ``path`` is meant as a dataset folder (see :func:`~forgevla_cli.dataset.meta.looks_like_dataset`):
+    it is then opened as one, so that a damaged dataset fails as such instead of as a folder of no logs."""
+    return looks_like_dataset(path)
 
 
 def open_dataset(path: str | Path) -> Dataset:

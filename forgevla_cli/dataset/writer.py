@@ -7,6 +7,7 @@ re-run skips every source whose checksum the manifest already holds.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import shutil
@@ -14,7 +15,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
-from forgevla_cli.dataset.meta import read_info, read_manifest
+from forgevla_cli.dataset.meta import holds_data, read_info, read_manifest
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.fsutil import atomic_write_json, fsync_dir, link_or_copy
 
@@ -111,7 +112,7 @@ def stage_existing(ds: Dataset, row: dict[str, Any], staging: Path) -> StagedEpi
     info = ds.info
     staging.mkdir(parents=True, exist_ok=True)
     return StagedEpisode(
-        path=link_or_copy(ds.root / row["data_file"], staging),
+        path=link_or_copy(ds.data_path(row), staging),
         length=int(row["length"]),
         segment=row["segment"],
         start_ns=int(row["start_ns"]),
@@ -147,7 +148,8 @@ def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_G
 
 
 class DatasetWriter:
-    """Adds episodes to ``root`` (created when missing); holds an exclusive lock while open.
+    """Adds episodes to ``root`` (created when missing); holds an exclusive lock while open, and leaves
+    neither the lock file nor the staging folder behind when closed.
 
     Episodes are staged (:func:`stage_episode`, in any process) under :attr:`staging`, then committed
     per source with :meth:`commit`: files are renamed into place and the manifest is rewritten last.
@@ -161,25 +163,20 @@ class DatasetWriter:
         classifier's), else tasks are added as seen."""
         self.root = root
         self.staging = root / fmt.STAGING
-        if root.exists() and not root.is_dir():
-            raise DatasetError(f"{root}: exists and is not a folder")
-        (root / "meta").mkdir(parents=True, exist_ok=True)
-        self._lock = open(root / fmt.LOCK, "a+")  # noqa: SIM115 - held for the writer's lifetime
+        self._created = _missing_top(root / "meta")
         try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as err:
-            self._lock.close()
-            raise DatasetError(f"{root}: another forgevla process is writing this dataset") from err
-        self.info: dict[str, Any] | None = read_info(root) if (root / fmt.INFO).exists() else None
-        if self.info is not None and self.info.get("ingest") != fingerprint:
+            self._lock = _acquire_lock(root)
+        except BaseException:
+            if self._created is not None:
+                _remove_empty_folders(self._created)
+            raise
+        try:
+            self.info: dict[str, Any] | None = _existing_info(root)
+            _check_compatible(root, self.info, fingerprint, instructions)
+            self._rows: list[dict[str, Any]] = read_manifest(root).to_pylist()
+        except BaseException:
             self.close()
-            raise DatasetError(
-                f"{root}: was written with other ingest options "
-                f"({_diff(self.info.get('ingest') or {}, fingerprint)}); use another --out"
-            )
-        if instructions is not None and self.info is not None and self.info.get("instructions") != instructions:
-            self.close()
-            raise DatasetError(f"{root}: holds another instruction list than this job's; use another --out")
+            raise
         self.fingerprint = fingerprint
         self.fps = fps
         self.fixed_instructions = list(instructions) if instructions is not None else None
@@ -187,7 +184,6 @@ class DatasetWriter:
         shutil.rmtree(self.staging, ignore_errors=True)
         for tmp in (root / "meta").glob(".*.tmp"):
             tmp.unlink(missing_ok=True)
-        self._rows: list[dict[str, Any]] = read_manifest(root).to_pylist()
         self._sources = {r["source_sha256"] for r in self._rows}
 
     def __enter__(self) -> DatasetWriter:
@@ -197,10 +193,16 @@ class DatasetWriter:
         self.close()
 
     def close(self) -> None:
-        if not self._lock.closed:
-            shutil.rmtree(self.staging, ignore_errors=True)
-            fcntl.flock(self._lock, fcntl.LOCK_UN)
-            self._lock.close()
+        """Release the lock and remove what this run leaves no use for: the staging folder, the lock file, and
+        the folders it created when nothing was committed into them (a refused run leaves no trace)."""
+        if self._lock.closed:
+            return
+        shutil.rmtree(self.staging, ignore_errors=True)
+        (self.root / fmt.LOCK).unlink(missing_ok=True)  # still ours: the lock is held until the next line
+        fcntl.flock(self._lock, fcntl.LOCK_UN)
+        self._lock.close()
+        if self._created is not None:
+            _remove_empty_folders(self._created)
 
     @property
     def sources(self) -> frozenset[str]:
@@ -295,6 +297,9 @@ class DatasetWriter:
                 assert candidate is not None
                 info, info_changed = candidate, True
                 instructions = list(candidate.get("instructions") or [])
+                # described before any data file lands: a crash in between leaves an empty dataset, never
+                # data files without the info.json that describes them (which is refused)
+                atomic_write_json(self.root / fmt.INFO, candidate)
             indices = []
             for ep in staged:
                 index = len(rows)
@@ -347,3 +352,76 @@ class DatasetWriter:
 def _diff(old: dict[str, Any], new: dict[str, Any]) -> str:
     keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
     return ", ".join(f"{k}: {old.get(k)!r} vs {new.get(k)!r}" for k in keys) or "format"
+
+
+def _missing_top(folder: Path) -> Path | None:
+    """The outermost folder on the way to ``folder`` that does not exist yet (what a refused run removes)."""
+    top = None
+    path = folder.absolute()
+    while not path.exists() and path != path.parent:
+        top, path = path, path.parent
+    if path.exists() and not path.is_dir():
+        raise DatasetError(f"{path}: exists and is not a folder")
+    return top
+
+
+def _remove_empty_folders(top: Path) -> None:
+    """Remove ``top`` and the folders under it, deepest first, where empty (a folder with a file stays)."""
+    for folder, _, _ in sorted(os.walk(top), key=lambda w: -len(w[0])):
+        with contextlib.suppress(OSError):
+            os.rmdir(folder)
+
+
+def _acquire_lock(root: Path) -> IO[str]:
+    """An exclusive flock on ``meta/.lock`` (released by the kernel if the process dies).
+
+    :meth:`DatasetWriter.close` removes the file while still holding the lock, so a lock taken on a file
+    that was meanwhile removed or replaced is stale: it is dropped and taken again on the current file."""
+    try:
+        (root / "meta").mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise DatasetError(f"{root}: cannot create the dataset folder: {err.strerror or err}") from err
+    path = root / fmt.LOCK
+    while True:
+        lock = open(path, "a+")  # noqa: SIM115 - held for the writer's lifetime
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as err:
+            lock.close()
+            raise DatasetError(f"{root}: another forgevla process is writing this dataset") from err
+        try:
+            same = os.stat(path).st_ino == os.fstat(lock.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return lock
+        lock.close()
+
+
+def _existing_info(root: Path) -> dict[str, Any] | None:
+    """The dataset's verified info.json; None for a folder that holds no data yet.
+
+    A folder with data but no info.json is refused: writing a fresh one would describe the next episode,
+    not the frames and dimensions already stored."""
+    if (root / fmt.INFO).exists():
+        return read_info(root)
+    if holds_data(root):
+        raise DatasetError(
+            f"{root}: holds dataset files but no {fmt.INFO}; refused (restore it, or write to another folder)"
+        )
+    return None
+
+
+def _check_compatible(
+    root: Path, info: dict[str, Any] | None, fingerprint: dict[str, Any], instructions: list[str] | None
+) -> None:
+    """An existing dataset takes only episodes made the same way (same options, same instruction list)."""
+    if info is None:
+        return
+    if info.get("ingest") != fingerprint:
+        raise DatasetError(
+            f"{root}: was written with other ingest options "
+            f"({_diff(info.get('ingest') or {}, fingerprint)}); use another --out"
+        )
+    if instructions is not None and info.get("instructions") != instructions:
+        raise DatasetError(f"{root}: holds another instruction list than this job's; use another --out")

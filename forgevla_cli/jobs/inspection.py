@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from forgevla_cli.dataset.format import INFO
 from forgevla_cli.dataset.reader import is_dataset, open_dataset
 from forgevla_cli.errors import ForgevlaError, LogError
 from forgevla_cli.logs import hdf5
@@ -156,12 +157,15 @@ def inspect_paths(
     ``on_item`` is called first with the number of items, then with 1 after each one.
     """
     items: list[Path | LogFile] = []
+    errors: list[str] = []
     for path in paths:
-        items.extend([path] if path.is_dir() and is_dataset(path) else discover([path]))
+        found: list[Path | LogFile] = [path] if is_dataset(path) else list(discover([path]))
+        if not found:
+            errors.append(f"{path}: not a forgevla dataset (no {INFO}) and holds no logs")
+        items.extend(found)
     if on_item:
         on_item(-len(items))
     reports: list[dict[str, Any]] = []
-    errors: list[str] = []
     for item in items:
         try:
             reports.append(inspect_dataset(item) if isinstance(item, Path) else inspect_log(item))
