@@ -160,4 +160,5 @@ def _print_summary(summary: dict[str, Any], notes: list[str], min_confidence: fl
         if m <= 24:
             for line in format_confusion(summary["confusion"]):
                 info("  " + line)
-    info(f"report: {out / 'annotate-report.json'}")
+    if (out / "annotate-report.json").is_file():
+        info(f"report: {out / 'annotate-report.json'}")

@@ -97,8 +97,7 @@ def init_command(
 
     from forgevla_cli.dataset.reader import open_dataset
     from forgevla_cli.federated.checkpoint import save_checkpoint
-    from forgevla_cli.fsutil import file_sha256
-    from forgevla_cli.jobs.init import init_checkpoint
+    from forgevla_cli.jobs.init import classifier_sha256, init_checkpoint
     from forgevla_cli.training.options import round_options
 
     if out.exists() and not force:
@@ -110,12 +109,13 @@ def init_command(
     clf = classifier or load_config().get("annotate", "classifier")
     if clf is not None and not Path(clf).is_file():
         raise UsageError(f"{clf}: no such classifier file")
+    clf_sha = classifier_sha256(Path(clf)) if clf else ""
     ckpt = init_checkpoint(
         list(names),
         seed_set,
         parse_backbone(backbone, lora_rank, lora_targets),
         camera,
-        file_sha256(Path(clf)) if clf else "",
+        clf_sha,
         random_bank,
         seed,
         pretrain=round_options(

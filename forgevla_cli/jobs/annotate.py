@@ -25,14 +25,18 @@ from forgevla_cli.dataset.reader import is_dataset, open_dataset, read_episode_f
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_existing
 from forgevla_cli.errors import DatasetError, ForgevlaError, UsageError
 from forgevla_cli.fsutil import atomic_write_json, check_output_paths, file_sha256
+from forgevla_cli.imaging import DecodeError, decoder_messages, encoded_problem
 from forgevla_cli.jobs.annotate_report import REJECTED, REPORT, AnnotateReport, read_rejected
 from forgevla_cli.logs.episode import ExtractOptions
 from forgevla_cli.models.classifier import Classifier
+from forgevla_cli.models.inputs import EpisodeInputs
 from forgevla_cli.models.labeling import EpisodeLabeler
 from forgevla_cli.prefetch import prefetch
 
 PREFETCH = 32
 """Sources read and decoded ahead of the classifier."""
+Prepared = tuple[EpisodeInputs, list[int]]
+"""An episode's decoded frames and normalised actions, with its window starts."""
 FLUSH_SAMPLES = 4096
 """Episodes are classified and committed in groups of about this many samples (batching, few manifest writes)."""
 
@@ -54,6 +58,8 @@ class Pending:
     sha256: str
     frames: list[bytes]
     actions: npt.NDArray[np.float32]
+    where: str
+    """How errors name the episode: the input dataset and its episode index, or the log and segment."""
 
 
 @dataclass
@@ -84,7 +90,10 @@ def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> 
             for i in indices:
                 ep = ds.episode(i)
                 staged = stage_existing(ds, rows[i], staging)
-                work.episodes.append(Pending(staged, rows[i]["source"], sha, ep.encoded_images[camera], ep.actions))
+                where = f"{root}: episode {rows[i]['episode_index']}"
+                work.episodes.append(
+                    Pending(staged, rows[i]["source"], sha, ep.encoded_images[camera], ep.actions, where)
+                )
         yield work
 
 
@@ -112,7 +121,8 @@ def _log_sources(
                         work.error = f"{log.path}: has no camera {camera!r}, which the classifier reads"
                         break
                     frames, actions = read_episode_file(staged.path, camera)
-                    work.episodes.append(Pending(staged, str(log.path), work.sha256, frames, actions))
+                    where = f"{log.path} ({staged.segment or 'episode'})"
+                    work.episodes.append(Pending(staged, str(log.path), work.sha256, frames, actions, where))
                 yield work
 
 
@@ -152,16 +162,40 @@ class _Annotator:
         self.done = set(writer.sources) | {r["source_sha256"] for r in self.rejected if r.get("source_complete")}
         self.pool = ThreadPoolExecutor(max(1, torch.get_num_threads()), thread_name_prefix="annotate-decode")
 
-    def _classify(self, good: list[SourceWork]) -> dict[int, tuple[int, float]]:
-        """(label, confidence) by ``id`` of each pending episode of the good sources."""
+    def _prepare(self, p: Pending, strict: bool) -> Prepared | str:
+        """One episode's decoded inputs, or the one-line error of the frame that does not decode."""
+        try:
+            return self.labeler.prepare(p.frames, p.actions, strict=strict)
+        except DecodeError as err:
+            return f"{p.where}: {err}"
+
+    def _prepare_all(self, good: list[SourceWork]) -> dict[int, Prepared]:
+        """Decoded inputs by ``id`` of each pending episode; a source with a frame that does not decode cleanly
+        gets that frame's error instead.
+
+        Frames decode on every core with the decoders' warnings captured for the whole batch; only when one
+        warned is the batch decoded again, one frame at a time, to tell which frame it was."""
         flat = [p for s in good for p in s.episodes]
+        with decoder_messages() as warned:
+            ready = list(self.pool.map(lambda p: self._prepare(p, False), flat))
+        if warned:
+            ready = [self._prepare(p, True) for p in flat]
+        by_id = {id(p): r for p, r in zip(flat, ready, strict=True)}
+        for s in good:
+            s.error = next((r for p in s.episodes if isinstance(r := by_id[id(p)], str)), None)
+        return {k: r for k, r in by_id.items() if not isinstance(r, str)}
+
+    def _classify(self, good: list[SourceWork]) -> tuple[list[SourceWork], dict[int, tuple[int, float]]]:
+        """The sources whose frames all decoded, and (label, confidence) by ``id`` of each of their episodes."""
         t0 = time.perf_counter()
         # decode on every core, then classify on every core: overlapping the two on a small machine
         # only makes the model's threads wait for each other
-        ready = list(self.pool.map(lambda p: self.labeler.prepare(p.frames, p.actions), flat))
-        results = self.labeler.label(ready)
+        ready = self._prepare_all(good)
+        good = [s for s in good if s.error is None]
+        flat = [p for s in good for p in s.episodes]
+        results = self.labeler.label([ready[id(p)] for p in flat])
         self.report.classify_s += time.perf_counter() - t0
-        return {id(p): r for p, r in zip(flat, results, strict=True)}
+        return good, {id(p): r for p, r in zip(flat, results, strict=True)}
 
     def _split(self, good: list[SourceWork], results: dict[int, tuple[int, float]]) -> tuple[list, list]:
         """The commit batch (accepted episodes per source) and the new rejected entries."""
@@ -185,21 +219,30 @@ class _Annotator:
             self.report.episodes_new += len(s.episodes)
         return batch, new_rejected
 
-    def _check_lengths(self, queue: list[SourceWork]) -> list[SourceWork]:
+    def _episode_problem(self, p: Pending) -> str | None:
+        """Why an episode cannot be annotated before decoding it: shorter than a window, or a frame that is not
+        a whole image (every frame is checked, not only those the windows show: all are written)."""
+        try:
+            self.labeler.check(len(p.actions), p.where)
+        except DatasetError as err:
+            return str(err)
+        for k, frame in enumerate(p.frames):
+            problem = encoded_problem(frame)
+            if problem:
+                return f"{p.where}: frame {k}: {problem}"
+        return None
+
+    def _check_sources(self, queue: list[SourceWork]) -> list[SourceWork]:
+        """The queued sources with episodes and no problem found before decoding; the others get their error."""
         good = [s for s in queue if s.error is None and s.episodes]
         for s in good:
-            for p in s.episodes:
-                try:
-                    self.labeler.check(len(p.actions), f"{p.source} ({p.staged.segment or 'episode'})")
-                except DatasetError as err:
-                    s.error, s.error_code = str(err), err.exit_code
-                    break
+            s.error = next((e for p in s.episodes if (e := self._episode_problem(p))), None)
         return [s for s in good if s.error is None]
 
     def flush(self, queue: list[SourceWork]) -> bool:
         """Classify and commit the queued sources; False when a failure stops the job."""
-        good = self._check_lengths(queue)
-        batch, new_rejected = self._split(good, self._classify(good))
+        good, results = self._classify(self._check_sources(queue))
+        batch, new_rejected = self._split(good, results)
         redone = {s.sha256 for s in good}
         if new_rejected or any(r["source_sha256"] in redone for r in self.rejected):
             # written before the manifest: a crash in between re-runs the source and replaces its entries
@@ -304,5 +347,6 @@ def annotate(
             f"episodes run at {fps:g} Hz, the classifier was trained at {classifier.fps:g} Hz (windows are in samples)"
         )
     summary = report.summary(out, labels)
-    atomic_write_json(out / REPORT, summary)
+    if out.is_dir():  # not when nothing was written: a run that made no dataset leaves no folder
+        atomic_write_json(out / REPORT, summary)
     return report, summary

@@ -10,9 +10,19 @@ from forgevla_cli.dataset.reader import open_dataset
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.federated.bank import bank_from_latents
 from forgevla_cli.federated.checkpoint import fresh_checkpoint
+from forgevla_cli.fsutil import file_sha256
+from forgevla_cli.models.classifier import load_classifier
 from forgevla_cli.models.policy import policy_config, policy_from_checkpoint, stored_params
 from forgevla_cli.training.options import RoundOptions
 from forgevla_cli.training.policy import load_policy_data, mean_latents, norm_stats, train_round
+
+
+def classifier_sha256(path: Path) -> str:
+    """The checksum the checkpoint records for the sites' classifier, taken only once the file loads as a
+    forgevla classifier (weights only): a checksum of any other file would pass here and fail every site's
+    annotate and local round later, far from the mistake."""
+    load_classifier(path)
+    return file_sha256(path)
 
 
 def init_checkpoint(

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from forgevla_cli.imaging import DecodeError
+from forgevla_cli.imaging import DecodeError, encoded_problem, strictly
 
 _REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
@@ -23,6 +23,9 @@ def decode_frame(data: bytes, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
     JPEG frames at an integer multiple of the size decode at reduced scale (the decoder skips the work);
     anything else is decoded in full and resized with area averaging.
     """
+    problem = encoded_problem(data)
+    if problem:
+        raise DecodeError(problem)
     buf = np.frombuffer(data, dtype=np.uint8)
     bgr = None
     if data[:2] == b"\xff\xd8":
@@ -75,12 +78,20 @@ def episode_inputs(
     action_mean: npt.NDArray[np.float32],
     action_std: npt.NDArray[np.float32],
     needed: npt.NDArray[np.int64] | None = None,
+    strict: bool = False,
 ) -> EpisodeInputs:
-    """Decode the frames (only the ``needed`` indices when given; the others stay black)."""
+    """Decode the frames (only the ``needed`` indices when given; the others stay black).
+
+    A frame that does not decode is a :class:`DecodeError` naming it. ``strict`` also refuses a frame the
+    decoder warns about (it captures file descriptor 2 per frame: one thread at a time, so callers decode
+    in parallel without it and go strict only to find the frame a warning came from)."""
     frames = np.zeros((len(encoded), size[0], size[1], 3), dtype=np.uint8)
     indices = range(len(encoded)) if needed is None else np.unique(needed)
     for i in indices:
-        frames[i] = decode_frame(encoded[i], size)
+        try:
+            frames[i] = strictly(decode_frame, encoded[i], size) if strict else decode_frame(encoded[i], size)
+        except DecodeError as err:
+            raise DecodeError(f"frame {i}: {err}") from err
     norm = ((actions - action_mean) / action_std).astype(np.float32)
     return EpisodeInputs(frames, norm)
 

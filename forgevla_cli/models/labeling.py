@@ -27,12 +27,16 @@ class EpisodeLabeler:
                 f"{source}: episode has {length} samples, shorter than the classifier's window ({self.clf.window})"
             )
 
-    def prepare(self, frames: list[bytes], actions: npt.NDArray[np.float32]) -> tuple[EpisodeInputs, list[int]]:
-        """Decode the frames the windows show (any thread may do this: OpenCV releases the GIL)."""
+    def prepare(
+        self, frames: list[bytes], actions: npt.NDArray[np.float32], strict: bool = False
+    ) -> tuple[EpisodeInputs, list[int]]:
+        """Decode the frames the windows show (any thread may do this: OpenCV releases the GIL; with
+        ``strict``, one thread at a time: see :func:`~forgevla_cli.models.inputs.episode_inputs`)."""
         clf = self.clf
         starts = window_starts(len(actions), clf.window, clf.stride)
         needed = window_frame_indices(starts, self.offsets, clf.reference)
-        inputs = episode_inputs(frames, actions, clf.image_size, clf.action_mean, clf.action_std, needed=needed)
+        norm = (clf.action_mean, clf.action_std)
+        inputs = episode_inputs(frames, actions, clf.image_size, *norm, needed=needed, strict=strict)
         return inputs, starts
 
     def label(self, episodes: Sequence[tuple[EpisodeInputs, list[int]]]) -> list[tuple[int, float]]:

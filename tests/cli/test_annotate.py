@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
+import subprocess
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
+import torch
 
+from forgevla_cli.dataset import format as fmt
 from forgevla_cli.dataset.reader import open_dataset
+from forgevla_cli.fsutil import file_sha256
+from forgevla_cli.jobs.init import classifier_sha256
 from tests.cli.test_cli import run
 from tests.conftest import TASK_TOML, write_task_logs
+from tests.test_imaging import corrupt_jpeg, noisy_jpeg
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +141,64 @@ def test_bad_input_is_one_line(trained: tuple[Path, Path], tmp_path: Path) -> No
     shutil.copy(tmp_path / "episodes" / "meta" / "info.json", tmp_path / "empty" / "meta" / "info.json")
     code, _, err = run("annotate", "empty", "--out", "t5", "--classifier", clf, cwd=tmp_path)
     assert code == 1 and "empty: holds no episodes" in err and err.count("ERROR") == 1
+
+
+def _damage_frames(episodes: Path, episode: int, frames: list[int], how: Callable[[bytes], bytes]) -> None:
+    """Rewrite frames of one stored episode in place (the manifest does not checksum data files)."""
+    path = episodes / fmt.data_file(episode)
+    table = pq.read_table(path)
+    col = fmt.IMAGE_PREFIX + "front"
+    images = table.column(col).to_pylist()
+    for k in frames:
+        images[k] = how(images[k])
+    pq.write_table(table.set_column(table.column_names.index(col), col, pa.array(images, pa.binary())), path)
+
+
+def test_a_corrupt_frame_fails_its_source_in_one_line(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    _, clf = trained
+    write_task_logs(tmp_path / "logs", tasks=3, per_task=1, seed=3)
+    (tmp_path / "forgevla.toml").write_text(TASK_TOML)
+    assert run("ingest", "logs", "--out", "episodes", "-j", "1", cwd=tmp_path)[0] == 0
+    # every frame of episode 1 decodes with libjpeg's "premature end of data segment" warning
+    _damage_frames(tmp_path / "episodes", 1, list(range(16)), lambda _: corrupt_jpeg(noisy_jpeg(32)))
+    proc = subprocess.run(
+        [sys.executable, "-m", "forgevla_cli", "annotate", "episodes", "--out", "t", "--classifier", str(clf),
+         "--keep-going", "--json"],
+        cwd=tmp_path, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if "ERROR" in ln or "Corrupt" in ln]
+    assert len(errors) == 1, proc.stderr  # libjpeg's own lines never reach stderr
+    assert re.fullmatch(r"ERROR: episodes: episode 1: frame \d+: Corrupt JPEG data: premature end of data segment",
+                        errors[0]), errors  # fmt: skip
+    summary = json.loads(proc.stdout)
+    assert summary["sources"] == {"ok": 2, "failed": 1}
+    assert summary["errors"] == [errors[0].removeprefix("ERROR: ")]
+    assert sorted(r["episode_index"] for r in open_dataset(tmp_path / "t").rows) == [0, 1]
+    # a truncated frame is refused from its markers, whether the windows show it or not; a run that
+    # wrote nothing leaves no folder
+    write_task_logs(tmp_path / "one", tasks=1, per_task=1, seed=4)
+    assert run("ingest", "one", "--out", "cut", "-j", "1", cwd=tmp_path)[0] == 0
+    _damage_frames(tmp_path / "cut", 0, [3], lambda b: b[: len(b) // 2])
+    code, _, err = run("annotate", "cut", "--out", "t2", "--classifier", clf, cwd=tmp_path)
+    assert code == 1 and err.count("ERROR") == 1 and not (tmp_path / "t2").exists()
+    assert err.splitlines()[0] == "ERROR: cut: episode 0: frame 3: truncated JPEG (no end-of-image marker)"
+
+
+def test_init_records_only_a_classifier(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    _, clf = trained
+    assert classifier_sha256(clf) == file_sha256(clf)
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a classifier\n")
+    other = tmp_path / "other.pt"
+    torch.save({"format": {"name": "forgevla-checkpoint", "version": 1}}, other)
+    (tmp_path / "instr.txt").write_text("do task 0\n")
+    out = tmp_path / "global-0000.pt"
+    for bad, message in [
+        (notes, f"{notes}: not a forgevla classifier (UnpicklingError: "),
+        (other, f"{other}: is a 'forgevla-checkpoint' file, not a forgevla classifier"),
+    ]:
+        code, _, err = run("init", "--instructions", tmp_path / "instr.txt", "--seed-set", tmp_path, "--out", out,
+                           "--classifier", bad)  # fmt: skip
+        assert code == 1 and len(err.splitlines()) == 1 and err.startswith(f"ERROR: {message}"), err
+        assert not out.exists()
