@@ -93,7 +93,7 @@ def _first(d: dict[str, Any]) -> str:
 
 BAD: dict[str, tuple[Any, str]] = {
     "format": (lambda d: d.update(format={"name": "other", "version": 1}), "is a 'other' file, not a forgevla update"),
-    "base": (lambda d: d.update(base_sha256="0" * 64), "another global checkpoint (base_sha256 000000000000..., the global"),
+    "base": (lambda d: d.update(base_sha256="0" * 64), "another global checkpoint (base_sha256 000000000000..."),
     "round": (lambda d: d.update(round=3), "is for round 3, the global checkpoint is round 0"),
     "missing": (lambda d: d["delta"].pop(_first(d)), "delta lacks 1 trainable tensor"),
     "extra": (lambda d: d["delta"].update(intruder=torch.zeros(2)), "not trainable, e.g. intruder"),
