@@ -53,7 +53,7 @@ def os_error_line(err: OSError) -> str:
     """An OSError in one line: ``PATH: reason`` (both paths for a rename)."""
     reason = err.strerror or str(err)
     if isinstance(err, FileExistsError) and err.filename is not None and not Path(err.filename).is_dir():
-        reason = "is a file, not a folder"  # mkdir(parents=True) met a file on the way
+        reason = "exists and is not a folder"  # mkdir(parents=True) met a file on the way
     if err.filename is None:
         return reason
     where = str(err.filename) + (f" -> {err.filename2}" if err.filename2 is not None else "")

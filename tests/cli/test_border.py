@@ -112,17 +112,17 @@ CASES: dict[str, tuple[Args, int, str]] = {
     "aggregate --out under a file": (
         lambda f, t: [*_agg(f, t), "--out", t / "file" / "next.pt"],
         EXIT_FAILURE,
-        "is a file, not a folder",
+        "exists and is not a folder",
     ),
     "local-round --out under a file": (
         lambda f, t: [*_round(f, t), "--out", t / "file" / "u.pt"],
         EXIT_FAILURE,
-        "is a file, not a folder",
+        "exists and is not a folder",
     ),
     "ingest --out under a file": (
         lambda f, t: ["ingest", t / "log.bag", "--out", t / "file" / "e"],
         EXIT_FAILURE,
-        "Not a directory",
+        "exists and is not a folder",
     ),
     "aggregate a symlink loop": (
         lambda f, t: ["aggregate", f / "updates" / "a.pt", t / "loop-a", "--global", _g(f), "--out", t / "n.pt"],
