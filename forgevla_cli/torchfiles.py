@@ -12,6 +12,7 @@ from typing import Any
 
 from forgevla_cli.errors import ForgevlaError
 
+ZIP_MAGIC = b"PK\x03\x04"
 GLOBAL = re.compile(r"GLOBAL (\S+)")
 
 
@@ -48,6 +49,11 @@ def load_format_file(
         raise error(f"{path}: is a folder, not a file (expected a forgevla {what})")
     if not path.is_file():
         raise error(f"{path}: no such {what} file")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != ZIP_MAGIC:  # torch.save's zip format; anything else is refused before torch parses it
+        kind = "an empty file" if not magic else "not a torch file"
+        raise error(f"{path}: {kind}, not a forgevla {what}")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as err:  # torch raises many kinds for a foreign, damaged or pickled file

@@ -134,6 +134,37 @@ CASES: dict[str, tuple[Args, int, str]] = {
         EXIT_FAILURE,
         "holds a pickled posix.system",
     ),
+    "inspect a missing path": (lambda f, t: ["inspect", t / "nothere"], EXIT_USAGE, "no such file or folder"),
+    "evaluate a text file": (
+        lambda f, t: ["evaluate", t / "file", "--suite", "tabletop-reach"],
+        EXIT_FAILURE,
+        "not a torch file, not a forgevla global checkpoint",
+    ),
+    "evaluate an unknown suite": (
+        lambda f, t: ["evaluate", _g(f), "--suite", "nosuch"],
+        EXIT_USAGE,
+        "unknown suite 'nosuch'",
+    ),
+    "diagnose a text file": (
+        lambda f, t: ["diagnose", t / "file", f / "seed", "--out", t / "d"],
+        EXIT_FAILURE,
+        "not a torch file",
+    ),
+    "annotate with a text classifier": (
+        lambda f, t: ["annotate", f / "seed", "--out", t / "tr", "--classifier", t / "file"],
+        EXIT_FAILURE,
+        "not a torch file, not a forgevla classifier",
+    ),
+    "train-classifier on a plain file": (
+        lambda f, t: ["train-classifier", t / "file", "--out", t / "c.pt"],
+        EXIT_USAGE,
+        "is not a dataset",
+    ),
+    "flower app --set tau=nan": (
+        lambda f, t: ["flower", "app", t / "app", "--global", _g(f), "--set", "tau=nan"],
+        EXIT_USAGE,
+        "tau must be a finite number > 0, not nan",
+    ),
 }
 
 

@@ -133,7 +133,7 @@ def test_pickles_duplicates_and_skip_invalid(fed: Path, tmp_path: Path) -> None:
     data["client"] = "c"
     torch.save(data, relabelled)
     for args, message in (
-        ((a, pickled), "pickled.pt: not loadable with weights_only=True"),
+        ((a, pickled), "pickled.pt: holds a pickled tests.federated.test_rounds.Pickled"),
         ((a, a), "a.pt: given twice"),
         ((a, copy), f"copy.pt: client 'a' already sent {a}"),
         ((a, relabelled), f"relabelled.pt: the same deltas as {a} (a copy)"),
