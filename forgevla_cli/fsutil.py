@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
+import re
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -23,20 +26,119 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+PRIVATE_ENV = "FORGEVLA_PRIVATE"
+"""Set to ``1`` to have forgevla write its files mode 0600 whatever the umask (a site's private files)."""
+
+LEFTOVER = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
+"""The names :func:`temp_beside` gives (``.NAME.XXXXXXXX.tmp``, tempfile's eight random characters)."""
+
+
+def _proc_umask() -> int | None:
+    """The umask from ``/proc/self/status`` (Linux 4.7+): reading it there changes nothing, unlike
+    ``os.umask``, which sets the process-wide value for a moment and so races with other threads."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _import_umask() -> int:
+    """The umask at import, read by setting and restoring it (only where /proc does not tell)."""
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+_PROC_UMASK = _proc_umask()
+_UMASK_AT_IMPORT: int = _PROC_UMASK if _PROC_UMASK is not None else _import_umask()
+
+
+def private_files() -> bool:
+    """Whether ``FORGEVLA_PRIVATE=1`` asks for files only their owner can read."""
+    return os.environ.get(PRIVATE_ENV, "").strip() not in ("", "0")
+
+
+def file_mode() -> int:
+    """The mode of a new file: what a plain ``open()`` gives (0666 less the umask), so checkpoints and
+    datasets are as readable as the logs beside them; 0600 with ``FORGEVLA_PRIVATE=1``."""
+    if private_files():
+        return 0o600
+    umask = _proc_umask()
+    return 0o666 & ~(umask if umask is not None else _UMASK_AT_IMPORT)
+
+
+def temp_beside(path: Path) -> tuple[int, Path]:
+    """A new temp file ``.NAME.XXXXXXXX.tmp`` beside ``path``, open for writing, given :func:`file_mode`,
+    and flocked for as long as the returned descriptor is open: :func:`remove_leftovers` takes only
+    files whose lock it can take, so a live writer's temp file is never removed, by any process."""
+    import fcntl
+
+    while True:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            os.fchmod(fd, file_mode())
+            if os.stat(tmp).st_ino == os.fstat(fd).st_ino:
+                return fd, Path(tmp)
+        except FileNotFoundError:
+            pass  # a cleaner took the unlocked file between mkstemp and flock: take a new name
+        except BaseException:
+            os.close(fd)
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        os.close(fd)
+
+
+def remove_leftovers(folder: Path, name: str | None = None) -> list[Path]:
+    """Remove the temp files killed writes left in ``folder`` (those of ``name`` only, when given), i.e.
+    the :data:`LEFTOVER` names whose flock nobody holds; returns what went. A file is unlinked only
+    while this process holds its lock and the name is still that file, so a writer that is alive
+    (holding the lock until its rename) never loses its temp file."""
+    import fcntl
+
+    pattern = f".{glob.escape(name)}.*.tmp" if name is not None else ".*.tmp"
+    removed: list[Path] = []
+    for tmp in folder.glob(pattern):
+        if not LEFTOVER.match(tmp.name) or (name is not None and len(tmp.name) != len(name) + 14):
+            continue
+        try:
+            fd = os.open(tmp, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            continue  # gone already, a symlink, unreadable: not ours to remove
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            st = os.fstat(fd)
+            if stat.S_ISREG(st.st_mode) and os.stat(tmp, follow_symlinks=False).st_ino == st.st_ino:
+                tmp.unlink()
+                removed.append(tmp)
+        except OSError:
+            pass  # locked by a live writer, or renamed meanwhile
+        finally:
+            os.close(fd)
+    return removed
+
+
 @contextmanager
 def atomic_file(path: Path) -> Iterator[IO[bytes]]:
     """A binary file that becomes ``path`` when the block ends without error: written under a temp name
-    beside it, fsynced, renamed over it, folder fsynced. On error the temp file is removed."""
+    beside it, fsynced, renamed over it, folder fsynced. On error the temp file is removed; a kill
+    leaves it, and the next write of ``path`` (or :func:`folder_lock` on the folder) removes it.
+    The file gets :func:`file_mode` (tempfile's own 0600 is not kept)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_leftovers(path.parent, path.name)
+    fd, tmp = temp_beside(path)
     try:
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+            os.replace(tmp, path)  # before close: the temp file stays locked until it has its name
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
 
@@ -74,6 +176,7 @@ def link_or_copy(src: Path, folder: Path) -> Path:
         os.link(src, target)
     except OSError:
         shutil.copyfile(src, target)
+        os.chmod(target, file_mode())
     return target
 
 
@@ -102,7 +205,8 @@ class FolderBusy(OSError):
 @contextmanager
 def folder_lock(folder: Path, name: str = ".forgevla.lock") -> Iterator[None]:
     """Hold an exclusive lock on ``folder`` (an flock on ``folder/name``, released by the kernel when the
-    process dies, so a killed run never leaves a stale lock) or raise :class:`FolderBusy` at once."""
+    process dies, so a killed run never leaves a stale lock) or raise :class:`FolderBusy` at once.
+    Once held, the temp files of killed writes in ``folder`` are removed (:func:`remove_leftovers`)."""
     import fcntl
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -117,6 +221,7 @@ def folder_lock(folder: Path, name: str = ".forgevla.lock") -> Iterator[None]:
         f.truncate()
         f.write(str(os.getpid()))
         f.flush()
+        remove_leftovers(folder)
         try:
             yield
         finally:

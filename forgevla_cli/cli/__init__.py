@@ -12,6 +12,9 @@ from forgevla_cli.cli.common import AppState, fail
 from forgevla_cli.errors import ForgevlaError
 
 EPILOG = """\b
+Files are written with the umask's mode (0644 under umask 022);
+FORGEVLA_PRIVATE=1 in the environment writes them 0600.
+\b
 Shell completion (bash; use zsh_source / fish_source for zsh / fish):
   eval "$(_FORGEVLA_COMPLETE=bash_source forgevla)"
 """

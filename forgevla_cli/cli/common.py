@@ -40,7 +40,10 @@ def info(message: str) -> None:
 
 
 def error_line(message: str) -> None:
-    click.echo(f"ERROR: {message}", err=True)
+    """``ERROR: message`` on one line, whatever the message holds (a library's multi-line text is
+    joined with ``; ``), so scripts can rely on one line per error."""
+    one = "; ".join(line.strip() for line in message.splitlines() if line.strip())
+    click.echo(f"ERROR: {one}", err=True)
 
 
 def fail(err: ForgevlaError) -> None:

@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 from forgevla_cli.dataset import format as fmt
 from forgevla_cli.dataset.meta import read_info, read_manifest
 from forgevla_cli.errors import DatasetError
-from forgevla_cli.fsutil import atomic_write_json, fsync_dir, link_or_copy
+from forgevla_cli.fsutil import atomic_write_json, file_mode, fsync_dir, link_or_copy, remove_leftovers, temp_beside
 
 if TYPE_CHECKING:
     from forgevla_cli.dataset.reader import Dataset
@@ -76,6 +76,7 @@ def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
     columns.append(_fixed_list(ep.actions))
     staging.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=staging)
+    os.fchmod(fd, file_mode())
     os.close(fd)
     path = Path(tmp)
     try:
@@ -135,14 +136,15 @@ def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -
 def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
     """Write ``table`` beside ``path`` under a temp name, fsync, and rename it into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    fd, tmp = temp_beside(path)  # locked until renamed: no cleaner takes it meanwhile
     try:
-        write_parquet(Path(tmp), table, row_group)
+        write_parquet(tmp, table, row_group)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+    finally:
+        os.close(fd)
     fsync_dir(path.parent)
 
 
@@ -183,10 +185,10 @@ class DatasetWriter:
         self.fingerprint = fingerprint
         self.fps = fps
         self.fixed_instructions = list(instructions) if instructions is not None else None
-        # leftovers of an interrupted run: staged episodes and half-written metadata temp files
+        # leftovers of a killed run: staged episodes and half-written metadata and report temp files
         shutil.rmtree(self.staging, ignore_errors=True)
-        for tmp in (root / "meta").glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
+        remove_leftovers(root / "meta")
+        remove_leftovers(root)
         self._rows: list[dict[str, Any]] = read_manifest(root).to_pylist()
         self._sources = {r["source_sha256"] for r in self._rows}
 

@@ -25,6 +25,7 @@ from forgevla_cli.dataset.reader import is_dataset, open_dataset, read_episode_f
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_existing
 from forgevla_cli.errors import DatasetError, ForgevlaError, UsageError
 from forgevla_cli.fsutil import atomic_write_json, check_output_paths, file_sha256
+from forgevla_cli.imaging import DecodeError
 from forgevla_cli.jobs.annotate_report import REJECTED, REPORT, AnnotateReport, read_rejected
 from forgevla_cli.logs.episode import ExtractOptions
 from forgevla_cli.models.classifier import Classifier
@@ -154,14 +155,23 @@ class _Annotator:
 
     def _classify(self, good: list[SourceWork]) -> dict[int, tuple[int, float]]:
         """(label, confidence) by ``id`` of each pending episode of the good sources."""
-        flat = [p for s in good for p in s.episodes]
+        pairs = [(s, p) for s in good for p in s.episodes]
+        flat = [p for _, p in pairs]
         t0 = time.perf_counter()
         # decode on every core, then classify on every core: overlapping the two on a small machine
         # only makes the model's threads wait for each other
-        ready = list(self.pool.map(lambda p: self.labeler.prepare(p.frames, p.actions), flat))
+        ready = list(self.pool.map(lambda sp: self._prepare(*sp), pairs))
         results = self.labeler.label(ready)
         self.report.classify_s += time.perf_counter() - t0
         return {id(p): r for p, r in zip(flat, results, strict=True)}
+
+    def _prepare(self, source: SourceWork, episode: Any) -> Any:
+        """The classifier's inputs of one episode; a frame that does not decode is one error naming
+        its source (a damaged data file of an input dataset), not a traceback."""
+        try:
+            return self.labeler.prepare(episode.frames, episode.actions)
+        except DecodeError as err:
+            raise DatasetError(f"{source.source}: {err}") from err
 
     def _split(self, good: list[SourceWork], results: dict[int, tuple[int, float]]) -> tuple[list, list]:
         """The commit batch (accepted episodes per source) and the new rejected entries."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import re
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -21,15 +23,19 @@ VECTOR = "std_msgs/msg/Float32MultiArray"
 _DEMO = re.compile(r"^demo_(\d+)$")
 
 
-def _open(path: Path) -> Any:
+@contextmanager
+def _open(path: Path) -> Iterator[Any]:
+    """The open file; what h5py raises on a damaged file, at open or later in the block (a forged
+    address or length shows only when a group is read), becomes one :class:`LogError`."""
     import h5py
 
     if path.stat().st_size == 0:
         raise LogError(path, "empty file")
     try:
-        return h5py.File(path, "r")
-    except OSError as err:
-        raise LogError(path, f"cannot read HDF5 file: {' '.join(str(err).split())}") from err
+        with h5py.File(path, "r") as f:
+            yield f
+    except (OSError, RuntimeError, KeyError, ValueError) as err:
+        raise LogError(path, f"cannot read HDF5 file: {' '.join(str(err).split())[:300]}") from err
 
 
 def demo_names(path: Path, f: Any) -> list[str]:

@@ -23,6 +23,8 @@ def decode_frame(data: bytes, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
     JPEG frames at an integer multiple of the size decode at reduced scale (the decoder skips the work);
     anything else is decoded in full and resized with area averaging.
     """
+    if not data:
+        raise DecodeError("stored image is empty")  # cv2.imdecode asserts on an empty buffer
     buf = np.frombuffer(data, dtype=np.uint8)
     bgr = None
     if data[:2] == b"\xff\xd8":
