@@ -29,8 +29,9 @@ def fsync_dir(folder: Path) -> None:
 PRIVATE_ENV = "FORGEVLA_PRIVATE"
 """Set to ``1`` to have forgevla write its files mode 0600 whatever the umask (a site's private files)."""
 
-LEFTOVER = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
-"""The names :func:`temp_beside` gives (``.NAME.XXXXXXXX.tmp``, tempfile's eight random characters)."""
+LEFTOVER = re.compile(r"^\..+\.[a-z0-9_]+\.tmp$")
+"""The names :func:`temp_beside` gives (``.NAME.XXXXXXXX.tmp``, tempfile's random characters)."""
+_RANDOM_TAIL = re.compile(r"^[a-z0-9_]+\.tmp$")
 
 
 def _proc_umask() -> int | None:
@@ -103,7 +104,7 @@ def remove_leftovers(folder: Path, name: str | None = None) -> list[Path]:
     pattern = f".{glob.escape(name)}.*.tmp" if name is not None else ".*.tmp"
     removed: list[Path] = []
     for tmp in folder.glob(pattern):
-        if not LEFTOVER.match(tmp.name) or (name is not None and len(tmp.name) != len(name) + 14):
+        if not LEFTOVER.match(tmp.name) or (name is not None and not _RANDOM_TAIL.match(tmp.name[len(name) + 2 :])):
             continue
         try:
             fd = os.open(tmp, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)

@@ -215,6 +215,6 @@ def load_classifier(path: Path) -> Classifier:
     data = load_classifier_file(path)
     try:
         return Classifier(data)
-    except (RuntimeError, KeyError, ValueError, TypeError) as err:
+    except (RuntimeError, KeyError, IndexError, ValueError, TypeError, AttributeError) as err:
         text = " ".join(str(err).split())[:160]
         raise ClassifierFileError(f"{path}: weights do not fit the classifier's config ({text})") from err
