@@ -7,7 +7,6 @@ re-run skips every source whose checksum the manifest already holds.
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import os
 import shutil
@@ -24,8 +23,18 @@ import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
 from forgevla_cli.dataset.meta import holds_data, read_info, read_manifest
-from forgevla_cli.errors import DatasetError
-from forgevla_cli.fsutil import atomic_write_json, fsync_dir, link_or_copy
+from forgevla_cli.errors import DatasetError, ForgevlaError
+from forgevla_cli.fsutil import (
+    atomic_write_json,
+    file_mode,
+    fsync_dir,
+    link_or_copy,
+    missing_top,
+    open_lock,
+    remove_empty_folders,
+    remove_leftovers,
+    temp_beside,
+)
 
 if TYPE_CHECKING:
     from forgevla_cli.dataset.reader import Dataset
@@ -77,6 +86,7 @@ def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
     columns.append(_fixed_list(ep.actions))
     staging.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=staging)
+    os.fchmod(fd, file_mode())
     os.close(fd)
     path = Path(tmp)
     try:
@@ -136,14 +146,15 @@ def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -
 def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
     """Write ``table`` beside ``path`` under a temp name, fsync, and rename it into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    fd, tmp = temp_beside(path)  # locked until renamed: no cleaner takes it meanwhile
     try:
-        write_parquet(Path(tmp), table, row_group)
+        write_parquet(tmp, table, row_group)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+    finally:
+        os.close(fd)
     fsync_dir(path.parent)
 
 
@@ -168,7 +179,7 @@ class DatasetWriter:
             self._lock = _acquire_lock(root)
         except BaseException:
             if self._created is not None:
-                _remove_empty_folders(self._created)
+                remove_empty_folders(self._created)
             raise
         try:
             self.info: dict[str, Any] | None = _existing_info(root)
@@ -180,10 +191,10 @@ class DatasetWriter:
         self.fingerprint = fingerprint
         self.fps = fps
         self.fixed_instructions = list(instructions) if instructions is not None else None
-        # leftovers of an interrupted run: staged episodes and half-written metadata temp files
+        # leftovers of a killed run: staged episodes and half-written metadata and report temp files
         shutil.rmtree(self.staging, ignore_errors=True)
-        for tmp in (root / "meta").glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
+        remove_leftovers(root / "meta")
+        remove_leftovers(root)
         self._sources = {r["source_sha256"] for r in self._rows}
 
     def __enter__(self) -> DatasetWriter:
@@ -202,7 +213,7 @@ class DatasetWriter:
         fcntl.flock(self._lock, fcntl.LOCK_UN)
         self._lock.close()
         if self._created is not None:
-            _remove_empty_folders(self._created)
+            remove_empty_folders(self._created)
 
     @property
     def sources(self) -> frozenset[str]:
@@ -355,47 +366,23 @@ def _diff(old: dict[str, Any], new: dict[str, Any]) -> str:
 
 
 def _missing_top(folder: Path) -> Path | None:
-    """The outermost folder on the way to ``folder`` that does not exist yet (what a refused run removes)."""
-    top = None
-    path = folder.absolute()
-    while not path.exists() and path != path.parent:
-        top, path = path, path.parent
-    if path.exists() and not path.is_dir():
-        raise DatasetError(f"{path}: exists and is not a folder")
-    return top
-
-
-def _remove_empty_folders(top: Path) -> None:
-    """Remove ``top`` and the folders under it, deepest first, where empty (a folder with a file stays)."""
-    for folder, _, _ in sorted(os.walk(top), key=lambda w: -len(w[0])):
-        with contextlib.suppress(OSError):
-            os.rmdir(folder)
+    try:
+        return missing_top(folder)
+    except ForgevlaError as err:
+        raise DatasetError(str(err)) from err
 
 
 def _acquire_lock(root: Path) -> IO[str]:
-    """An exclusive flock on ``meta/.lock`` (released by the kernel if the process dies).
-
-    :meth:`DatasetWriter.close` removes the file while still holding the lock, so a lock taken on a file
-    that was meanwhile removed or replaced is stale: it is dropped and taken again on the current file."""
+    """An exclusive flock on ``meta/.lock`` (released by the kernel if the process dies; removed by
+    :meth:`DatasetWriter.close` while still held, see :func:`~forgevla_cli.fsutil.open_lock`)."""
     try:
         (root / "meta").mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise DatasetError(f"{root}: cannot create the dataset folder: {err.strerror or err}") from err
-    path = root / fmt.LOCK
-    while True:
-        lock = open(path, "a+")  # noqa: SIM115 - held for the writer's lifetime
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as err:
-            lock.close()
-            raise DatasetError(f"{root}: another forgevla process is writing this dataset") from err
-        try:
-            same = os.stat(path).st_ino == os.fstat(lock.fileno()).st_ino
-        except FileNotFoundError:
-            same = False
-        if same:
-            return lock
-        lock.close()
+    lock = open_lock(root / fmt.LOCK)
+    if lock is None:
+        raise DatasetError(f"{root}: another forgevla process is writing this dataset")
+    return lock
 
 
 def _existing_info(root: Path) -> dict[str, Any] | None:

@@ -195,7 +195,7 @@ def test_init_records_only_a_classifier(trained: tuple[Path, Path], tmp_path: Pa
     (tmp_path / "instr.txt").write_text("do task 0\n")
     out = tmp_path / "global-0000.pt"
     for bad, message in [
-        (notes, f"{notes}: not a forgevla classifier (UnpicklingError: "),
+        (notes, f"{notes}: not a torch file, not a forgevla classifier"),
         (other, f"{other}: is a 'forgevla-checkpoint' file, not a forgevla classifier"),
     ]:
         code, _, err = run("init", "--instructions", tmp_path / "instr.txt", "--seed-set", tmp_path, "--out", out,

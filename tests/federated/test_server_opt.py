@@ -149,7 +149,7 @@ def test_a_damaged_server_state_is_one_clear_error(tmp_path: Path, change: Any, 
              "v": {k: torch.zeros(s) for k, s in SHAPES.items()}}  # fmt: skip
     change(state)
     path = tmp_path / "global-0001.pt"
-    save_checkpoint(path, {**_checkpoint(), "round": 1, "server_state": state})
+    torch.save({**_checkpoint(), "round": 1, "server_state": state}, path)  # as another tool might: unchecked
     with pytest.raises(CheckpointError, match="server_state") as err:
         load_checkpoint(path)
     assert message in str(err.value) and str(path) in str(err.value)
