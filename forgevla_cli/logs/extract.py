@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from forgevla_cli.errors import LogError
-from forgevla_cli.imaging import DecodeError
+from forgevla_cli.imaging import DecodeError, decoder_messages
 from forgevla_cli.logs import align
 from forgevla_cli.logs.episode import Episode, ExtractOptions, ExtractResult
 from forgevla_cli.logs.mapping import StreamSpec, resolve_mapping
@@ -150,6 +150,21 @@ def _camera_frames(
 ) -> tuple[list[bytes], tuple[int, int], str]:
     """One camera's encoded frames at the aligned message indices (each message prepared once), their
     size and codec, which must not change within a log."""
+    with decoder_messages() as warned:  # libjpeg warns on stderr and decodes a damaged frame anyway
+        frames, shape, codec = _prepared_frames(path, stream, indices, preparer, cache, message)
+    if warned:
+        raise LogError(path, f"{stream.spec.topic}: a frame does not decode cleanly: {warned[0]}")
+    return frames, shape, codec
+
+
+def _prepared_frames(
+    path: Path,
+    stream: _Stream,
+    indices: list[int],
+    preparer: ImagePreparer,
+    cache: dict[int, EncodedImage],
+    message: Callable[[int], Any],
+) -> tuple[list[bytes], tuple[int, int], str]:
     frames: list[bytes] = []
     shape: tuple[int, int] | None = None
     codec = ""

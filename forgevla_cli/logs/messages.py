@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from forgevla_cli.imaging import STORE_JPEG_QUALITY, DecodeError, encode_jpeg_bgr
+from forgevla_cli.imaging import STORE_JPEG_QUALITY, DecodeError, encode_jpeg_bgr, encoded_problem
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
@@ -148,6 +148,9 @@ class ImagePreparer:
         codec = _codec_of(data)
         if codec is None:
             raise DecodeError(f"image data is neither JPEG nor PNG (format {msg.format!r})")
+        problem = encoded_problem(data)  # a truncated frame: refused from its markers, before decoding
+        if problem:
+            raise DecodeError(problem)
         buf = np.frombuffer(data, dtype=np.uint8)
         passthrough = self.size is None and not self.rotate_180
         if passthrough and codec == "jpeg" and self._full is not None:

@@ -314,3 +314,51 @@ def test_paths_read_from_files_stay_inside(tmp_path: Path) -> None:
     for bad in ("/etc/passwd", "../secret", "data/../../secret", "data/out", "", "a\0b"):
         with pytest.raises(UpdateError):
             inside(tmp_path / "ds", bad, "m", UpdateError)
+
+
+def _log_with_a_bad_frame(path: Path, damage: Callable[[bytes], bytes]) -> Path:
+    """A ROS1 log of 12 frames whose 4th frame is damaged by ``damage``."""
+    import cv2
+    import numpy as np
+
+    from forgevla_cli.logs.writers import open_log_writer
+    from tests.conftest import CAMERA, MS, T0
+
+    rng = np.random.default_rng(0)
+    with open_log_writer(path, "ros1") as w:
+        for k in range(12):
+            stamp = T0 + k * 100 * MS
+            _, buf = cv2.imencode(".jpg", rng.integers(0, 255, (32, 32, 3)).astype(np.uint8))
+            data = damage(buf.tobytes()) if k == 3 else buf.tobytes()
+            w.write(CAMERA, stamp, w.compressed_image(stamp, data))
+            w.write("/joint_states", stamp, w.joint_state(stamp, [0.1 * k, 0.0], [0.0, 0.0], [0.0, 0.0]))
+            w.write("/action", stamp, w.float_array([float(k), 0.0]))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda b: b[: len(b) // 2], "message 3 at"),  # truncated: refused from its markers
+        (lambda b: b[: len(b) // 2] + b"\xff\xd9", "a frame does not decode cleanly: Corrupt JPEG data"),
+    ],
+)
+def test_ingest_refuses_a_damaged_frame_in_one_line(
+    tmp_path: Path, damage: Callable[[bytes], bytes], message: str
+) -> None:
+    """libjpeg decodes a damaged frame with a warning on the process's stderr; ingest turns it into the
+    log's one error line (a real process: the warning is written to file descriptor 2)."""
+    import subprocess
+    import sys
+
+    log = _log_with_a_bad_frame(tmp_path / "bad.bag", damage)
+    proc = subprocess.run(
+        [sys.executable, "-m", "forgevla_cli", "ingest", str(log), "--out", str(tmp_path / "e"), "--no-state",
+         "-j", "1"],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )  # fmt: skip
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == EXIT_FAILURE, proc.stderr
+    errors = [line for line in lines if line.startswith("ERROR:")]
+    assert len(errors) == 1 and "bad.bag" in errors[0] and message in errors[0], proc.stderr
+    assert not any(line.startswith(("Corrupt JPEG", "Premature end")) for line in lines), proc.stderr
