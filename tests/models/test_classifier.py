@@ -108,7 +108,7 @@ class Evil:
 def test_pickled_or_foreign_files_are_refused(tmp_path: Path) -> None:
     evil = tmp_path / "evil.pt"
     torch.save({"format": {"name": "forgevla-classifier", "version": 1}, "x": Evil()}, evil)
-    with pytest.raises(ClassifierFileError, match="not loadable with weights_only=True"):
+    with pytest.raises(ClassifierFileError, match="holds a pickled print, not only tensors and plain values"):
         load_classifier(evil)
     raw = tmp_path / "raw.pt"
     raw.write_bytes(pickle.dumps({"a": 1}))

@@ -221,7 +221,7 @@ def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
     code, _, err = run("evaluate", garbage, "--suite", SUITE)
-    assert code == 1 and err.startswith(f"ERROR: {garbage}: not a forgevla global checkpoint")
+    assert code == 1 and err.startswith(f"ERROR: {garbage}: not a torch file, not a forgevla global checkpoint")
     other = tmp_path / "other.pt"
     torch.save({"format": {"name": "forgevla-update", "version": 1}}, other)
     code, _, err = run("evaluate", other, "--suite", SUITE)

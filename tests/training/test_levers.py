@@ -97,7 +97,7 @@ def test_a_state_that_does_not_fit_starts_afresh_and_a_damaged_file_is_an_error(
     assert "does not fit" in carried.reset and carried.state is not None
     bad = tmp_path / "optimizer.pt"
     bad.write_bytes(b"not a torch file")
-    with pytest.raises(UsageError, match=r"optimizer\.pt: not a forgevla site optimiser state"):
+    with pytest.raises(UsageError, match=r"optimizer\.pt: not a torch file, not a forgevla site optimiser state"):
         load_carried(bad, 0)
     assert load_carried(tmp_path / "absent.pt", 3).state is None
 
