@@ -57,11 +57,37 @@ def resolve_global(path: Path) -> Path:
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Load and validate a global checkpoint; one-line :class:`CheckpointError` otherwise."""
     data = load_format_file(path, FORMAT, "global checkpoint", CheckpointError, REQUIRED, mmap=True)
-    if not isinstance(data["params"], dict) or not isinstance(data["instructions"], list):
-        raise CheckpointError(f"{path}: checkpoint params/instructions are malformed")
+    problem = _structure_problem(data)
+    if problem:
+        raise CheckpointError(f"{path}: checkpoint {problem}")
     if "server_state" in data:
         _check_server_state(path, data)
     return data
+
+
+def _structure_problem(data: dict[str, Any]) -> str | None:
+    """What is wrong with a checkpoint's fields before a model is built from them (types, the bank's
+    shape, finiteness), or None: a file from another tool or a damaged one never reaches a model."""
+    import torch
+
+    from forgevla_cli.torchfiles import first_non_finite
+
+    params, trainable, bank, instructions = data["params"], data["trainable"], data["bank"], data["instructions"]
+    if not isinstance(instructions, list) or not instructions or not all(isinstance(t, str) for t in instructions):
+        return "instructions must be a non-empty list of strings"
+    if not isinstance(params, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                               for k, v in params.items()):  # fmt: skip
+        return "params must map names to tensors"
+    if not isinstance(trainable, list) or not all(isinstance(n, str) and n in params for n in trainable):
+        return "trainable must list names of params"
+    if not isinstance(bank, torch.Tensor) or bank.dim() != 2 or bank.shape[0] != len(instructions):
+        return f"bank must be a tensor of one row per instruction ({len(instructions)})"
+    if not isinstance(data["round"], int) or isinstance(data["round"], bool) or data["round"] < 0:
+        return f"round must be a non-negative integer, not {data['round']!r}"
+    if not isinstance(data["config"], dict) or not isinstance(data["norm"], dict):
+        return "config and norm must be tables"
+    found = first_non_finite({"params": params, "bank": bank, "norm": data["norm"]})
+    return None if found is None else f"holds NaN or infinity (in {found})"
 
 
 def _check_server_state(path: Path, data: dict[str, Any]) -> None:

@@ -298,6 +298,7 @@ def stray(before: Tree, after: Tree, outs: tuple[str, ...]) -> list[str]:
 def _child(args: tuple[str, ...], work: Path, memory: int) -> None:
     """In the forked child: run the command with stdout/stderr to files, exit with its code (99 for an
     exception that escaped, with the traceback on stderr)."""
+    work = work.absolute()  # the streams' files are named beside it, after the chdir
     os.chdir(work)
     resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
     for fd, name in ((1, "stdout"), (2, "stderr")):
