@@ -1,4 +1,5 @@
-"""``forgevla experiment``: the paper's protocol on a simulated suite, every method, resumable."""
+"""``forgevla experiment``: the paper's protocol on a simulated suite, every method, resumable, over seeds;
+``forgevla experiment report DIR...``: the report again from results.json alone."""
 
 from __future__ import annotations
 
@@ -13,11 +14,15 @@ EXAMPLE = """\b
 Examples:
   forgevla experiment pipelines/experiments/tabletop-reach.toml --out build/exp/reach
   forgevla experiment pipelines/experiments/tabletop-goal.toml --out build/exp/goal --only fedavg,forgevla
+  forgevla experiment report build/exp/reach build/exp/goal --out RESULTS.md
 
 \b
 CONFIG.toml (every key but suite has a default):
   suite = "tabletop-reach"
-  seed = 0
+  seeds = [0, 1, 2]   (or seed = 0: one seed; each seed runs in OUT/seed-N/)
+  vary = "all"        ("all": data, round-0 model and training follow each seed;
+                       "training": data and round 0 from the first seed, only the
+                       local training's seeds vary)
   [data]        episodes_per_task = 20, seed_fraction = 0.1, held_out_per_task = 2
   [partition]   clients = 10, tasks_per_client = 3
   [federation]  rounds = 10, local_epochs = 3, batch_size = 32, lr_encoder = 3e-4, lr_decoder = 1e-4,
@@ -27,10 +32,35 @@ CONFIG.toml (every key but suite has a default):
   [evaluate]    rollouts = true, episodes_per_task = 5, ks = [1, 3, 5], diagnose = true, tsne = true,
                 workers = 2
   [policy]      chunk, execute, decoder_hidden (the policy's config)
+
+\b
+Intervals (95%): success by a bootstrap over seeds and, within each seed, each task's rollouts;
+action error, task distance and margin by a t interval over seeds. Each claim is a set of paired
+differences on the same seeds: "holds", "does not hold" or "not resolved at 95%".
 """
 
 
-@click.command("experiment", epilog=EXAMPLE)
+class DefaultRun(click.Group):
+    """``forgevla experiment CONFIG --out DIR`` is ``forgevla experiment run CONFIG --out DIR``: anything
+    but a subcommand's name (or the help flag) first means ``run``, so the command line of old works."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ctx.help_option_names:
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+    def format_usage(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        formatter.write_usage(ctx.command_path, "[run] CONFIG --out DIR [OPTIONS] | report DIR... [--out FILE]")
+
+
+@click.group("experiment", cls=DefaultRun, epilog=EXAMPLE, invoke_without_command=False, no_args_is_help=True)
+def experiment_command() -> None:
+    """The paper's protocol on a simulated suite, once per seed, with intervals and the paper's claims
+    checked (`forgevla experiment CONFIG --out DIR`, i.e. `run`); `report` writes the report again from
+    results.json alone."""
+
+
+@experiment_command.command("run", epilog=EXAMPLE)
 @click.argument("config", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", "-o", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
 @click.option("--only", help="Comma-separated methods to run now (the others later, or never).")
@@ -42,28 +72,45 @@ CONFIG.toml (every key but suite has a default):
     help="Torch threads for training (one per core is fastest only on an otherwise idle machine).",
 )
 @json_option
-def experiment_command(config: Path, out: Path, only: str | None, threads: int, as_json: bool) -> None:
+def run_command(config: Path, out: Path, only: str | None, threads: int, as_json: bool) -> None:
     """Run the paper's protocol from CONFIG: simulated data, a public seed set, a task-level non-i.i.d.
-    split over N clients, E rounds x P local epochs per method, and the evaluation of each final model.
+    split over N clients, E rounds x P local epochs per method, and the evaluation of each final model;
+    once per seed, each in OUT/seed-N/.
 
     \b
     Methods: centralized (one model on the union of the clients' data, same epochs), fedavg, fedprox
     (once per mu), forgevla (CP loss + adaptive aggregation), cp-only, ag-only. Each final checkpoint
     gets rollouts (success rate, Pass@K), the held-out action error and the collapse diagnostics.
-    Writes OUT/results.json, OUT/RESULTS.md and OUT/plots/; a killed run continues where it stopped
-    when started again with the same CONFIG and OUT.
+    Writes OUT/results.json, OUT/RESULTS.md (means over seeds with 95% intervals, the claims as paired
+    differences) and OUT/plots/, and the same per seed in OUT/seed-N/; a killed run continues where it
+    stopped when started again with the same CONFIG and OUT.
     """
     import torch
 
     from forgevla_cli.experiment.config import load_experiment
-    from forgevla_cli.experiment.runner import Experiment, stderr_log
+    from forgevla_cli.experiment.runner import stderr_log
+    from forgevla_cli.experiment.seeds import SeedGrid
 
     cfg = load_experiment(config)
     torch.set_num_threads(threads)
     methods = tuple(m.strip() for m in only.split(",")) if only else ()
     log = None if state().quiet else stderr_log
-    summary = Experiment(cfg, out, log).run(methods)
+    summary = SeedGrid(cfg, out, log).run(methods)
     if as_json:
         echo_json(summary)
     else:
         click.echo((out / "RESULTS.md").read_text())
+
+
+@experiment_command.command("report")
+@click.argument("dirs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option(
+    "--out", "-o", type=click.Path(dir_okay=False, path_type=Path), help="Also write the combined markdown here."
+)
+def report_command(dirs: tuple[Path, ...], out: Path | None) -> None:
+    """Write each run folder's RESULTS.md again from its results.json alone (no checkpoints needed; a
+    results.json file may stand for its folder), and print the report (several DIRs: one combined
+    markdown, a section per grid; --out FILE writes that combined markdown to FILE)."""
+    from forgevla_cli.experiment.report import regenerate
+
+    click.echo(regenerate(list(dirs), out), nl=False)

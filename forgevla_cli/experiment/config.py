@@ -47,7 +47,10 @@ class Method:
 @dataclass(frozen=True)
 class ExperimentConfig:
     suite: str
-    seed: int = 0
+    seed: int = 0  # the first of ``seeds`` (in one seed's folder: its seed)
+    seeds: tuple[int, ...] = ()  # the repetitions (empty: ``seed`` alone)
+    vary: str = "all"  # what follows each seed: see VARY
+    data_seed: int | None = None  # one seed's folder: the seed its data and round 0 come from (None: seed)
     tasks: tuple[int, ...] = ()  # a subset of the suite's tasks (default: all)
     # data: a pool of episodes per task from `forgevla simulate`, a fraction kept as the public seed set
     episodes_per_task: int = 20
@@ -93,6 +96,18 @@ class ExperimentConfig:
     workers: int = 2
     policy: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def seed_list(self) -> tuple[int, ...]:
+        """The seeds to run, in order (``seed = N`` alone is ``seeds = [N]``)."""
+        return self.seeds or (self.seed,)
+
+    def for_seed(self, seed: int) -> ExperimentConfig:
+        """The config of one seed's run folder: its training seed and, under ``vary = "training"``, the
+        first seed's data and round-0 model."""
+        first = self.seed_list[0]
+        data = first if self.vary == "training" and seed != first else None
+        return replace(self, seed=seed, seeds=(), data_seed=data)
+
     def grid(self) -> list[Method]:
         """The methods to run, FedProx once per mu, then each server-lr sweep row (``NAME-lrX``)."""
         out = self._methods(self.methods)
@@ -122,9 +137,18 @@ class ExperimentConfig:
         return out
 
 
+VARY = {
+    "all": "the data, the round-0 model and the training follow each seed",
+    "training": "the data and the round-0 model come from the first seed; each seed sets only the seeds "
+    "of the local training (batch order and its other random draws)",
+}
+"""``vary`` = what a repetition changes: everything (the spread a reader can expect from a new draw of the
+data), or the training alone (the spread of the federated training on one data set, cheaper: the data
+is simulated once)."""
+
 # TOML table -> the fields it may set
 TABLES = {
-    "": ("suite", "seed", "tasks"),
+    "": ("suite", "seed", "seeds", "vary", "tasks"),
     "data": ("episodes_per_task", "seed_fraction", "held_out_per_task"),
     "partition": ("clients", "tasks_per_client"),
     "federation": (
@@ -186,9 +210,25 @@ def load_experiment(path: Path) -> ExperimentConfig:
     if "suite" not in values:
         raise UsageError(f'{path}: needs suite = "NAME" (see `forgevla suites`)')
     _check_types(values, path)
+    _check_seeds(values, path)
     cfg = ExperimentConfig(**values)
     check(cfg, path)
     return cfg
+
+
+def config_from_dict(values: dict[str, Any]) -> ExperimentConfig:
+    """An ExperimentConfig back from its results.json form (lists as tuples; keys an older forgevla did
+    not write take their defaults, keys this one does not know are dropped), for reports."""
+    known = {f.name for f in fields(ExperimentConfig)}
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if key not in known:
+            continue
+        if key == "server_lrs":
+            out[key] = {k: tuple(v) for k, v in value.items()}
+        else:
+            out[key] = tuple(value) if isinstance(value, list) else value
+    return ExperimentConfig(**out)
 
 
 def _server_lrs(value: Any, path: Path) -> dict[str, tuple[float, ...]]:
@@ -206,7 +246,22 @@ def _server_lrs(value: Any, path: Path) -> dict[str, tuple[float, ...]]:
     return out
 
 
-ITEM_TYPES = {"tasks": int, "methods": str, "fedprox_mu": float, "ks": int}
+def _check_seeds(values: dict[str, Any], path: Path) -> None:
+    """``seeds``: distinct integers >= 0, not beside ``seed``; ``seed`` becomes the first of them."""
+    if "seeds" in values:
+        seeds = values["seeds"]
+        if "seed" in values:
+            raise UsageError(f"{path}: give seed = N or seeds = [...], not both")
+        if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+            raise UsageError(f"{path}: seeds = {list(seeds)!r} should be a list of distinct integers >= 0")
+        values["seed"] = seeds[0]
+    elif values.get("seed", 0) < 0:
+        raise UsageError(f"{path}: seed = {values['seed']} should be an integer >= 0")
+    if values.get("vary", "all") not in VARY:
+        raise UsageError(f"{path}: vary = {values['vary']!r} should be one of {', '.join(map(repr, VARY))}")
+
+
+ITEM_TYPES = {"tasks": int, "seeds": int, "methods": str, "fedprox_mu": float, "ks": int}
 KIND_NAMES = {int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
 
 

@@ -1,14 +1,21 @@
-"""results.json, a Markdown table shaped like the paper's Tables 2, 3 and 5, the claims, and the plots."""
+"""results.json, a Markdown report shaped like the paper's Tables 2, 3 and 5 with intervals over seeds,
+the claims with their computed verdicts, and the plots; and the report again from a results.json alone."""
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from forgevla_cli.experiment.config import ExperimentConfig
+from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
+from forgevla_cli.experiment.summary import PerSeed, claims, headline, summarize
 from forgevla_cli.fsutil import atomic_write_bytes, atomic_write_json
+
+FORMAT = 2
+"""results.json's layout: 2 = per seed raw results under ``per_seed`` (1, before seeds: ``methods`` raw)."""
 
 
 def _pct(v: float | None) -> str:
@@ -25,50 +32,6 @@ def score(result: dict[str, Any]) -> tuple[str, float]:
     if result.get("success_rate") is not None:
         return "success rate", float(result["success_rate"])
     return "held-out action error, lower is better", -float(result["action_error"])
-
-
-def claims(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """The paper's claims, each checked on these results (a claim whose methods did not run: left out)."""
-    out: list[dict[str, Any]] = []
-    fedprox = sorted(n for n in results if n.startswith("fedprox"))
-
-    def shown(names: list[str]) -> dict[str, float]:
-        label = score(results[names[0]])[0]
-        key = "success_rate" if label == "success rate" else "action_error"
-        return {n: float(results[n][key]) for n in names}
-
-    def s(name: str) -> float:
-        return score(results[name])[1]
-
-    order = ["centralized", "forgevla", "fedavg"]
-    if all(n in results for n in order):
-        c, f, a = (s(n) for n in order)
-        holds = c >= f > a and all(a > s(p) for p in fedprox)
-        text = "centralized >= forgevla > fedavg" + (" > fedprox" if fedprox else "")
-        label = score(results["fedavg"])[0]
-        out.append({"claim": f"{text} ({label})", "holds": holds, "values": shown([*order, *fedprox])})
-    abl = ["fedavg", "cp-only", "ag-only", "forgevla"]
-    if all(n in results for n in abl):
-        none, cp, ag, both = (s(n) for n in abl)
-        label = score(results["fedavg"])[0]
-        out.append({"claim": f"ablation: none < cp-only, ag-only < both ({label})",
-                    "holds": none < cp < both and none < ag < both, "values": shown(abl)})  # fmt: skip
-    names = ["centralized", "fedavg", *fedprox, "forgevla"]
-    if all(results.get(n, {}).get("margin") is not None for n in ["centralized", "fedavg", "forgevla"]):
-        m = {n: float(results[n]["margin"]) for n in names if results.get(n, {}).get("margin") is not None}
-        d = {n: float(results[n]["mean_nearest_distance"]) for n in m}
-        for label, values in (("margin", m), ("task distance", d)):
-            fp = [values[p] for p in fedprox if p in values]
-            out.append(
-                {
-                    "claim": f"collapse: {label} of fedavg" + (", fedprox" if fp else "") + " < centralized",
-                    "holds": values["fedavg"] < values["centralized"] and all(p < values["centralized"] for p in fp),
-                    "values": values,
-                }
-            )
-            out.append({"claim": f"collapse reduced by forgevla: {label} forgevla > fedavg",
-                        "holds": values["forgevla"] > values["fedavg"], "values": values})  # fmt: skip
-    return out
 
 
 def _mean_round(result: dict[str, Any], key: str) -> float | None:
@@ -106,15 +69,16 @@ def step_sizes(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _step_lines(steps: dict[str, Any]) -> list[str]:
+def _step_lines(steps: dict[str, Any], h: str = "##") -> list[str]:
     rows, best = steps["rows"], steps["best"]
     if not any(r["base"] != n for n, r in rows.items()):
         return []
     lines = [
         "",
-        "## Server step",
+        f"{h} Server step",
         "",
-        "Per federated method: its server optimiser and learning rate (empty: the optimiser's default), its score, "
+        "Per federated method: its server optimiser and learning rate (empty: the optimiser's default), its score "
+        "(the mean over seeds), "
         "the mean over rounds of |aggregate| / |FedAvg mean| (eq. 6's step against FedAvg's, before the server "
         "optimiser) and of the server step's norm. **Bold**: the best row of each swept method.",
         "",
@@ -134,58 +98,183 @@ def _step_lines(steps: dict[str, Any]) -> list[str]:
     return lines
 
 
-def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked: list[dict[str, Any]]) -> str:
+def _ci_pct(mean: float | None, ci: Any) -> str:
+    """A success rate in percent with its interval: ``52.0 [40.0, 63.3]``."""
+    if mean is None:
+        return "-"
+    return f"{100 * mean:.1f}" + ("" if ci is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]")
+
+
+def _ci_num(mean: float | None, ci: Any, digits: int = 4) -> str:
+    if mean is None:
+        return "-"
+    return _num(mean, digits) + ("" if ci is None else f" [{_num(ci[0], digits)}, {_num(ci[1], digits)}]")
+
+
+def _signed(d: dict[str, Any]) -> str:
+    """A difference with its interval, in points for success rates."""
+    scale, digits, unit = (100.0, 1, " pts") if d["measure"] == "success" else (1.0, 4, "")
+    if d["mean"] is None:
+        return f"{d['a']} - {d['b']}: not measured"
+    text = f"{d['a']} - {d['b']} {scale * d['mean']:+.{digits}f}{unit}"
+    if d["ci"] is None:
+        return text + " (no interval: one seed)"
+    lo, hi = d["ci"]
+    return text + f" [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
+
+
+def _table_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: str) -> list[str]:
     ks = [str(k) for k in cfg.ks]
     lines = [
-        f"# Experiment on `{cfg.suite}`",
-        "",
-        f"N = {cfg.clients} clients, s = {cfg.tasks_per_client} tasks per client, E = {cfg.rounds} rounds x "
-        f"P = {cfg.local_epochs} local epochs; {cfg.episodes_per_task} expert episodes per task "
-        f"(seed-set fraction p = {cfg.seed_fraction:g}), {cfg.held_out_per_task} held-out per task; "
-        f"rollouts: {cfg.eval_episodes_per_task} per task" + ("" if cfg.rollouts else " (not run)") + ".",
-        "",
-        "## Methods (Table 2)",
+        f"{h} Methods (Table 2)",
         "",
         "| Method | # Params (M) | # Trainable (M) | Success (%) | "
         + " | ".join(f"Pass@{k} (%)" for k in ks)
         + " | Action error | Task distance | Margin | Train (min) |",
         "|---" * (8 + len(ks)) + "|",
     ]
-    for name, r in results.items():
+    for name, r in methods.items():
         pk = r.get("pass_at_k") or {}
         lines.append(
-            f"| {name} | {r['params'] / 1e6:.2f} | {r['trainable_params'] / 1e6:.2f} | {_pct(r.get('success_rate'))} | "
+            f"| {name} | {r['params'] / 1e6:.2f} | {r['trainable_params'] / 1e6:.2f} | "
+            f"{_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
             + " | ".join(_pct(pk.get(k)) for k in ks)
-            + f" | {_num(r.get('action_error'))} | {_num(r.get('mean_nearest_distance'))} | {_num(r.get('margin'), 2)}"
-            + f" | {r['train_s'] / 60:.1f} |"
+            + f" | {_ci_num(r.get('action_error'), r.get('action_error_ci'))}"
+            + f" | {_ci_num(r.get('mean_nearest_distance'), r.get('mean_nearest_distance_ci'))}"
+            + f" | {_ci_num(r.get('margin'), r.get('margin_ci'), 2)} | {(r.get('train_s') or 0) / 60:.1f} |"
         )
-    prox = [n for n in results if n.startswith("fedprox")]
+    prox = [n for n in methods if n.startswith("fedprox")]
     if prox:
-        lines += ["", "## FedProx (Table 3)", "", "| Method | mu | Success (%) | Action error |", "|---|---|---|---|"]
-        for name in ["fedavg", *prox, "forgevla"]:
-            if name in results:
-                r = results[name]
-                lines.append(
-                    f"| {name} | {r['prox_mu']:g} | {_pct(r.get('success_rate'))} | {_num(r.get('action_error'))} |"
-                )
-    abl = [n for n in ["fedavg", "cp-only", "ag-only", "forgevla"] if n in results]
+        lines += ["", f"{h} FedProx (Table 3)", "", "| Method | mu | Success (%) | Action error |", "|---|---|---|---|"]
+        for name in [n for n in ["fedavg", *prox, "forgevla"] if n in methods]:
+            r = methods[name]
+            lines.append(
+                f"| {name} | {r['prox_mu']:g} | {_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
+                f"{_ci_num(r.get('action_error'), r.get('action_error_ci'))} |"
+            )
+    abl = [n for n in ["fedavg", "cp-only", "ag-only", "forgevla"] if n in methods]
     if abl:
         head = "| CP loss | Adaptive aggregation | Method | Success (%) | Action error | Margin |"
-        lines += ["", "## Ablation (Table 5)", "", head, "|---|---|---|---|---|---|"]
+        lines += ["", f"{h} Ablation (Table 5)", "", head, "|---|---|---|---|---|---|"]
         for name in abl:
-            r = results[name]
-            marks = f"| {'yes' if r['cp'] else ''} | {'yes' if r['ag'] else ''} | {name} | "
+            r = methods[name]
             lines.append(
-                marks + f"{_pct(r.get('success_rate'))} | {_num(r.get('action_error'))} | {_num(r.get('margin'), 2)} |"
+                f"| {'yes' if r['cp'] else ''} | {'yes' if r['ag'] else ''} | {name} | "
+                f"{_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
+                f"{_ci_num(r.get('action_error'), r.get('action_error_ci'))} | "
+                f"{_ci_num(r.get('margin'), r.get('margin_ci'), 2)} |"
             )
-    lines += _step_lines(step_sizes(results))
-    if checked:
-        lines += ["", "## Claims", ""]
-        for c in checked:
-            verdict = "holds" if c["holds"] else "does NOT hold"
-            vals = ", ".join(f"{k} {_num(v, 3)}" for k, v in c["values"].items())
-            lines.append(f"- {c['claim']}: **{verdict}** ({vals})")
+    return lines
+
+
+def _per_seed_lines(summary: dict[str, Any], h: str) -> list[str]:
+    """Each method's score on each seed (what the paired differences are taken over)."""
+    seeds = [str(s) for s in summary["seeds"]]
+    if len(seeds) < 2:
+        return []
+    per_seed = summary["per_seed"]
+    lines = [
+        "",
+        f"{h} Per seed",
+        "",
+        "Success (%) per seed, or the held-out action error where rollouts did not run.",
+        "",
+    ]
+    lines += ["| Method | " + " | ".join(f"seed {s}" for s in seeds) + " |", "|---" * (1 + len(seeds)) + "|"]
+    for name in summary["methods"]:
+        cells = []
+        for s in seeds:
+            r = per_seed.get(s, {}).get(name)
+            if r is None:
+                cells.append("-")
+            elif r.get("success_rate") is not None:
+                cells.append(_pct(r["success_rate"]))
+            else:
+                cells.append(_num(r.get("action_error")))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _claim_lines(summary: dict[str, Any], h: str) -> list[str]:
+    lines: list[str] = []
+    if summary["claims"]:
+        lines += ["", f"{h} Claims", ""]
+        lines += [
+            f"- {c['claim']}: **{c['verdict']}** ({'; '.join(_signed(d) for d in c['differences'])})"
+            for c in summary["claims"]
+        ]
+    top = summary.get("headline")
+    if top:
+        lines += [
+            "",
+            f"{h} forgevla against the best tuned baseline",
+            "",
+            f"- {_signed(top)} ({top['label']}; {top['seeds']} seed(s)): **{top['verdict']}** "
+            "(each row picked by its mean on these seeds, not corrected for the pick)",
+        ]
+    return lines
+
+
+def _run_line(run: dict[str, Any] | None) -> str:
+    """The grid's wall time and machine, as one sentence."""
+    if not run:
+        return "Wall time and machine: not recorded."
+    wall = run.get("wall_s")
+    text = "Wall time: not recorded"
+    if wall is not None:
+        text = f"Wall time: {wall / 60:.1f} min over {run['invocations']} invocation(s)"
+        text += f" ({run['started']} to {run['finished']})"
+    m = run.get("machine") or {}
+    if m:
+        text += f"; machine: {m.get('platform')}, {m.get('cores')} cores ({m.get('usable_cores')} usable)"
+        text += f", Python {m.get('python')}" + (f", torch {m['torch']}" if m.get("torch") else "")
+        text += f", {m['torch_threads']} torch thread(s)" if m.get("torch_threads") else ""
+    return text + "."
+
+
+STATISTICS = (
+    "Intervals are 95%. Success: a two-level bootstrap ({samples} replicates, generator seed {rng}): each "
+    "replicate draws the seeds with replacement, then each task's rollouts within each drawn seed, and "
+    "takes the mean over seeds of the mean task success. Action error, task distance and margin: Student's t "
+    "interval over the per-seed values. A claim is a set of paired differences on the seeds both methods "
+    "ran (success: the same bootstrap with one draw of seeds for both methods; the rest: a t interval on the "
+    "per-seed differences). It **holds** when every difference's interval lies above 0 (for >=, at or above "
+    "0), **does not hold** when one lies entirely below 0, and is **not "
+    "resolved at 95%** otherwise; each interval is 95% on its own, without a correction for the several a "
+    "claim needs. With one seed the t intervals are undefined and the bootstrap covers only the rollouts."
+)
+
+
+def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) -> str:
+    """RESULTS.md from a results.json summary alone (``level`` 2 for a section of a combined report)."""
+    from forgevla_cli.experiment.config import VARY
+    from forgevla_cli.experiment.stats import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
+
+    cfg = config_from_dict(summary["config"])
+    h1, h2 = "#" * level, "#" * (level + 1)
+    seeds = summary["seeds"]
+    vary = f'; vary = "{cfg.vary}": {VARY[cfg.vary]}' if len(seeds) > 1 else ""
+    lines = [
+        f"{h1} {title or f'Experiment on `{cfg.suite}`'}",
+        "",
+        f"N = {cfg.clients} clients, s = {cfg.tasks_per_client} tasks per client, E = {cfg.rounds} rounds x "
+        f"P = {cfg.local_epochs} local epochs; {cfg.episodes_per_task} expert episodes per task "
+        f"(seed-set fraction p = {cfg.seed_fraction:g}), {cfg.held_out_per_task} held-out per task; "
+        f"rollouts: {cfg.eval_episodes_per_task} per task" + ("" if cfg.rollouts else " (not run)") + ".",
+        "",
+        f"Seeds: {', '.join(map(str, seeds))} ({len(seeds)}){vary}. Cells: the mean over seeds [95% interval].",
+        "",
+        _run_line(summary.get("run")),
+        "",
+    ]
+    methods = summary["methods"]
+    lines += _table_lines(cfg, methods, h2)
+    lines += _step_lines(step_sizes(methods), h2)
+    lines += _per_seed_lines(summary, h2)
+    lines += _claim_lines(summary, h2)
     lines += [
+        "",
+        STATISTICS.format(samples=BOOTSTRAP_SAMPLES, rng=BOOTSTRAP_SEED),
         "",
         "Action error: mean L1 of the predicted action chunk on held-out episodes, in normalised units. "
         "Task distance: mean cosine distance from each task's mean latent to the nearest other task's; "
@@ -197,6 +286,19 @@ def markdown(cfg: ExperimentConfig, results: dict[str, dict[str, Any]], checked:
     return "\n".join(lines)
 
 
+def combined(sections: list[tuple[str, dict[str, Any]]]) -> str:
+    """One markdown of several grids (e.g. for pipelines/experiments/RESULTS.md), each a section."""
+    head = [
+        "# Experiments",
+        "",
+        "Written by `forgevla experiment report " + " ".join(name for name, _ in sections) + "` from each "
+        "folder's results.json.",
+        "",
+    ]
+    parts = [markdown(s, 2, f"`{name}`: `{s['config']['suite']}`") for name, s in sections]
+    return "\n".join(head) + "\n".join(parts)
+
+
 ROUND_PLOTS = {
     "norm_ratio": "|result| / |fedavg mean|",
     "mean_pairwise_cosine": "mean pairwise cosine of the updates",
@@ -206,45 +308,154 @@ ROUND_PLOTS = {
 """The aggregation diagnostics plotted per round and federated method."""
 
 
-def write_report(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def build_summary(cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] | None) -> dict[str, Any]:
+    """results.json: the config, each seed's raw per-method results (the source of every number), and what
+    is derived from them (the means with intervals, the claims, the headline, the server step)."""
+    methods = summarize(cfg, per_seed)
+    return {
+        "format": FORMAT,
+        "config": asdict(cfg),
+        "seeds": [s for s in cfg.seed_list if s in per_seed] + sorted(set(per_seed) - set(cfg.seed_list)),
+        "vary": cfg.vary,
+        "methods": methods,
+        "claims": claims(cfg, per_seed, methods),
+        "headline": headline(cfg, per_seed, methods),
+        "server_step": step_sizes(methods),
+        "run": run,
+        "per_seed": {str(s): r for s, r in per_seed.items()},
+    }
+
+
+def write_report(
+    cfg: ExperimentConfig, out: Path, per_seed: PerSeed, run: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """OUT/results.json, OUT/RESULTS.md (from the summary alone, as `forgevla experiment report` writes
+    it) and OUT/plots/ (the means over seeds)."""
+    summary = build_summary(cfg, per_seed, run)
+    atomic_write_json(out / "results.json", summary)
+    atomic_write_bytes(out / "RESULTS.md", markdown(summary).encode())
+    _plots(cfg, out, summary["methods"])
+    return summary
+
+
+def load_summary(path: Path) -> dict[str, Any]:
+    """A run folder's (or a results.json file's) summary, derived afresh from its per-seed results; a
+    results.json of an older forgevla (one seed, ``methods`` holding the raw results) reads as one seed,
+    its wall time from the experiment.log beside it where there is one."""
+    from forgevla_cli.errors import UsageError
+
+    file = path / "results.json" if path.is_dir() else path
+    try:
+        data = json.loads(file.read_text())
+        cfg = config_from_dict(data["config"])
+        if "per_seed" in data:
+            per_seed = {int(s): r for s, r in data["per_seed"].items()}
+            run = data.get("run")
+        else:
+            per_seed = {cfg.seed: data["methods"]}
+            log = file.parent / "experiment.log"
+            run = wall_time(log.read_text()) if log.exists() else None
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise UsageError(f"{file}: not an experiment's results.json ({err})") from err
+    return build_summary(cfg, per_seed, run)
+
+
+def regenerate(paths: list[Path], out: Path | None) -> str:
+    """Rewrite each folder's RESULTS.md from its results.json; the combined markdown of several (or of
+    one, with ``out``) goes to ``out`` and is returned."""
+    sections = []
+    for path in paths:
+        summary = load_summary(path)
+        folder = path if path.is_dir() else path.parent
+        atomic_write_bytes(folder / "RESULTS.md", markdown(summary).encode())
+        sections.append((folder.name, summary))
+    text = markdown(sections[0][1]) if len(sections) == 1 else combined(sections)
+    if out is not None:
+        text = combined(sections)
+        atomic_write_bytes(out, text.encode())
+    return text
+
+
+def wall_time(log: str) -> dict[str, Any]:
+    """The time spent running, from a log's timestamps: the sum over invocations (each begins with a
+    "run started" line; an older log is one) of first to last line, so the hours a killed run sat
+    stopped do not count."""
+    from forgevla_cli.experiment.runner import STARTED
+
+    spans: list[list[datetime]] = []
+    for line in log.splitlines():
+        try:
+            stamp = datetime.strptime(line[:19], "%Y-%m-%d %H:%M:%S")
+        except ValueError:
+            continue
+        if not spans or line[20:].startswith(STARTED):
+            spans.append([])
+        spans[-1].append(stamp)
+    if not spans:
+        return {"wall_s": None, "invocations": 0, "started": None, "finished": None}
+    return {
+        "wall_s": sum((s[-1] - s[0]).total_seconds() for s in spans),
+        "invocations": len(spans),
+        "started": spans[0][0].strftime("%Y-%m-%d %H:%M"),
+        "finished": spans[-1][-1].strftime("%Y-%m-%d %H:%M"),
+    }
+
+
+def machine() -> dict[str, Any]:
+    """What ran the grid (no host name): platform, cores, Python, torch and its threads if loaded."""
+    import os
+    import platform
+    import sys
+
+    torch = sys.modules.get("torch")
+    return {
+        "platform": platform.platform(terse=True),
+        "machine": platform.machine(),
+        "cores": os.cpu_count(),
+        "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": getattr(torch, "__version__", None),
+        "torch_threads": torch.get_num_threads() if torch is not None else None,
+    }
+
+
+def _plots(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, Any]]) -> None:
     from forgevla_cli.plots import plot_bars, plot_lines
 
-    checked = claims(results)
-    summary = {"config": asdict(cfg), "methods": results, "claims": checked, "server_step": step_sizes(results)}
-    atomic_write_json(out / "results.json", summary)
-    atomic_write_bytes(out / "RESULTS.md", markdown(cfg, results, checked).encode())
-    if results:
-        if all(r.get("success_rate") is not None for r in results.values()):
-            plot_bars(
-                {n: r["success_rate"] for n, r in results.items()},
-                out / "plots" / "success.png",
-                "success rate",
-                f"{cfg.suite}: rollout success per method",
-            )
+    if not results:
+        return
+    if all(r.get("success_rate") is not None for r in results.values()):
+        plot_bars(
+            {n: r["success_rate"] for n, r in results.items()},
+            out / "plots" / "success.png",
+            "success rate (mean over seeds)",
+            f"{cfg.suite}: rollout success per method",
+        )
+    if all(r.get("action_error") is not None for r in results.values()):
         plot_bars(
             {n: r["action_error"] for n, r in results.items()},
             out / "plots" / "action-error.png",
             "action error (normalised L1)",
             f"{cfg.suite}: held-out action error",
         )
-        if all(r.get("margin") is not None for r in results.values()):
-            plot_bars(
-                {n: r["margin"] for n, r in results.items()},
-                out / "plots" / "margin.png",
-                "margin",
-                f"{cfg.suite}: task margin of the latents",
-            )
-        series = {n: [(x["round"], x["task_loss"]) for x in r["rounds"]] for n, r in results.items()}
-        plot_lines(
-            series, out / "plots" / "loss.png", "round", "mean local task loss", f"{cfg.suite}: losses per round"
+    if all(r.get("margin") is not None for r in results.values()):
+        plot_bars(
+            {n: r["margin"] for n, r in results.items()},
+            out / "plots" / "margin.png",
+            "margin",
+            f"{cfg.suite}: task margin of the latents",
         )
-        for key, label in ROUND_PLOTS.items():
-            series = {
-                n: [(x["round"], x[key]) for x in r["rounds"] if x.get(key) is not None]
-                for n, r in results.items()
-                if not r.get("centralized")
-            }
-            if any(series.values()):
-                name = key.replace("_", "-")
-                plot_lines(series, out / "plots" / f"{name}.png", "round", label, f"{cfg.suite}: {label} per round")
-    return summary
+    series = {
+        n: [(x["round"], x["task_loss"]) for x in r["rounds"] if x.get("task_loss") is not None]
+        for n, r in results.items()
+    }
+    plot_lines(series, out / "plots" / "loss.png", "round", "mean local task loss", f"{cfg.suite}: losses per round")
+    for key, label in ROUND_PLOTS.items():
+        series = {
+            n: [(x["round"], x[key]) for x in r["rounds"] if x.get(key) is not None]
+            for n, r in results.items()
+            if not r.get("centralized")
+        }
+        if any(series.values()):
+            name = key.replace("_", "-")
+            plot_lines(series, out / "plots" / f"{name}.png", "round", label, f"{cfg.suite}: {label} per round")

@@ -1,4 +1,4 @@
-"""Runs the grid: data once, one initial checkpoint, then per method E rounds and the evaluation.
+"""Runs one seed's grid: data once, one initial checkpoint, then per method E rounds and the evaluation.
 
 Every artefact is a file written atomically (datasets, update files, checkpoints, per-method results),
 and each step starts by looking for its output, so a killed run continues where it stopped. The rounds
@@ -24,14 +24,21 @@ from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 LOCK = ".forgevla-experiment.lock"
 ROUND_DIAGNOSTICS = ("fedavg_norm", "result_norm", "norm_ratio", "mean_pairwise_cosine", "server_step_norm")
 """What each federated round's report says about the aggregation, kept per round in result.json."""
-RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu", "server_lrs"}
-"""Config keys a resumed run may change: parallelism, and which methods run (adding one to a finished
-grid does not change the others' results)."""
+RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu", "server_lrs", "seeds"}
+"""Config keys a resumed run may change: parallelism, which methods run (adding one to a finished
+grid does not change the others' results) and which seeds (each seed's folder checks its own)."""
+STARTED = "run started"
+"""The log line each invocation begins with: the report's wall time sums the invocations' spans."""
+
+
+def data_seed(cfg: ExperimentConfig) -> int:
+    """The seed of the data and the round-0 model (the first seed's under ``vary = "training"``)."""
+    return cfg.seed if cfg.data_seed is None else cfg.data_seed
 
 
 def _seeds(cfg: ExperimentConfig) -> dict[str, int]:
     """`forgevla simulate` seeds: disjoint episode seeds for the seed set, held-out set and each client."""
-    base = 100 * cfg.seed
+    base = 100 * data_seed(cfg)
     return {
         "seed-set": base + 1,
         "held-out": base + 2,
@@ -39,10 +46,37 @@ def _seeds(cfg: ExperimentConfig) -> dict[str, int]:
     }
 
 
+def check_folder_config(out: Path, cfg: ExperimentConfig) -> None:
+    """Refuse a folder that holds another experiment (keys a newer forgevla added compare at their
+    defaults, so an older folder stays resumable); record the config in a new one."""
+    path = out / "config.json"
+    mine = json.loads(json.dumps(asdict(cfg)))
+    if not path.exists():
+        atomic_write_json(path, mine)
+        return
+    defaults = json.loads(json.dumps(asdict(ExperimentConfig(suite=cfg.suite))))
+    theirs = {**{k: v for k, v in defaults.items() if k != "suite"}, **json.loads(path.read_text())}
+    if {k: v for k, v in theirs.items() if k not in RESULT_NEUTRAL} != {
+        k: v for k, v in mine.items() if k not in RESULT_NEUTRAL
+    }:
+        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k) and k not in RESULT_NEUTRAL)
+        raise UsageError(f"{out}: holds an experiment with another config ({', '.join(diff)}); use another --out")
+
+
 class Experiment:
-    def __init__(self, cfg: ExperimentConfig, out: Path, log: Callable[[str], None] | None = None) -> None:
+    """One seed's grid in ``out``; ``shared`` is the folder whose data and round-0 model it uses (the
+    first seed's under ``vary = "training"``; default: its own)."""
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        out: Path,
+        log: Callable[[str], None] | None = None,
+        shared: Path | None = None,
+    ) -> None:
         self.cfg = cfg
         self.out = out
+        self.base = shared or out
         self._log = log
         self._t0 = time.perf_counter()
         self._data: dict[str, Any] = {}
@@ -68,7 +102,8 @@ class Experiment:
             raise UsageError(str(err)) from err
 
     def _run(self, only: tuple[str, ...]) -> dict[str, Any]:
-        self._check_config()
+        check_folder_config(self.out, self.cfg)
+        self.log(f"{STARTED}: seed {self.cfg.seed}, data and round 0 from seed {data_seed(self.cfg)}")
         self.make_data()
         init = self.make_init()
         known = {m.name for m in self.cfg.grid()} | set(self.cfg.methods)
@@ -89,26 +124,9 @@ class Experiment:
             for m in self.cfg.grid()
             if (self.method_dir(m) / "result.json").exists()
         }
-        summary = write_report(self.cfg, self.out, results)
+        summary = write_report(self.cfg, self.out, {self.cfg.seed: results}, run_info(self.out))
         self.log(f"done: {self.out / 'results.json'}, {self.out / 'RESULTS.md'}")
         return summary
-
-    def _check_config(self) -> None:
-        path = self.out / "config.json"
-        mine = json.loads(json.dumps(asdict(self.cfg)))
-        if path.exists():
-            # keys a newer forgevla added compare at their defaults: an older folder stays resumable
-            defaults = json.loads(json.dumps(asdict(ExperimentConfig(suite=self.cfg.suite))))
-            theirs = {**{k: v for k, v in defaults.items() if k != "suite"}, **json.loads(path.read_text())}
-            if {k: v for k, v in theirs.items() if k not in RESULT_NEUTRAL} != {
-                k: v for k, v in mine.items() if k not in RESULT_NEUTRAL
-            }:
-                diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-                raise UsageError(
-                    f"{self.out}: holds an experiment with another config ({', '.join(diff)}); use another --out"
-                )
-        else:
-            atomic_write_json(path, mine)
 
     # -- data -----------------------------------------------------------------------------------------
     def make_data(self) -> None:
@@ -132,9 +150,9 @@ class Experiment:
         partition = {
             name: {str(t): n for t, n in sorted(plan.items())} for name, plan in zip(self.clients, plans, strict=True)
         }
-        atomic_write_json(self.out / "partition.json", partition)
+        atomic_write_json(self.base / "partition.json", partition)
         for name, seq in jobs:
-            folder = self.out / "data" / name
+            folder = self.base / "data" / name
             if (folder / EPISODES).exists() and _episodes(folder) >= len(seq):
                 continue
             self.log(f"simulate {name}: {len(seq)} expert episodes of tasks {sorted(set(seq))}")
@@ -150,14 +168,14 @@ class Experiment:
         from forgevla_cli.models.backbones import parse_backbone
         from forgevla_cli.sim.suites import get_suite
 
-        path = checkpoint_path(self.out / "init", 0)
+        path = checkpoint_path(self.base / "init", 0)
         if not path.exists():
             instructions = [t.instruction for t in get_suite(self.cfg.suite).tasks]
             ckpt = init_checkpoint(
                 instructions,
-                self.out / "data" / "seed-set",
+                self.base / "data" / "seed-set",
                 parse_backbone("compact"),
-                seed=self.cfg.seed,
+                seed=data_seed(self.cfg),
                 pretrain=self._pretrain(),
                 **self.cfg.policy,
             )
@@ -173,7 +191,12 @@ class Experiment:
         if not c.pretrain_epochs:
             return None
         return round_options(
-            {"epochs": c.pretrain_epochs, "lr_encoder": c.pretrain_lr, "lr_decoder": c.pretrain_lr, "seed": c.seed}
+            {
+                "epochs": c.pretrain_epochs,
+                "lr_encoder": c.pretrain_lr,
+                "lr_decoder": c.pretrain_lr,
+                "seed": data_seed(c),
+            }
         )
 
     def carried(self, folder: Path, client: str, r: int) -> Any:
@@ -191,7 +214,7 @@ class Experiment:
         from forgevla_cli.training.policy import site_data
 
         if name not in self._data:
-            self._data[name] = site_data(ckpt, self.out / "data" / name, policy_from_checkpoint(ckpt))
+            self._data[name] = site_data(ckpt, self.base / "data" / name, policy_from_checkpoint(ckpt))
         return self._data[name]
 
     # -- methods --------------------------------------------------------------------------------------
@@ -354,7 +377,7 @@ class Experiment:
             self.log(f"{method.name}: diagnostics on the held-out set")
             report = diagnose(
                 ckpt,
-                self.out / "data" / "held-out",
+                self.base / "data" / "held-out",
                 folder / "diagnose",
                 cfg.tsne_points,
                 cfg.tsne,
@@ -372,10 +395,19 @@ class Experiment:
             result["success_rate"] = ev["success_rate"]
             result["pass_at_k"] = ev["pass_at_k"]
             result["per_task_success"] = [t["successes"] / t["episodes"] for t in ev["per_task"]]
+            result["per_task"] = [{k: t[k] for k in ("task", "successes", "episodes")} for t in ev["per_task"]]
         atomic_write_json(folder / "result.json", result)
         sr = f", success {result['success_rate']:.2f}" if "success_rate" in result else ""
         mg = f", margin {result['margin']:.2f}" if "margin" in result else ""
         self.log(f"{method.name}: action error {result['action_error']:.4f}{mg}{sr}")
+
+
+def run_info(out: Path) -> dict[str, Any]:
+    """The wall time (from ``out/experiment.log``) and the machine, for the report."""
+    from forgevla_cli.experiment.report import machine, wall_time
+
+    log = out / "experiment.log"
+    return {**wall_time(log.read_text() if log.exists() else ""), "machine": machine()}
 
 
 def _episodes(folder: Path) -> int:

@@ -1,5 +1,6 @@
-"""The experiment driver on a tiny grid: killed mid-run, a re-run continues and gives what an uninterrupted
-run gives; a changed config is refused; two runs on one folder at once are refused."""
+"""The experiment driver on a tiny grid over two seeds: killed mid-run, a re-run continues and gives what
+an uninterrupted run gives; a changed config is refused; two runs on one folder at once are refused; the
+report is written again from results.json alone."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ from tests.cli.test_cli import run
 
 TINY = """\
 suite = "tabletop-reach"
-seed = 3
+seeds = [3, 4]
+vary = "training"
 tasks = [0, 1]
 [data]
 episodes_per_task = 2
@@ -60,7 +62,8 @@ def wait_for(path: Path, proc: subprocess.Popen[str], timeout: float = 300) -> N
 
 def checkpoints(out: Path) -> dict[str, str]:
     return {
-        str(p.relative_to(out)): hash_files([p], with_names=False) for p in sorted(out.glob("methods/*/global/*.pt"))
+        str(p.relative_to(out)): hash_files([p], with_names=False)
+        for p in sorted([*out.glob("methods/*/global/*.pt"), *out.glob("seed-*/methods/*/global/*.pt")])
     }
 
 
@@ -77,28 +80,74 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_results_of_a_run(uninterrupted: Path) -> None:
     out = uninterrupted / "run"
     results = json.loads((out / "results.json").read_text())
+    assert results["seeds"] == [3, 4] and results["vary"] == "training"
     assert list(results["methods"]) == ["centralized", "fedavg", "forgevla"]
     for name, r in results["methods"].items():
         assert 0.0 <= r["success_rate"] <= 1.0 and set(r["pass_at_k"]) == {"1"}, name
+        lo, hi = r["success_ci"]
+        assert lo <= r["success_rate"] <= hi and r["seeds"] == [3, 4]
         assert r["action_error"] > 0 and r["margin"] > 0 and len(r["rounds"]) == 3
-        assert (out / "methods" / name / "global" / "global-0003.pt").is_file()
-        assert (out / "methods" / name / "diagnose" / "distances.png").is_file()
+        lo, hi = r["action_error_ci"]
+        assert lo < r["action_error"] < hi  # two seeds that trained differently
+        for seed in (3, 4):
+            mine = results["per_seed"][str(seed)][name]
+            assert [t["episodes"] for t in mine["per_task"]] == [1, 1]
+            assert (out / f"seed-{seed}" / "methods" / name / "global" / "global-0003.pt").is_file()
+            assert (out / f"seed-{seed}" / "methods" / name / "diagnose" / "distances.png").is_file()
     assert results["methods"]["forgevla"]["cp"] and results["methods"]["forgevla"]["ag"]
     assert not results["methods"]["fedavg"]["cp"] and not results["methods"]["fedavg"]["ag"]
-    partition = json.loads((out / "partition.json").read_text())
+    # vary = "training": one data set and one round-0 model, in the first seed's folder, for both seeds
+    assert not (out / "seed-4" / "data").exists() and not (out / "seed-4" / "init").exists()
+    assert json.loads((out / "seed-4" / "config.json").read_text())["data_seed"] == 3
+    start = checkpoints(out)
+    assert start["seed-3/methods/fedavg/global/global-0000.pt"] == start["seed-4/methods/fedavg/global/global-0000.pt"]
+    assert start["seed-3/methods/fedavg/global/global-0003.pt"] != start["seed-4/methods/fedavg/global/global-0003.pt"]
+    partition = json.loads((out / "seed-3" / "partition.json").read_text())
     assert partition == {"client-00": {"0": 1}, "client-01": {"1": 1}}
     for plot in ("success.png", "loss.png", "margin.png", "action-error.png"):
-        assert (out / "plots" / plot).is_file()
-    assert "| forgevla |" in (out / "RESULTS.md").read_text()
+        assert (out / "plots" / plot).is_file() and (out / "seed-4" / "plots" / plot).is_file()
+    text = (out / "RESULTS.md").read_text()
+    assert "| forgevla |" in text and "## Per seed" in text and "Seeds: 3, 4 (2)" in text
+    assert "Wall time: " in text and " cores (" in text
+    verdicts = {c["verdict"] for c in results["claims"]}
+    assert verdicts and verdicts <= {"holds", "does not hold", "not resolved at 95%"}
+    assert all(f"**{c['verdict']}**" in text for c in results["claims"])
+    assert results["run"]["wall_s"] > 0 and results["run"]["machine"]["cores"] >= 1
+    assert json.loads((out / "seed-3" / "results.json").read_text())["seeds"] == [3]
+
+
+def test_report_from_results_alone(uninterrupted: Path, tmp_path: Path) -> None:
+    """`experiment report` rewrites RESULTS.md from results.json alone, to the same bytes; several
+    folders make one markdown with a section each."""
+    for name in ("run", "seed-3"):
+        folder = tmp_path / name
+        folder.mkdir()
+        src = uninterrupted / "run" / ("results.json" if name == "run" else "seed-3/results.json")
+        shutil.copy(src, folder / "results.json")
+    code, out, err = run("experiment", "report", tmp_path / "run")
+    assert code == 0, err
+    written = (uninterrupted / "run" / "RESULTS.md").read_text()
+    assert (tmp_path / "run" / "RESULTS.md").read_text() == written and out == written
+    code, _, err = run("experiment", "report", tmp_path / "run", tmp_path / "seed-3", "--out", tmp_path / "all.md")
+    assert code == 0, err
+    combined = (tmp_path / "all.md").read_text()
+    assert "## `run`: `tabletop-reach`" in combined and "## `seed-3`: `tabletop-reach`" in combined
+    assert "### Claims" in combined and "Seeds: 3 (1)" in combined
+    again = (tmp_path / "seed-3" / "RESULTS.md").read_text()
+    assert again == (uninterrupted / "run" / "seed-3" / "RESULTS.md").read_text()
+    (tmp_path / "bad.json").write_text("{}")
+    code, _, err = run("experiment", "report", tmp_path / "bad.json")
+    assert code == 2 and "not an experiment's results.json" in err
 
 
 def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
+    """Killed in its second seed, a re-run continues there (the first seed's folder is reused as it is)."""
     config = tmp_path / "tiny.toml"
     config.write_text(TINY.format(rollouts="true"))
     out = tmp_path / "run"
-    shutil.copytree(uninterrupted / "run" / "data", out / "data")  # the same simulated data, without re-simulating
+    shutil.copytree(uninterrupted / "run" / "seed-3", out / "seed-3")  # the first seed, done
     proc = start(config, out)
-    marker = out / "methods" / "fedavg" / "global" / "global-0001.pt"
+    marker = out / "seed-4" / "methods" / "fedavg" / "global" / "global-0001.pt"
     try:
         wait_for(marker, proc)
         proc.send_signal(signal.SIGKILL)
@@ -109,7 +158,7 @@ def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
     # another run on the folder while one holds it is refused
     proc = start(config, out)
     try:
-        wait_for(out / "methods" / "fedavg" / "global" / "global-0002.pt", proc)
+        wait_for(out / "seed-4" / "methods" / "fedavg" / "global" / "global-0002.pt", proc)
         code, _, err = run("experiment", config, "--out", out)
         assert code == 2 and "holds its lock; refused" in err
     finally:
@@ -117,11 +166,35 @@ def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
     done = checkpoints(out)
     assert all(done[k] == v for k, v in kept.items())  # nothing done before the kill was redone differently
     assert done == checkpoints(uninterrupted / "run")  # and the result is the uninterrupted run's
-    ours = json.loads((out / "results.json").read_text())["methods"]
-    theirs = json.loads((uninterrupted / "run" / "results.json").read_text())["methods"]
-    for name in theirs:
-        assert ours[name]["action_error"] == pytest.approx(theirs[name]["action_error"], abs=1e-6)
-        assert ours[name]["success_rate"] == theirs[name]["success_rate"]
+    ours = json.loads((out / "results.json").read_text())
+    theirs = json.loads((uninterrupted / "run" / "results.json").read_text())
+    for seed in ("3", "4"):
+        for name, r in theirs["per_seed"][seed].items():
+            assert ours["per_seed"][seed][name]["action_error"] == pytest.approx(r["action_error"], abs=1e-6)
+            assert ours["per_seed"][seed][name]["per_task"] == r["per_task"]
+    assert [c["verdict"] for c in ours["claims"]] == [c["verdict"] for c in theirs["claims"]]
+    assert ours["run"]["invocations"] == 2
+
+
+def test_single_seed_folder_of_an_older_version(uninterrupted: Path, tmp_path: Path) -> None:
+    """A folder laid out as before seeds (one grid in OUT itself) resumes for its one seed (everything
+    done: nothing retrained) and gets the new report; asked for more seeds, it says how to move it."""
+    old = tmp_path / "old"
+    shutil.copytree(uninterrupted / "run" / "seed-3", old)
+    cfg = json.loads((old / "config.json").read_text())
+    older = {k: v for k, v in cfg.items() if k not in ("seeds", "vary", "data_seed")}  # keys it did not know
+    (old / "config.json").write_text(json.dumps(older))
+    single = tmp_path / "single.toml"
+    single.write_text(TINY.format(rollouts="true").replace('seeds = [3, 4]\nvary = "training"', "seed = 3"))
+    before = checkpoints(old)
+    code, _, err = run("experiment", single, "--out", old)
+    assert code == 0, err
+    assert checkpoints(old) == before and json.loads((old / "results.json").read_text())["seeds"] == [3]
+    assert not list(old.glob("seed-*"))
+    two = tmp_path / "two.toml"
+    two.write_text(TINY.format(rollouts="true"))
+    code, _, err = run("experiment", two, "--out", old)
+    assert code == 2 and f"move what it holds into {old / 'seed-3'}/" in err
 
 
 def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
@@ -139,6 +212,17 @@ def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
     bad.write_text('suite = "tabletop-reach"\n[methods]\nrun = ["fedsgd"]\n')
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "unknown method(s) fedsgd" in err
+    for head, message in (
+        ("seed = 1\nseeds = [1, 2]", "give seed = N or seeds = [...], not both"),
+        ("seeds = []", "seeds = [] should be a list of distinct integers >= 0"),
+        ("seeds = [1, 1]", "should be a list of distinct integers >= 0"),
+        ("seeds = [1.5]", "seeds = (1.5,) should be a list, each an integer"),
+        ('vary = "data"', "vary = 'data' should be one of 'all', 'training'"),
+    ):
+        bad.write_text(f'suite = "tabletop-reach"\n{head}\n')
+        code, _, err = run("experiment", bad, "--out", tmp_path / "x")
+        assert code == 2 and message in err, err
+    assert not (tmp_path / "x").exists()
 
 
 LEVER_KEYS = """\
@@ -153,6 +237,7 @@ LEVERS = (
     .replace("batch_size = 8", "batch_size = 8\n" + LEVER_KEYS)
     .replace('run = ["centralized", "fedavg", "forgevla"]', 'run = ["fedadam", "forgevla"]')
     .replace("tsne = false", "tsne = false\ndiagnose = false")
+    .replace('seeds = [3, 4]\nvary = "training"', "seed = 3")
 )
 
 
@@ -162,12 +247,12 @@ def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_pa
     config.write_text(LEVERS)
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     for out in (whole, cut):
-        shutil.copytree(uninterrupted / "run" / "data", out / "data")
+        shutil.copytree(uninterrupted / "run" / "seed-3" / "data", out / "seed-3" / "data")
     code, _, err = run("experiment", config, "--out", whole)
     assert code == 0, err
     proc = start(config, cut)
     try:
-        wait_for(cut / "methods" / "fedadam" / "global" / "global-0002.pt", proc)
+        wait_for(cut / "seed-3" / "methods" / "fedadam" / "global" / "global-0002.pt", proc)
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
@@ -176,6 +261,7 @@ def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_pa
     assert checkpoints(cut) == checkpoints(whole)
     from forgevla_cli.federated.checkpoint import load_checkpoint
 
+    whole = whole / "seed-3"
     assert "pretrain" in load_checkpoint(whole / "init" / "global-0000.pt")
     final = load_checkpoint(whole / "methods" / "fedadam" / "global" / "global-0003.pt")
     assert final["server_state"]["optimizer"] == "fedadam" and final["server_state"]["step"] == 3

@@ -1,0 +1,213 @@
+"""The experiment's statistics against closed forms and exact enumeration, and the claims built on them
+from constructed per-seed results (no training: the numbers are chosen so the verdict is known)."""
+
+from __future__ import annotations
+
+import math
+from itertools import product
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from forgevla_cli.experiment import stats
+from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
+from forgevla_cli.experiment.report import load_summary, markdown, wall_time
+from forgevla_cli.experiment.summary import claims, difference, headline, summarize
+
+
+def test_wilson_against_known_values() -> None:
+    # 8 of 10: the textbook Wilson 95% interval (z = 1.959964) is [0.4902, 0.9433]
+    lo, hi = stats.wilson(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    lo, hi = stats.wilson(0, 20)  # never below 0, upper end z^2 / (n + z^2)
+    assert lo == 0.0 and hi == pytest.approx(1.959964**2 / (20 + 1.959964**2), abs=1e-6)
+    assert stats.wilson(0, 0) == (0.0, 1.0)
+
+
+def test_t_interval_closed_form() -> None:
+    # values 1, 2, 3: mean 2, s = 1, t(2, 0.975) = 4.302653
+    lo, hi = stats.t_interval([1.0, 2.0, 3.0])
+    half = 4.302653 / math.sqrt(3)
+    assert lo == pytest.approx(2 - half, abs=1e-5) and hi == pytest.approx(2 + half, abs=1e-5)
+    assert stats.t_interval([5.0]) is None
+    assert stats.t_interval([0.25, 0.25, 0.25]) == (0.25, 0.25)
+    assert stats.paired_t([3.0, 4.0, 5.0], [2.0, 2.0, 2.0]) == pytest.approx((2 - half, 2 + half), abs=1e-5)
+
+
+def test_bootstrap_of_a_constant_has_zero_width() -> None:
+    # every rollout of every seed a success (or every one a failure): no replicate can differ
+    assert stats.bootstrap_success([[(5, 5), (5, 5)]] * 3) == (1.0, 1.0)
+    assert stats.bootstrap_success([[(0, 5), (0, 5)]] * 3) == (0.0, 0.0)
+    assert stats.bootstrap_paired([[(5, 5)]] * 3, [[(0, 5)]] * 3) == (1.0, 1.0)
+
+
+def test_bootstrap_over_seeds_matches_exact_enumeration() -> None:
+    """With all-or-nothing tasks the rollout level is fixed, so the replicates are the seed resamples:
+    their distribution is that of the mean of 3 draws with replacement, enumerated exactly."""
+    seeds = [[(4, 4)], [(0, 4)], [(4, 4)]]  # success 1, 0, 1 on three seeds
+    exact: dict[float, float] = {}
+    for pick in product(range(3), repeat=3):
+        mean = round(float(np.mean([[1, 0, 1][i] for i in pick])), 6)
+        exact[mean] = exact.get(mean, 0) + 1 / 27
+    rng = np.random.default_rng(0)
+    reps = np.round(stats._replicates(seeds, stats._picks(3, rng, 40_000), rng), 6)
+    for value, p in exact.items():
+        assert np.mean(reps == value) == pytest.approx(p, abs=0.01), value
+    # P(mean = 0) = 1/27 > 2.5% and P(mean < 1) = 19/27 < 97.5%: the exact percentiles are 0 and 1
+    assert stats.bootstrap_success(seeds) == (0.0, 1.0)
+    assert stats.bootstrap_success(seeds) == stats.bootstrap_success(seeds)  # the fixed generator seed
+
+
+def test_bootstrap_covers_the_rollouts_of_one_seed() -> None:
+    """One seed, 50 rollouts at 50%: the rollout-level bootstrap is about the normal interval +- 13.9 pts."""
+    lo, hi = stats.bootstrap_success([[(25, 50)]])
+    assert lo == pytest.approx(0.5 - 0.139, abs=0.03) and hi == pytest.approx(0.5 + 0.139, abs=0.03)
+    with pytest.raises(ValueError, match="same tasks"):
+        stats.bootstrap_success([[(1, 5)], [(1, 4)]])
+    with pytest.raises(ValueError, match="same seeds"):
+        stats.bootstrap_paired([[(1, 5)]], [[(1, 5)], [(2, 5)]])
+
+
+def test_side_and_verdict_on_constructed_intervals() -> None:
+    assert stats.side((0.1, 0.3), strict=True) is True
+    assert stats.side((-0.3, -0.1), strict=True) is False
+    assert stats.side((-0.1, 0.3), strict=True) is None
+    assert stats.side((0.0, 0.0), strict=True) is None  # a measured tie: "a > b" neither shown nor refuted
+    assert stats.side((0.0, 0.0), strict=False) is True  # but "a >= b" holds
+    assert stats.side((-0.2, 0.0), strict=False) is None
+    assert stats.side((-0.2, -1e-9), strict=False) is False
+    assert stats.side(None, strict=True) is None
+    assert stats.verdict([True, True]) == "holds"
+    assert stats.verdict([True, None]) == "not resolved at 95%"
+    assert stats.verdict([True, None, False]) == "does not hold"
+    assert stats.verdict([]) == "not resolved at 95%"
+
+
+CFG = ExperimentConfig(suite="tabletop-reach", seeds=(0, 1, 2), eval_episodes_per_task=10)
+
+
+def result(successes: list[int], error: float, margin: float | None = None, **extra: Any) -> dict[str, Any]:
+    """A method's result.json on one seed, two tasks of 10 rollouts each."""
+    r = {
+        "per_task": [{"task": t, "successes": k, "episodes": 10} for t, k in enumerate(successes)],
+        "success_rate": sum(successes) / 20,
+        "pass_at_k": {"1": sum(successes) / 20},
+        "action_error": error,
+        "train_s": 60.0,
+        "params": 1000,
+        "trainable_params": 1000,
+        "rounds": [{"round": 1, "task_loss": 1.0, "norm_ratio": 1.5}],
+        **{"cp": False, "ag": False, "prox_mu": 0.0, "centralized": False, "server_opt": "sgd", "server_lr": None},
+        **extra,
+    }
+    if margin is not None:
+        r |= {"margin": margin, "mean_nearest_distance": margin / 10}
+    return r
+
+
+def per_seed() -> dict[int, dict[str, dict[str, Any]]]:
+    """centralized and forgevla always succeed, fedavg half the time, fedprox never; the ablation
+    cp-only is worse than fedavg, ag-only ties it; the collapse figures spread by seed."""
+    out = {}
+    for s in range(3):
+        out[s] = {
+            "centralized": result([10, 10], 0.05, 3.0 + s, centralized=True, base="centralized"),
+            "fedavg": result([5, 5], 0.2, 1.0 + 0.1 * s, base="fedavg"),
+            "fedprox-0.1": result([0, 0], 0.3, 1.0 + 0.2 * s, base="fedprox-0.1", prox_mu=0.1),
+            "forgevla": result([10, 10], 0.1, 2.0 - 0.5 * s, cp=True, ag=True, base="forgevla"),
+            "cp-only": result([0, 1], 0.2, base="cp-only"),
+            "ag-only": result([5, 5], 0.2, base="ag-only"),
+            "fedavg-lr3": result([6, 6], 0.2, base="fedavg", server_lr=3.0),
+        }
+    return out
+
+
+def test_claims_from_paired_differences() -> None:
+    data = per_seed()
+    methods = summarize(CFG, data)
+    assert methods["fedavg"]["success_rate"] == 0.5 and methods["fedavg"]["seeds"] == [0, 1, 2]
+    assert methods["forgevla"]["success_ci"] == (1.0, 1.0)  # every rollout succeeded on every seed
+    lo, hi = methods["fedavg"]["success_ci"]
+    assert lo < 0.5 < hi
+    assert methods["fedavg"]["action_error_ci"] == (pytest.approx(0.2), pytest.approx(0.2))
+    by = {c["claim"].split(" (")[0]: c for c in claims(CFG, data, methods)}
+    order = by["centralized >= forgevla > fedavg > fedprox"]
+    # centralized - forgevla is exactly 0 (holds for >=), the other two are far above 0
+    assert [d["side"] for d in order["differences"]] == [True, True, True]
+    assert order["verdict"] == "holds" and order["differences"][0]["ci"] == (0.0, 0.0)
+    ablation = by["ablation: none < cp-only, ag-only < both"]
+    # cp-only below fedavg: wrong side; ag-only's tie with fedavg straddles 0 (its rollouts resampled)
+    assert [d["side"] for d in ablation["differences"]] == [False, None, True, True]
+    assert ablation["verdict"] == "does not hold"
+    margin = by["collapse: margin of fedavg, fedprox < centralized"]
+    assert margin["verdict"] == "holds" and margin["differences"][0]["interval"] == "paired t over seeds"
+    # forgevla - fedavg margin per seed: 1.0, 0.4, -0.2: a t interval straddling 0
+    reduced = by["collapse reduced by forgevla: margin forgevla > fedavg"]
+    assert reduced["verdict"] == "not resolved at 95%"
+    assert reduced["differences"][0]["mean"] == pytest.approx(0.4)
+    top = headline(CFG, data, methods)
+    assert top is not None and (top["a"], top["b"]) == ("forgevla", "fedavg-lr3")  # the best tuned baseline
+    assert top["mean"] == pytest.approx(0.4) and top["verdict"] == "holds"
+
+
+def test_a_difference_on_one_seed_has_no_seed_interval() -> None:
+    data = {0: per_seed()[0]}
+    d = difference(CFG, data, "forgevla", "fedavg", "margin")
+    assert d["ci"] is None and d["side"] is None and d["seeds"] == 1
+    s = difference(CFG, data, "forgevla", "fedavg", "success")  # the rollouts still give one
+    assert s["ci"] is not None and s["ci"][0] > 0
+
+
+def test_old_results_json_reads_as_one_seed(tmp_path: Path) -> None:
+    """A results.json of an older forgevla (raw results under "methods", no counts, no per_seed) still
+    makes a report: per-task counts come from the rates, the wall time from experiment.log."""
+    import json
+    from dataclasses import asdict
+
+    old = {k: v for k, v in result([3, 4], 0.2, 1.0, base="fedavg").items() if k != "per_task"}
+    old["per_task_success"] = [0.3, 0.4]
+    cfg = asdict(config_from_dict({"suite": "tabletop-reach", "seed": 5, "eval_episodes_per_task": 10}))
+    (tmp_path / "results.json").write_text(json.dumps({"config": cfg, "methods": {"fedavg": old}, "claims": []}))
+    (tmp_path / "experiment.log").write_text(
+        "2026-01-01 10:00:00 simulate seed-set\n2026-01-01 10:30:00 fedavg round 1\n"
+        "2026-01-02 09:00:00 run started: seed 5\n2026-01-02 09:15:00 done\n"
+    )
+    summary = load_summary(tmp_path)
+    assert summary["seeds"] == [5] and summary["methods"]["fedavg"]["success_rate"] == pytest.approx(0.35)
+    assert summary["run"]["wall_s"] == 45 * 60 and summary["run"]["invocations"] == 2
+    text = markdown(summary)
+    assert "| fedavg |" in text and "45.0 min over 2 invocation(s)" in text
+
+
+def test_wall_time_skips_the_gap_between_invocations() -> None:
+    log = (
+        "2026-01-01 10:00:00 run started: seeds 0, 1\n2026-01-01 10:10:00 seed-0: x\n"
+        "garbage line\n2026-01-03 10:00:00 run started: seeds 0, 1\n2026-01-03 10:05:00 done\n"
+    )
+    assert wall_time(log) == {
+        "wall_s": 900.0,
+        "invocations": 2,
+        "started": "2026-01-01 10:00",
+        "finished": "2026-01-03 10:05",
+    }
+    assert wall_time("")["wall_s"] is None
+
+
+def test_server_step_over_seeds() -> None:
+    """The "Server step" table on the means over seeds: the best row of a swept method, the shares of
+    centralized's success, the mean norm ratio."""
+    from forgevla_cli.experiment.report import build_summary, step_sizes
+
+    data = per_seed()
+    data[1]["fedavg-lr3"] = result([8, 8], 0.2, base="fedavg", server_lr=3.0)  # 0.6, 0.8, 0.6: mean 2/3
+    steps = step_sizes(summarize(CFG, data))
+    assert steps["best"]["fedavg"] == "fedavg-lr3"
+    assert steps["of_centralized"]["fedavg-lr3"] == pytest.approx(2 / 3)
+    assert steps["of_centralized"]["fedavg"] == pytest.approx(0.5)
+    assert steps["rows"]["fedavg-lr3"]["norm_ratio"] == pytest.approx(1.5)
+    text = markdown(build_summary(CFG, data, None))
+    assert "## Server step" in text and "| **fedavg-lr3** | sgd | 3 | 0.667 | 67% |" in text
+    assert "## Per seed" in text and "| fedavg-lr3 | 60.0 | 80.0 | 60.0 |" in text
+    assert "**holds** (centralized - forgevla +0.0 pts [+0.0, +0.0]; " in text
