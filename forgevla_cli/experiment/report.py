@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
+from forgevla_cli.experiment.runlog import wall_time
 from forgevla_cli.experiment.summary import PerSeed, claims, headline, summarize
 from forgevla_cli.fsutil import atomic_write_bytes, atomic_write_json
 
@@ -374,49 +374,6 @@ def regenerate(paths: list[Path], out: Path | None) -> str:
         text = combined(sections)
         atomic_write_bytes(out, text.encode())
     return text
-
-
-def wall_time(log: str) -> dict[str, Any]:
-    """The time spent running, from a log's timestamps: the sum over invocations (each begins with a
-    "run started" line; an older log is one) of first to last line, so the hours a killed run sat
-    stopped do not count."""
-    from forgevla_cli.experiment.runner import STARTED
-
-    spans: list[list[datetime]] = []
-    for line in log.splitlines():
-        try:
-            stamp = datetime.strptime(line[:19], "%Y-%m-%d %H:%M:%S")
-        except ValueError:
-            continue
-        if not spans or line[20:].startswith(STARTED):
-            spans.append([])
-        spans[-1].append(stamp)
-    if not spans:
-        return {"wall_s": None, "invocations": 0, "started": None, "finished": None}
-    return {
-        "wall_s": sum((s[-1] - s[0]).total_seconds() for s in spans),
-        "invocations": len(spans),
-        "started": spans[0][0].strftime("%Y-%m-%d %H:%M"),
-        "finished": spans[-1][-1].strftime("%Y-%m-%d %H:%M"),
-    }
-
-
-def machine() -> dict[str, Any]:
-    """What ran the grid (no host name): platform, cores, Python, torch and its threads if loaded."""
-    import os
-    import platform
-    import sys
-
-    torch = sys.modules.get("torch")
-    return {
-        "platform": platform.platform(terse=True),
-        "machine": platform.machine(),
-        "cores": os.cpu_count(),
-        "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        "python": platform.python_version(),
-        "torch": getattr(torch, "__version__", None),
-        "torch_threads": torch.get_num_threads() if torch is not None else None,
-    }
 
 
 def _plots(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, Any]]) -> None:

@@ -18,6 +18,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig, Method, seed_episodes, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
+from forgevla_cli.experiment.runlog import STARTED
 from forgevla_cli.federated.checkpoint import checkpoint_path
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
@@ -27,8 +28,6 @@ ROUND_DIAGNOSTICS = ("fedavg_norm", "result_norm", "norm_ratio", "mean_pairwise_
 RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu", "server_lrs", "seeds"}
 """Config keys a resumed run may change: parallelism, which methods run (adding one to a finished
 grid does not change the others' results) and which seeds (each seed's folder checks its own)."""
-STARTED = "run started"
-"""The log line each invocation begins with: the report's wall time sums the invocations' spans."""
 
 
 def data_seed(cfg: ExperimentConfig) -> int:
@@ -404,7 +403,7 @@ class Experiment:
 
 def run_info(out: Path) -> dict[str, Any]:
     """The wall time (from ``out/experiment.log``) and the machine, for the report."""
-    from forgevla_cli.experiment.report import machine, wall_time
+    from forgevla_cli.experiment.runlog import machine, wall_time
 
     log = out / "experiment.log"
     return {**wall_time(log.read_text() if log.exists() else ""), "machine": machine()}

@@ -15,7 +15,8 @@ from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig
-from forgevla_cli.experiment.runner import LOCK, STARTED, Experiment, check_folder_config, run_info
+from forgevla_cli.experiment.runlog import STARTED
+from forgevla_cli.experiment.runner import LOCK, Experiment, check_folder_config, run_info
 from forgevla_cli.fsutil import FolderBusy, folder_lock
 
 

@@ -13,7 +13,8 @@ import pytest
 
 from forgevla_cli.experiment import stats
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
-from forgevla_cli.experiment.report import load_summary, markdown, wall_time
+from forgevla_cli.experiment.report import load_summary, markdown
+from forgevla_cli.experiment.runlog import wall_time
 from forgevla_cli.experiment.summary import claims, difference, headline, summarize
 
 

@@ -1,0 +1,51 @@
+"""An experiment's run log: the line that opens each invocation, the wall time read back from the log's
+timestamps, and the machine a grid ran on (what the report states beside its figures)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+STARTED = "run started"
+"""The first line of each invocation in experiment.log."""
+
+
+def wall_time(log: str) -> dict[str, Any]:
+    """The time spent running, from a log's timestamps: the sum over invocations (each begins with a
+    "run started" line; an older log is one) of first to last line, so the hours a killed run sat
+    stopped do not count."""
+    spans: list[list[datetime]] = []
+    for line in log.splitlines():
+        try:
+            stamp = datetime.strptime(line[:19], "%Y-%m-%d %H:%M:%S")
+        except ValueError:
+            continue
+        if not spans or line[20:].startswith(STARTED):
+            spans.append([])
+        spans[-1].append(stamp)
+    if not spans:
+        return {"wall_s": None, "invocations": 0, "started": None, "finished": None}
+    return {
+        "wall_s": sum((s[-1] - s[0]).total_seconds() for s in spans),
+        "invocations": len(spans),
+        "started": spans[0][0].strftime("%Y-%m-%d %H:%M"),
+        "finished": spans[-1][-1].strftime("%Y-%m-%d %H:%M"),
+    }
+
+
+def machine() -> dict[str, Any]:
+    """What ran the grid (no host name): platform, cores, Python, torch and its threads if loaded."""
+    import os
+    import platform
+    import sys
+
+    torch = sys.modules.get("torch")
+    return {
+        "platform": platform.platform(terse=True),
+        "machine": platform.machine(),
+        "cores": os.cpu_count(),
+        "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": getattr(torch, "__version__", None),
+        "torch_threads": torch.get_num_threads() if torch is not None else None,
+    }
