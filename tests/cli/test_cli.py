@@ -148,7 +148,7 @@ def _bad(tmp_path: Path, kind: str) -> tuple[Path, str]:
                 data = jpeg(10) if k != 2 else b"\xff\xd8" + b"\x00" * 64
                 w.write(CAMERA, s, w.compressed_image(s, data))
                 w.write("/action", s, w.float_array([k]))
-        return p, f"{p}: {CAMERA}: message 2 at 1700000000.200000000 s: jpeg image does not decode"
+        return p, f"{p}: {CAMERA}: message 2 at 1700000000.200000000 s: truncated JPEG (no end-of-image marker)"
     if kind == "unknown-type":
         p = tmp_path / "str.bag"
         with open_log_writer(p, "ros1") as w:
