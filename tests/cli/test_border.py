@@ -362,3 +362,31 @@ def test_ingest_refuses_a_damaged_frame_in_one_line(
     errors = [line for line in lines if line.startswith("ERROR:")]
     assert len(errors) == 1 and "bad.bag" in errors[0] and message in errors[0], proc.stderr
     assert not any(line.startswith(("Corrupt JPEG", "Premature end")) for line in lines), proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda c: c["params"].update({next(iter(c["params"])): "x" * 8}), "params must map names to tensors"),
+        (lambda c: c.update(trainable=["no.such.tensor"]), "trainable must list names of params"),
+        (lambda c: c.update(bank=c["bank"][:1]), "bank must be a tensor of one row per instruction"),
+        (lambda c: c.update(instructions=[]), "instructions must be a non-empty list of strings"),
+        (lambda c: c.update(round=-1), "round must be a non-negative integer"),
+        (lambda c: c["bank"].__setitem__((0, 0), float("nan")), "holds NaN or infinity (in bank)"),
+    ],
+)
+def test_a_checkpoint_is_checked_before_a_model_is_built(
+    fed: Path, tmp_path: Path, change: Callable[[dict[str, object]], None], message: str
+) -> None:
+    """A checkpoint written by another tool (or damaged in a field the fuzzer found) is one line on load."""
+    from forgevla_cli.federated.checkpoint import CheckpointError
+
+    ckpt = torch.load(_g(fed), weights_only=True)
+    ckpt["bank"] = ckpt["bank"].clone()
+    change(ckpt)
+    torch.save(ckpt, tmp_path / "g.pt")
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        load_checkpoint(tmp_path / "g.pt")
+    code, _, err = run(*_round(fed, tmp_path)[:2], "--global", tmp_path / "g.pt", "--out", tmp_path / "u.pt",
+                       "--client", "a", *FED_QUICK)  # fmt: skip
+    assert code == EXIT_FAILURE and message in err and "Traceback" not in err, err
