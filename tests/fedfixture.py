@@ -20,7 +20,7 @@ def make_fed(root: Path) -> Path:
         assert code == 0, err
     (root / "tasks.txt").write_text("\n".join(FED_TASKS) + "\n")
     code, out, err = run("init", "--instructions", root / "tasks.txt", "--seed-set", root / "seed", "--out",
-                         root / "global" / "global-0000.pt", "-j", "1", "--json")  # fmt: skip
+                         root / "global" / "global-0000.pt", "-j", "1", "--json", "--pretrain-epochs", "0")  # fmt: skip
     assert code == 0, err
     assert json.loads(out)["bank_source"] == "seed set"
     for site in ("a", "b"):

@@ -25,8 +25,8 @@ CONFIG.toml (every key but suite has a default):
                        local training's seeds vary)
   [data]        episodes_per_task = 20, seed_fraction = 0.1, held_out_per_task = 2
   [partition]   clients = 10, tasks_per_client = 3
-  [federation]  rounds = 10, local_epochs = 3, batch_size = 32, lr_encoder = 3e-4, lr_decoder = 1e-4,
-                warmup_steps = 20, alpha_cp = 0.2, tau = 0.07, alpha_ag = 0.1, max_steps
+  [federation]  rounds = 10, local_epochs = 3, batch_size = 32, lr_encoder = 1e-3, lr_decoder = 1e-3,
+                warmup_steps = 5, alpha_cp = 0.2, tau = 0.07, alpha_ag = 0.1, max_steps
   [methods]     run = ["centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only"],
                 fedprox_mu = [0.01, 0.1]
   [evaluate]    rollouts = true, episodes_per_task = 5, ks = [1, 3, 5], diagnose = true, tsne = true,

@@ -13,6 +13,9 @@ from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
 from forgevla_cli.models.backbones import parse_backbone
 
+DEFAULT_PRETRAIN_EPOCHS = 20
+"""The recipe's warm start (pipelines/experiments/RESULTS.md): it carries most of the federation's success."""
+
 EXAMPLE = """\b
 Examples:
   forgevla init --instructions tasks.txt --seed-set seed/ --out global/global-0000.pt
@@ -53,9 +56,9 @@ Examples:
 @click.option(
     "--pretrain-epochs",
     type=click.IntRange(min=0),
-    default=0,
+    default=DEFAULT_PRETRAIN_EPOCHS,
     show_default=True,
-    help="First train the policy on the seed set for this many epochs (a server-side warm start).",
+    help="First train the policy on the seed set for this many epochs (a server-side warm start; 0: none).",
 )
 @click.option(
     "--pretrain-lr",

@@ -11,7 +11,7 @@ from forgevla_cli.config import options_from
 from forgevla_cli.errors import UsageError
 from forgevla_cli.validate import COUNT, NON_NEGATIVE, NON_NEGATIVE_COUNT, POSITIVE, Bound, check_bounds, flag_label
 
-COMPACT_LR_ENCODER = 3e-4
+COMPACT_LR_ENCODER = 1e-3
 HF_LR_ENCODER = 1e-5  # LoRA on a pretrained VLM
 SCHEDULES = ("constant", "cosine")
 
@@ -20,12 +20,14 @@ SCHEDULES = ("constant", "cosine")
 class RoundOptions:
     """A local round's optimisation (paper Appendix: AdamW without weight decay, warmup, two rates)."""
 
-    epochs: int = 5
+    # the defaults are the measured recipe (pipelines/experiments/RESULTS.md): one epoch per round at 1e-3,
+    # a short warmup; three epochs per round drift, whatever the server does
+    epochs: int = 1
     max_steps: int | None = None
     batch_size: int = 32
     lr_encoder: float = COMPACT_LR_ENCODER
-    lr_decoder: float = 1e-4
-    warmup_steps: int = 20
+    lr_decoder: float = 1e-3
+    warmup_steps: int = 5
     alpha_cp: float = 0.2
     tau: float = 0.07
     prox_mu: float = 0.0

@@ -53,7 +53,7 @@ def federation(tmp_path_factory: pytest.TempPathFactory) -> Path:
                        "--instructions", root / "tasks.txt", "-j", "1")  # fmt: skip
     assert code == 0, err
     code, _, err = run("-q", "init", "--instructions", root / "tasks.txt", "--seed-set", root / "seed",
-                       "--out", server / "global" / "global-0000.pt", "-j", "1")  # fmt: skip
+                       "--out", server / "global" / "global-0000.pt", "-j", "1", "--pretrain-epochs", "0")  # fmt: skip
     assert code == 0, err
     elsewhere = root / "elsewhere"
     elsewhere.mkdir()

@@ -79,7 +79,8 @@ def build(root: Path, run: object) -> Path:
         ("train-classifier", "logs", "--labels", "logs/labels.json", "--out", "c.pt", "--epochs", "1",
          "--val-fraction", "0", "--window", "4", "--frames", "2", "-j", "1"),
         ("annotate", "logs", "--classifier", "c.pt", "--out", "triplets", "-j", "1"),
-        ("init", "--seed-set", "triplets", "--out", "global/global-0000.pt", "--chunk", "2", "-j", "1"),
+        ("init", "--seed-set", "triplets", "--out", "global/global-0000.pt", "--chunk", "2", "-j", "1",
+         "--pretrain-epochs", "0"),
         ("local-round", "triplets", "--global", "global", "--out", "update.pt", "--client", "a", *QUICK_ROUND),
     ]  # fmt: skip
     for args in steps:

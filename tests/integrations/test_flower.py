@@ -70,7 +70,7 @@ def fed(tmp_path_factory: pytest.TempPathFactory) -> Path:
         assert code == 0, err
     (root / "tasks.txt").write_text("\n".join(TASKS) + "\n")
     code, _, err = run("init", "--instructions", root / "tasks.txt", "--seed-set", root / "seed", "--out",
-                       root / "global" / "global-0000.pt", "-j", "1")  # fmt: skip
+                       root / "global" / "global-0000.pt", "-j", "1", "--pretrain-epochs", "0")  # fmt: skip
     assert code == 0, err
     return root
 
