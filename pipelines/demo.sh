@@ -65,7 +65,7 @@ for site in "${sites[@]}"; do
 done
 
 # --- the rounds: every site annotates and trains, the server aggregates
-local=(--epochs "$epochs" --lr-encoder 1e-3 --lr-decoder 1e-3 --optimizer-state .forgevla/optimizer.pt)
+local=(--epochs "$epochs" --lr-encoder 1e-3 --lr-decoder 1e-3 --warmup-steps 20 --optimizer-state .forgevla/optimizer.pt)
 step "pipelines/federation.sh --rounds $rounds --aggregate \"$aggregate\" server ${sites[*]/#/sites/} -- ${local[*]}"
 run "$repo/pipelines/federation.sh" --rounds "$rounds" --labels-name labels.json --aggregate "$aggregate" "$server" \
   "${sites[@]/#/$out/sites/}" -- "${local[@]}" ${threads[@]+"${threads[@]}"}
