@@ -21,6 +21,7 @@ from torch.nn import functional as F
 
 from forgevla_cli.dataset.reader import open_dataset
 from forgevla_cli.errors import DatasetError, UsageError
+from forgevla_cli.imaging import strictly
 from forgevla_cli.models.inputs import decode_frame, random_shift
 from forgevla_cli.models.policy import DECODER_PREFIX, VLAPolicy, frames_tensor
 from forgevla_cli.training.losses import contrastive_planning_loss
@@ -86,10 +87,11 @@ def load_policy_data(
             got = "no state" if ep.states is None else f"state {ep.states.shape[1]}-D, action {ep.actions.shape[1]}-D"
             raise DatasetError(f"{root}: episode {ep.index} has {got}; the policy expects {s_dim}-D / {a_dim}-D")
         n = len(ep)
-        try:
-            frames.append(np.stack([decode_frame(b, size) for b in ep.encoded_images[camera]]))
+        try:  # libjpeg's warnings captured: a damaged frame is this one error, not chatter on stderr
+            encoded = ep.encoded_images[camera]
+            frames.append(strictly(lambda: np.stack([decode_frame(b, size) for b in encoded])))  # noqa: B023
         except Exception as err:
-            raise DatasetError(f"{ep.path}: {err}") from err
+            raise DatasetError(f"{ep.path}: episode {ep.index}: {err}") from err
         states.append((ep.states - s_mean) / s_std)
         norm_a = (ep.actions - a_mean) / a_std
         idx = np.arange(n)[:, None] + np.arange(chunk)[None, :]

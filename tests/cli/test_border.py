@@ -390,3 +390,32 @@ def test_a_checkpoint_is_checked_before_a_model_is_built(
     code, _, err = run(*_round(fed, tmp_path)[:2], "--global", tmp_path / "g.pt", "--out", tmp_path / "u.pt",
                        "--client", "a", *FED_QUICK)  # fmt: skip
     assert code == EXIT_FAILURE and message in err and "Traceback" not in err, err
+
+
+def test_local_round_refuses_a_damaged_stored_frame_in_one_line(fed: Path, tmp_path: Path) -> None:
+    """A stored frame libjpeg decodes only with a warning (on file descriptor 2, hence a real process):
+    the site's round is one error line naming the data file, and the warning does not leak."""
+    import subprocess
+    import sys
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    site = tmp_path / "site"
+    shutil.copytree(fed / "site-a", site)
+    data = sorted((site / "data").rglob("*.parquet"))[0]
+    table = pq.read_table(data)
+    column = next(n for n in table.column_names if n.startswith("observation.images."))
+    frames = table.column(column).to_pylist()
+    frames[1] = frames[1][: len(frames[1]) // 2] + b"\xff\xd9"  # ends like a JPEG, half its data gone
+    table = table.set_column(table.column_names.index(column), column, pa.array(frames, pa.binary()))
+    pq.write_table(table, data)
+    proc = subprocess.run(
+        [sys.executable, "-m", "forgevla_cli", "local-round", str(site), "--global", str(_g(fed)), "--out",
+         str(tmp_path / "u.pt"), "--client", "a", *FED_QUICK],
+        capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )  # fmt: skip
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == EXIT_FAILURE, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"ERROR: {data}: episode "), proc.stderr
+    assert not (tmp_path / "u.pt").exists()
