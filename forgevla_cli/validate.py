@@ -1,6 +1,7 @@
 """The rules at the border, in one place for the CLI flags, ``forgevla.toml``, the experiment config and
-the Flower run config: numbers finite and in their ranges, names from a safe character set, output
-templates filled by plain substitution, and paths read from a file kept inside their folder.
+the Flower run config: numbers finite and in their ranges, names from a safe character set, and output
+templates filled by plain substitution (a dataset's paths are kept inside it by
+:func:`forgevla_cli.dataset.meta.data_path`).
 
 A flag and its config key share one :class:`Bound`, so ``--rate 0`` and ``rate = 0`` fail alike; only the
 label of the error differs (``--rate`` or ``forgevla.toml: [ingest] rate``)."""
@@ -11,7 +12,6 @@ import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import ForgevlaError, UsageError
@@ -116,21 +116,3 @@ def fill_template(template: str, values: Mapping[str, str], what: str) -> str:
         allowed = " and ".join("{" + k + "}" for k in values)
         raise UsageError(f"{what} {template}: only {allowed} can be filled in (found {bad})")
     return FIELD.sub(lambda m: values[m.group(1)], template)
-
-
-def inside(root: Path, relative: Any, what: str, error: type[ForgevlaError]) -> Path:
-    """``root / relative`` for a path read from a file in ``root``: relative, and inside ``root`` once
-    every symlink is resolved; anything else is one line naming ``what``."""
-    if not isinstance(relative, str) or not relative or "\0" in relative:
-        raise error(f"{what}: path {relative!r} is not a relative path")
-    rel = Path(relative)
-    if rel.is_absolute() or ".." in rel.parts:
-        raise error(f"{what}: path {relative!r} leaves its folder")
-    path = root / rel
-    try:
-        base, target = root.resolve(), path.resolve()
-    except (OSError, RuntimeError) as err:  # a symlink loop
-        raise error(f"{what}: path {relative!r} cannot be resolved ({err})") from err
-    if target != base and base not in target.parents:
-        raise error(f"{what}: path {relative!r} resolves outside its folder (to {target})")
-    return path

@@ -158,7 +158,11 @@ def data_path(root: Path, rel: Any) -> Path:
     if pure.is_absolute() or "\\" in rel or ".." in pure.parts:
         raise ValueError(f"{rel!r} is not a plain relative path")
     path = root / rel
-    if not path.resolve().is_relative_to(root.resolve()):
+    try:
+        escapes = not path.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError) as err:  # a symlink loop (RuntimeError before Python 3.13)
+        raise ValueError(f"{rel!r} cannot be resolved ({err})") from err
+    if escapes:
         raise ValueError(f"{rel!r} resolves outside the dataset folder")
     return path
 

@@ -342,7 +342,7 @@ def load_summary(path: Path) -> dict[str, Any]:
     """A run folder's (or a results.json file's) summary, derived afresh from its per-seed results; a
     results.json of an older forgevla (one seed, ``methods`` holding the raw results) reads as one seed,
     its wall time from the experiment.log beside it where there is one."""
-    from forgevla_cli.errors import UsageError
+    from forgevla_cli.errors import ForgevlaError
 
     file = path / "results.json" if path.is_dir() else path
     try:
@@ -355,9 +355,9 @@ def load_summary(path: Path) -> dict[str, Any]:
             per_seed = {cfg.seed: data["methods"]}
             log = file.parent / "experiment.log"
             run = wall_time(log.read_text()) if log.exists() else None
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise UsageError(f"{file}: not an experiment's results.json ({err})") from err
-    return build_summary(cfg, per_seed, run)
+        return build_summary(cfg, per_seed, run)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:  # a file a run did not write
+        raise ForgevlaError(f"{file}: not an experiment's results.json ({type(err).__name__}: {err})") from err
 
 
 def regenerate(paths: list[Path], out: Path | None) -> str:
@@ -381,27 +381,14 @@ def _plots(cfg: ExperimentConfig, out: Path, results: dict[str, dict[str, Any]])
 
     if not results:
         return
-    if all(r.get("success_rate") is not None for r in results.values()):
-        plot_bars(
-            {n: r["success_rate"] for n, r in results.items()},
-            out / "plots" / "success.png",
-            "success rate (mean over seeds)",
-            f"{cfg.suite}: rollout success per method",
-        )
-    if all(r.get("action_error") is not None for r in results.values()):
-        plot_bars(
-            {n: r["action_error"] for n, r in results.items()},
-            out / "plots" / "action-error.png",
-            "action error (normalised L1)",
-            f"{cfg.suite}: held-out action error",
-        )
-    if all(r.get("margin") is not None for r in results.values()):
-        plot_bars(
-            {n: r["margin"] for n, r in results.items()},
-            out / "plots" / "margin.png",
-            "margin",
-            f"{cfg.suite}: task margin of the latents",
-        )
+    bars = (
+        ("success_rate", "success.png", "success rate (mean over seeds)", "rollout success per method"),
+        ("action_error", "action-error.png", "action error (normalised L1)", "held-out action error"),
+        ("margin", "margin.png", "margin", "task margin of the latents"),
+    )
+    for key, name, label, title in bars:
+        if all(r.get(key) is not None for r in results.values()):
+            plot_bars({n: r[key] for n, r in results.items()}, out / "plots" / name, label, f"{cfg.suite}: {title}")
     series = {
         n: [(x["round"], x["task_loss"]) for x in r["rounds"] if x.get("task_loss") is not None]
         for n, r in results.items()

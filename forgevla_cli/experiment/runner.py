@@ -45,6 +45,16 @@ def _seeds(cfg: ExperimentConfig) -> dict[str, int]:
     }
 
 
+def run_locked(out: Path, body: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """``body()`` under the run folder's lock; a second run on the folder at once is refused."""
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with folder_lock(out, LOCK):
+            return body()
+    except FolderBusy as err:
+        raise UsageError(str(err)) from err
+
+
 def check_folder_config(out: Path, cfg: ExperimentConfig) -> None:
     """Refuse a folder that holds another experiment (keys a newer forgevla added compare at their
     defaults, so an older folder stays resumable); record the config in a new one."""
@@ -93,12 +103,7 @@ class Experiment:
         return [f"client-{c:02d}" for c in range(self.cfg.clients)]
 
     def run(self, only: tuple[str, ...] = ()) -> dict[str, Any]:
-        self.out.mkdir(parents=True, exist_ok=True)
-        try:
-            with folder_lock(self.out, LOCK):
-                return self._run(only)
-        except FolderBusy as err:
-            raise UsageError(str(err)) from err
+        return run_locked(self.out, lambda: self._run(only))
 
     def _run(self, only: tuple[str, ...]) -> dict[str, Any]:
         check_folder_config(self.out, self.cfg)

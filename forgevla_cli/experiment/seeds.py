@@ -16,8 +16,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig
 from forgevla_cli.experiment.runlog import STARTED
-from forgevla_cli.experiment.runner import LOCK, Experiment, check_folder_config, run_info
-from forgevla_cli.fsutil import FolderBusy, folder_lock
+from forgevla_cli.experiment.runner import Experiment, check_folder_config, run_info, run_locked
 
 
 def seed_folder(out: Path, seed: int) -> Path:
@@ -55,12 +54,7 @@ class SeedGrid:
     def run(self, only: tuple[str, ...] = ()) -> dict[str, Any]:
         if is_single_seed_folder(self.out):
             return self._run_single_seed_folder(only)
-        self.out.mkdir(parents=True, exist_ok=True)
-        try:
-            with folder_lock(self.out, LOCK):
-                return self._run(only)
-        except FolderBusy as err:
-            raise UsageError(str(err)) from err
+        return run_locked(self.out, lambda: self._run(only))
 
     def _run_single_seed_folder(self, only: tuple[str, ...]) -> dict[str, Any]:
         """An older folder resumes as it was, for its one seed; more seeds need the new layout."""

@@ -17,7 +17,7 @@ from forgevla_cli.errors import EXIT_FAILURE, EXIT_USAGE
 from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint
 from forgevla_cli.federated.update import UpdateError, save_update
 from forgevla_cli.integrations.flower.settings import NodeSettings, RunSettings
-from forgevla_cli.validate import Bound, fill_template, inside
+from forgevla_cli.validate import Bound, fill_template
 from tests.cli.test_cli import run
 from tests.fedfixture import FED_QUICK
 
@@ -303,17 +303,6 @@ def test_validation_primitives() -> None:
     for bad in ("{client!r}", "{round:>8}", "{0}", "{client[0]}", "{", "}"):
         with pytest.raises(Exception, match="only"):
             fill_template(bad, {"round": "1", "client": "a"}, "--out")
-
-
-def test_paths_read_from_files_stay_inside(tmp_path: Path) -> None:
-    (tmp_path / "ds" / "data").mkdir(parents=True)
-    (tmp_path / "ds" / "data" / "f").write_text("x")
-    (tmp_path / "secret").write_text("x")
-    (tmp_path / "ds" / "data" / "out").symlink_to(tmp_path / "secret")
-    assert inside(tmp_path / "ds", "data/f", "m", UpdateError) == tmp_path / "ds" / "data" / "f"
-    for bad in ("/etc/passwd", "../secret", "data/../../secret", "data/out", "", "a\0b"):
-        with pytest.raises(UpdateError):
-            inside(tmp_path / "ds", bad, "m", UpdateError)
 
 
 def _log_with_a_bad_frame(path: Path, damage: Callable[[bytes], bytes]) -> Path:

@@ -144,14 +144,18 @@ def test_data_file_outside_the_dataset_is_never_opened(dataset: Path, tmp_path: 
         ("../elsewhere.parquet", "'data_file' '../elsewhere.parquet' is not a plain relative path"),
         ("data/link.parquet", "'data_file' 'data/link.parquet' resolves outside the dataset folder"),
         ("", "'data_file' is not a path"),
+        ("data/loop-a", "'data_file' 'data/loop-a' cannot be resolved"),
     ]
     (dataset / "data" / "link.parquet").symlink_to(outside)
+    (dataset / "data" / "loop-a").symlink_to(dataset / "data" / "loop-b")
+    (dataset / "data" / "loop-b").symlink_to(dataset / "data" / "loop-a")
     for value, problem in cases:
         _edit_manifest(dataset, "data_file", [value, fmt.data_file(1)])
         code, out, err = run("inspect", dataset)
-        assert (code, out, err.splitlines()) == (1, "", [f"ERROR: {manifest}: row 0: {problem}"]), value
+        assert (code, out) == (1, "") and err.startswith(f"ERROR: {manifest}: row 0: {problem}"), value
+        assert len(err.splitlines()) == 1, err
         code, _, err = _ingest_next(dataset)
-        assert (code, err.splitlines()) == (1, [f"ERROR: {manifest}: row 0: {problem}"]), value
+        assert code == 1 and err.startswith(f"ERROR: {manifest}: row 0: {problem}") and len(err.splitlines()) == 1
     # a symlink that stays inside the dataset is a path like any other
     (dataset / "data" / "inside.parquet").symlink_to(dataset / first)
     _edit_manifest(dataset, "data_file", ["data/inside.parquet", fmt.data_file(1)])

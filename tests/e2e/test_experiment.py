@@ -137,7 +137,7 @@ def test_report_from_results_alone(uninterrupted: Path, tmp_path: Path) -> None:
     assert again == (uninterrupted / "run" / "seed-3" / "RESULTS.md").read_text()
     (tmp_path / "bad.json").write_text("{}")
     code, _, err = run("experiment", "report", tmp_path / "bad.json")
-    assert code == 2 and "not an experiment's results.json" in err
+    assert code == 1 and "not an experiment's results.json" in err
 
 
 def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
