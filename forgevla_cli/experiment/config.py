@@ -11,7 +11,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.options import DEFAULTS as SERVER
 from forgevla_cli.training.options import DEFAULTS as LOCAL
-from forgevla_cli.validate import NON_NEGATIVE_COUNT, POSITIVE, check_value
+from forgevla_cli.validate import NON_NEGATIVE, NON_NEGATIVE_COUNT, POSITIVE, Bound, check_value, is_name
 
 BASE_METHODS = (
     "centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only", "fedavgm", "fedadam", "fedyogi"
@@ -33,7 +33,9 @@ class Method:
     centralized: bool = False
     server_opt: str = "sgd"
     server_lr: float | None = None  # None: the config's server_lr
-    base: str = ""  # the method a server-lr sweep row varies ("" : itself)
+    base: str = ""  # the method a server-lr sweep row or a variant varies ("" : itself)
+    lr_scale: float = 1.0  # the sites' learning rates times this (a variant's client step)
+    server_epochs: int = 0  # epochs the server trains the aggregate on the public seed set each round
 
     @property
     def cp(self) -> bool:
@@ -86,6 +88,7 @@ class ExperimentConfig:
     methods: tuple[str, ...] = BASE_METHODS
     fedprox_mu: tuple[float, ...] = (0.01, 0.1)
     server_lrs: dict[str, tuple[float, ...]] = field(default_factory=dict)  # method -> server lrs to sweep
+    variants: dict[str, dict[str, Any]] = field(default_factory=dict)  # name -> {base, overrides}
     # evaluation
     rollouts: bool = True
     eval_episodes_per_task: int = 5
@@ -114,6 +117,10 @@ class ExperimentConfig:
         for name, lrs in self.server_lrs.items():
             (method,) = self._methods((name,))
             out += [replace(method, name=f"{name}-lr{lr:g}", server_lr=float(lr), base=name) for lr in lrs]
+        for name, spec in self.variants.items():
+            (method,) = self._methods((spec["base"],))
+            overrides = {k: v for k, v in spec.items() if k != "base"}
+            out.append(replace(method, name=name, base=spec["base"], **overrides))
         return out
 
     def _methods(self, names: tuple[str, ...]) -> list[Method]:
@@ -172,7 +179,7 @@ TABLES = {
         "server_lr",
         "server_momentum",
     ),
-    "methods": ("methods", "fedprox_mu", "server_lrs"),
+    "methods": ("methods", "fedprox_mu", "server_lrs", "variants"),
     "evaluate": ("rollouts", "eval_episodes_per_task", "ks", "diagnose", "tsne", "tsne_points", "workers"),
     "policy": (),
 }
@@ -202,6 +209,9 @@ def load_experiment(path: Path) -> ExperimentConfig:
                 if name == "server_lrs":
                     values[name] = _server_lrs(v, path)
                     continue
+                if name == "variants":
+                    values[name] = _variants(v, path)
+                    continue
                 values[name] = tuple(v) if isinstance(v, list) else v
         elif key in TABLES[""]:
             values[key] = tuple(value) if isinstance(value, list) else value
@@ -226,6 +236,8 @@ def config_from_dict(values: dict[str, Any]) -> ExperimentConfig:
             continue
         if key == "server_lrs":
             out[key] = {k: tuple(v) for k, v in value.items()}
+        elif key == "variants":
+            out[key] = {k: dict(v) for k, v in value.items()}
         else:
             out[key] = tuple(value) if isinstance(value, list) else value
     return ExperimentConfig(**out)
@@ -243,6 +255,50 @@ def _server_lrs(value: Any, path: Path) -> dict[str, tuple[float, ...]]:
         if not ok or len(set(lrs)) != len(lrs):
             raise UsageError(f"{path}: server_lrs.{name} = {lrs!r} should be a list of distinct finite numbers > 0")
         out[name] = tuple(float(v) for v in lrs)
+    return out
+
+
+VARIANT_KEYS: dict[str, tuple[type, Bound]] = {
+    "server_opt": (str, Bound()),
+    "server_lr": (float, POSITIVE),
+    "lr_scale": (float, POSITIVE),
+    "server_epochs": (int, NON_NEGATIVE_COUNT),
+    "prox_mu": (float, NON_NEGATIVE),
+}
+"""What a variant row may change of its base method."""
+
+
+def _variants(value: Any, path: Path) -> dict[str, dict[str, Any]]:
+    """``variants = { NAME = { base = "fedavg", lr_scale = 0.5, server_lr = 2 }, ... }``: named rows, each
+    a base method with some of :data:`VARIANT_KEYS` changed; the name is checked like a client id (it
+    becomes a folder)."""
+    from forgevla_cli.federated.options import SERVER_OPTIMIZERS
+
+    if not isinstance(value, dict):
+        example = '{ fedavg-slow = { base = "fedavg", lr_scale = 0.5 } }'
+        raise UsageError(f"{path}: variants should be a table, e.g. {example}")
+    out: dict[str, dict[str, Any]] = {}
+    for name, spec in value.items():
+        where = f"{path}: variants.{name}"
+        if not is_name(name) or name in BASE_METHODS or name.startswith("fedprox-"):
+            raise UsageError(f"{where}: a variant's name should be a new name of letters, digits, '.', '_' or '-'")
+        if not isinstance(spec, dict) or spec.get("base") not in SWEEPABLE:
+            raise UsageError(f"{where}: needs base = one of {', '.join(SWEEPABLE)} (FedProx: fedavg with prox_mu)")
+        row: dict[str, Any] = {"base": spec["base"]}
+        for key, v in spec.items():
+            if key == "base":
+                continue
+            if key not in VARIANT_KEYS:
+                raise UsageError(f"{where}: unknown key {key!r} (known: base, {', '.join(VARIANT_KEYS)})")
+            kind, bound = VARIANT_KEYS[key]
+            if not _fits(v, kind):
+                raise UsageError(f"{where}.{key} = {v!r} should be {KIND_NAMES[kind]}")
+            if key == "server_opt" and v not in SERVER_OPTIMIZERS:
+                raise UsageError(f"{where}.server_opt = {v!r}: known: {', '.join(SERVER_OPTIMIZERS)}")
+            if kind is not str:
+                check_value(v, bound, f"{where}.{key}")
+            row[key] = float(v) if kind is float else v
+        out[name] = row
     return out
 
 
@@ -277,7 +333,7 @@ def _check_types(values: dict[str, Any], path: Path) -> None:
     """Each value of the kind its field's default has (a list of the right items for the list fields)."""
     defaults = {f.name: f.default for f in fields(ExperimentConfig)}
     for name, value in values.items():
-        if name in ("policy", "server_lrs"):
+        if name in ("policy", "server_lrs", "variants"):
             continue
         if name in ITEM_TYPES:
             kind = ITEM_TYPES[name]
@@ -329,6 +385,10 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     holders = max(len([c for c in partition(m, cfg.clients, cfg.tasks_per_client) if t in c]) for t in range(m))
     if min(split_counts(pool, holders)) < 1:
         raise UsageError(f"{path}: {pool} client episodes per task cannot be split over {holders} clients")
+    names = [m.name for m in cfg.grid()]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UsageError(f"{path}: two rows of the grid are named {', '.join(twice)}; rename the variant")
     for name in ("rounds", "local_epochs", "batch_size", "clients", "eval_episodes_per_task", "workers"):
         if getattr(cfg, name) < 1:
             raise UsageError(f"{path}: {name} must be at least 1")

@@ -25,7 +25,7 @@ from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 LOCK = ".forgevla-experiment.lock"
 ROUND_DIAGNOSTICS = ("fedavg_norm", "result_norm", "norm_ratio", "mean_pairwise_cosine", "server_step_norm")
 """What each federated round's report says about the aggregation, kept per round in result.json."""
-RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu", "server_lrs", "seeds"}
+RESULT_NEUTRAL = {"workers", "methods", "fedprox_mu", "server_lrs", "variants", "seeds"}
 """Config keys a resumed run may change: parallelism, which methods run (adding one to a finished
 grid does not change the others' results) and which seeds (each seed's folder checks its own)."""
 
@@ -254,6 +254,8 @@ class Experiment:
         return round_options(
             {
                 **asdict(c),
+                "lr_encoder": c.lr_encoder * method.lr_scale,
+                "lr_decoder": c.lr_decoder * method.lr_scale,
                 "epochs": c.local_epochs,
                 "alpha_cp": method.alpha_cp,
                 "prox_mu": method.prox_mu,
@@ -296,14 +298,41 @@ class Experiment:
         options = aggregate_options(
             {**asdict(self.cfg), "strategy": method.strategy, "server_opt": method.server_opt, "server_lr": lr}
         )
+        refine = self._server_refine(method, folder, r) if method.server_epochs else None
         try:
-            done = server_step(path, ckpt, sha, files, options, skip_invalid=True, on_rejected=left_out)
+            done = server_step(path, ckpt, sha, files, options, skip_invalid=True, on_rejected=left_out, refine=refine)
         except (NothingValid, NoValidUpdate) as err:
             raise UsageError(f"{method.name} round {r + 1}: no valid update") from err
         loss = _mean_metric(done.report, "task_loss")
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
         )
+
+    def _server_refine(self, method: Method, folder: Path, r: int) -> Callable[[dict[str, Any], dict[str, Any]], None]:
+        """The server's own training of the aggregate on the public seed set (``server_epochs``), with its
+        optimiser state carried between rounds like a site's."""
+        from dataclasses import replace as with_
+
+        from forgevla_cli.jobs.local_round import save_carried
+        from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
+        from forgevla_cli.training.policy import train_round
+
+        def refine(result: dict[str, Any], report: dict[str, Any]) -> None:
+            model = policy_from_checkpoint(result)
+            options = with_(
+                self._options(method, self.cfg.seed * 100_000 + 1000 * r + 999),
+                epochs=method.server_epochs,
+                prox_mu=0.0,
+            )
+            carried = self.carried(folder, "server", r)
+            data = self.data("seed-set", result)
+            metrics, _ = train_round(model, data, list(result["instructions"]), result["bank"], options, None, carried)
+            if carried is not None:
+                save_carried(folder / "sites" / "server.optimizer.pt", carried, r)
+            result["params"] = stored_params(model)
+            report["server_refine"] = metrics
+
+        return refine
 
     def central_round(self, method: Method, folder: Path, r: int) -> None:
         from forgevla_cli.federated.checkpoint import (
@@ -363,6 +392,8 @@ class Experiment:
             "server_opt": method.server_opt,
             "server_lr": self.cfg.server_lr if method.server_lr is None else method.server_lr,
             "base": method.base or method.name,
+            "lr_scale": method.lr_scale,
+            "server_epochs": method.server_epochs,
             "checkpoint": str(final.relative_to(self.out)),
             "train_s": round(train_s, 1),
             "params": sum(p.numel() for p in model.parameters()),

@@ -18,7 +18,10 @@ PerSeed = dict[int, dict[str, dict[str, Any]]]
 """seed -> method name -> that method's result.json on that seed."""
 SEED_FIGURES = ("action_error", "margin", "mean_nearest_distance", "mean_spread")
 """Per-seed figures given as a mean over seeds with a t interval."""
-STATIC = ("cp", "ag", "prox_mu", "centralized", "server_opt", "server_lr", "base", "params", "trainable_params")
+STATIC = (
+    "cp", "ag", "prox_mu", "centralized", "server_opt", "server_lr", "base", "lr_scale", "server_epochs", "params",
+    "trainable_params",
+)  # fmt: skip
 """What a method's rows share on every seed (taken from its first seed)."""
 ABLATION_FAMILY = ("forgevla", "cp-only", "ag-only")
 """Methods (and their server-lr rows) that carry one of forgevla's two parts: not baselines."""

@@ -57,10 +57,13 @@ def server_step(
     on_rejected: Callable[[Rejected], None] | None = None,
     report_extra: dict[str, Any] | None = None,
     unread: Sequence[tuple[str, str]] = (),
+    refine: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
 ) -> Published:
     """Aggregate ``updates`` of the round of ``checkpoint`` into ``target`` (default: the next
         ``global-NNNN.pt`` beside it). ``on_rejected`` hears of the updates left out as each check finds them;
-    ``unread`` lists what never became an update file (a malformed Flower reply), reported with them.
+    ``unread`` lists what never became an update file (a malformed Flower reply), reported with them;
+    ``refine(result, report)`` may change the aggregate in place before it is written (the server's own
+    training on its seed set).
 
         Raises :class:`InvalidUpdates` (unless ``skip_invalid``), :class:`NoValidUpdate` or
         :class:`~forgevla_cli.federated.aggregate.NothingValid` when the metadata or the value checks leave
@@ -69,7 +72,7 @@ def server_step(
     try:
         with folder_lock(target.parent, SERVER_LOCK):
             return _step(global_path, checkpoint, base_sha256, list(updates), options, target, skip_invalid,
-                         on_rejected or (lambda _: None), report_extra or {}, list(unread))  # fmt: skip
+                         on_rejected or (lambda _: None), report_extra or {}, list(unread), refine)  # fmt: skip
     except FolderBusy as err:
         raise UsageError(str(err)) from err
 
@@ -85,6 +88,7 @@ def _step(
     on_rejected: Callable[[Rejected], None],
     report_extra: dict[str, Any],
     unread: Rejected,
+    refine: Callable[[dict[str, Any], dict[str, Any]], None] | None,
 ) -> Published:
     if target.exists():
         raise UsageError(f"{target}: exists; the server never writes over a checkpoint")
@@ -104,6 +108,8 @@ def _step(
         on_rejected(err.rejected)
         raise
     refuse(screened)
+    if refine is not None:
+        refine(result, report)
     rejected = gathered.rejected + screened + unread
     report.update(
         {
