@@ -8,6 +8,7 @@
 #   --min-updates N   refuse a round with fewer updates (default 1)
 #   options after -- go to `forgevla aggregate` (e.g. --strategy fedavg, --alpha-ag 0.2).
 # Example: pipelines/server-round.sh server/ -- --strategy forgevla
+#          pipelines/server-round.sh server/ -- --seed-set server/seed-triplets --server-epochs 2
 # Two server rounds at once on one folder are refused (a lock file); a killed run leaves the last
 # checkpoint intact and a re-run aggregates again.
 set -euo pipefail

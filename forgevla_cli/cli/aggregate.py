@@ -9,8 +9,10 @@ import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info
 from forgevla_cli.cli.options import bounded, json_option
-from forgevla_cli.errors import EXIT_FAILURE
+from forgevla_cli.errors import EXIT_FAILURE, UsageError
+from forgevla_cli.federated.checkpoint import next_checkpoint_path
 from forgevla_cli.federated.options import BOUNDS, DEFAULTS, SERVER_OPTIMIZERS, STRATEGIES
+from forgevla_cli.validate import NON_NEGATIVE_COUNT
 
 EXAMPLE = """\b
 Examples:
@@ -18,6 +20,7 @@ Examples:
   forgevla aggregate updates/*.pt --global global/ --out global/global-0003.pt
   forgevla aggregate updates/*.pt --strategy fedavg
   forgevla aggregate updates/*.pt --server-opt fedadam --server-lr 0.05   # state kept in the checkpoint
+  forgevla aggregate updates/*.pt --seed-set seed-triplets/ --server-epochs 2   # the server seed step
   forgevla aggregate updates/*.pt --skip-invalid --max-update-norm 50
   forgevla aggregate updates/*.pt --participation-prob 0.5 --population-samples 120000
 
@@ -69,6 +72,19 @@ file); the report goes beside it as global-NNNN.json.
               show_default=True, help="FedAdam/FedYogi second-moment decay.")  # fmt: skip
 @click.option("--server-tau", type=bounded(BOUNDS["server_tau"]), default=DEFAULTS.server_tau,
               show_default=True, help="FedAdam/FedYogi adaptivity (added to sqrt(v)).")  # fmt: skip
+@click.option(
+    "--seed-set",
+    type=click.Path(path_type=Path, exists=True, file_okay=False),
+    help="The public annotated seed set (triplets) the server trains each aggregate on (with --server-epochs).",
+)
+@click.option(
+    "--server-epochs",
+    type=bounded(NON_NEGATIVE_COUNT),
+    default=0,
+    show_default=True,
+    help="Epochs on --seed-set after each aggregation (the recipe: 2); its optimiser state is kept beside "
+    "the checkpoints.",
+)
 @click.option("--skip-invalid", is_flag=True, help="Aggregate the valid updates, list the others, exit 1.")
 @click.option("--max-update-norm", type=bounded(BOUNDS["max_update_norm"]), help="Reject larger updates.")
 @click.option("--clip-update-norm", type=bounded(BOUNDS["clip_update_norm"]), help="Scale larger updates down.")
@@ -91,6 +107,8 @@ def aggregate_command(
     server_beta1: float,
     server_beta2: float,
     server_tau: float,
+    seed_set: Path | None,
+    server_epochs: int,
     as_json: bool,
 ) -> None:
     """Aggregate UPDATE files into the next global checkpoint and refresh the task bank.
@@ -123,13 +141,21 @@ def aggregate_command(
         }
     )
     path, ckpt, sha = global_checkpoint(global_path, verify=True)
+    if server_epochs and seed_set is None:
+        raise UsageError("--server-epochs needs --seed-set DIR (the public seed set the server holds)")
+    refine = None
+    if seed_set is not None and server_epochs:
+        from forgevla_cli.jobs.aggregate import REFINE_STATE, seed_set_refine
+
+        target = out or next_checkpoint_path(path, int(ckpt["round"]))
+        refine = seed_set_refine(seed_set, server_epochs, target.parent / REFINE_STATE, int(ckpt["round"]))
 
     def listed(rejected: list[tuple[str, str]]) -> None:
         for _, reason in rejected:
             error_line(reason)
 
     try:
-        done = server_step(path, ckpt, sha, updates, options, out, skip_invalid, on_rejected=listed)
+        done = server_step(path, ckpt, sha, updates, options, out, skip_invalid, on_rejected=listed, refine=refine)
     except InvalidUpdates as err:
         info(f"{len(err.rejected)} of {err.total} update(s) invalid; nothing written (--skip-invalid "
              "aggregates the others)")  # fmt: skip
@@ -152,6 +178,10 @@ def aggregate_command(
             f"{_maybe(report['mean_pairwise_cosine'])}; bank rows refreshed "
             f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {done.path}"
         )
+        if "server_refine" in report:
+            r = report["server_refine"]
+            info(f"  server seed step: {server_epochs} epoch(s) on {r['episodes']} episodes, task loss "
+                 f"{r['task_loss']:.4f}")  # fmt: skip
     if done.rejected:
         sys.exit(EXIT_FAILURE)
 

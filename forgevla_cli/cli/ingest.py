@@ -18,6 +18,8 @@ Examples:
   forgevla ingest run1.bag run2/ --out episodes/ --camera /cam/front/image_raw/compressed \\
       --action /cmd_vel --state /joint_states:position,velocity --image-size 128
   forgevla ingest libero_goal/ --out libero/ --camera agentview_rgb --state joint_states --rotate-180
+  forgevla ingest old-forgevla-dataset/ --out episodes/          (format 1 -> LeRobot v3.0)
+  forgevla ingest ~/lerobot/my_dataset/ --out archive/ --drop-tasks  (a LeRobot dataset as an unannotated archive)
 
 Topic mapping can also live in ./forgevla.toml (flags win):
 \b
@@ -37,19 +39,25 @@ Exit codes: 0 every file ingested (or already there), 1 a file failed, 2 usage e
 @mapping_options
 @workers_option("Files")
 @click.option("--keep-going", "-k", is_flag=True, help="Ingest the other files when one fails (exit 1).")
+@click.option(
+    "--drop-tasks", is_flag=True, help="Leave the episodes of input datasets unlabelled (their tasks dropped)."
+)
 @json_option
 def ingest_command(
     paths: tuple[Path, ...],
     out: Path,
     workers: int | None,
     keep_going: bool,
+    drop_tasks: bool,
     as_json: bool,
     **mapping: Any,
 ) -> None:
     """Turn robot logs into time-aligned vision-action episodes.
 
     PATHS are log files or folders, searched recursively: ROS1 .bag, ROS2 bags (folders, .db3, .mcap),
-    plain MCAP, and robomimic/LIBERO .hdf5 demo files. Re-running skips logs already in OUT.
+    plain MCAP, and robomimic/LIBERO .hdf5 demo files; or dataset folders (LeRobot v3.0 datasets with
+    image features, forgevla's of either format), whose episodes are copied as stored. OUT is a LeRobot
+    v3.0 dataset. Re-running skips logs and episodes already in OUT.
     """
     options = extract_options(mapping)
     workers = default_workers(workers)
@@ -67,7 +75,14 @@ def ingest_command(
             bar.advance(1, f"{samples:,} samples")
 
         report = ingest(
-            list(paths), out, options, workers=workers, keep_going=keep_going, on_file=on_file, on_start=bar.start
+            list(paths),
+            out,
+            options,
+            workers=workers,
+            keep_going=keep_going,
+            on_file=on_file,
+            on_start=bar.start,
+            drop_tasks=drop_tasks,
         )
     summary = report.to_dict()
     if as_json:

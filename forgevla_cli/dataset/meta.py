@@ -112,33 +112,159 @@ def check_info(path: Path, info: dict[str, Any]) -> None:
         raise DatasetError(f"{path}: 'ingest' must be an object or null")
 
 
-def read_info(root: Path) -> dict[str, Any]:
-    """``meta/info.json`` of a dataset, validated: format name and version, then every field."""
-    path = root / fmt.INFO
+def _load_json(path: Path, what: str) -> Any:
     try:
         if path.stat().st_size > fmt.MAX_INFO_BYTES:
             raise DatasetError(f"{path}: larger than {fmt.MAX_INFO_BYTES} bytes")
-        info = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
-        raise DatasetError(f"{root}: not a forgevla dataset (no {fmt.INFO})") from err
+        raise DatasetError(f"{path.parent.parent}: not a forgevla dataset (no {what})") from err
     except (OSError, ValueError) as err:
         raise DatasetError(f"{path}: cannot read: {err}") from err
-    if not isinstance(info, dict) or info.get("format") != fmt.FORMAT_NAME:
-        raise DatasetError(f"{path}: not a forgevla dataset")
-    if info.get("format_version") != fmt.FORMAT_VERSION:
+
+
+def read_info(root: Path) -> dict[str, Any]:
+    """``meta/info.json`` of a dataset, validated: forgevla's own (format 2, a LeRobot v3.0 dataset with
+    forgevla's fields; or format 1), or a LeRobot v3.0 dataset another tool wrote, whose forgevla fields
+    (cameras, dims, instructions) are derived from its features and tasks. The result's ``layout`` says
+    which: "v3" (forgevla's), "lerobot" (another writer's) or "legacy" (format 1)."""
+    path = root / fmt.INFO
+    info = _load_json(path, fmt.INFO)
+    if not isinstance(info, dict):
+        raise DatasetError(f"{path}: not a forgevla or LeRobot dataset")
+    if info.get("format") != fmt.FORMAT_NAME:
+        version = info.get("codebase_version")
+        if version == fmt.CODEBASE_VERSION:
+            return lerobot_info(root, info)
+        if isinstance(version, str) and version.startswith("v2"):
+            raise DatasetError(
+                f"{path}: a LeRobot {version} dataset; forgevla reads v3.0 (convert it with LeRobot's "
+                "lerobot.datasets.v30.convert_dataset_v21_to_v30)"
+            )
+        raise DatasetError(f"{path}: not a forgevla or LeRobot dataset")
+    version = info.get("format_version")
+    if version not in (fmt.FORMAT_VERSION, fmt.LEGACY_VERSION):
         raise DatasetError(
-            f"{path}: dataset format version {info.get('format_version')} is not supported "
-            f"(this forgevla reads version {fmt.FORMAT_VERSION})"
+            f"{path}: dataset format version {version} is not supported "
+            f"(this forgevla reads versions {fmt.LEGACY_VERSION} and {fmt.FORMAT_VERSION})"
         )
     check_info(path, info)
-    return info
+    if version == fmt.FORMAT_VERSION:
+        problem = _lerobot_fields_problem(info)
+        if problem:
+            raise DatasetError(f"{path}: {problem}")
+    return {**info, "layout": "v3" if version == fmt.FORMAT_VERSION else "legacy"}
+
+
+TEMPLATE_FIELD = re.compile(r"\{(chunk_index|file_index)(:0?[1-9]d)?\}")
+
+
+def _template_problem(template: Any) -> str | None:
+    """A data path template may name only chunk_index and file_index (it is formatted, then kept inside
+    the dataset by :func:`data_path`)."""
+    if not isinstance(template, str) or not template.endswith(".parquet"):
+        return f"'data_path' must be a template ending in .parquet, not {template!r}"
+    rest = TEMPLATE_FIELD.sub("", template)
+    if "{" in rest or "}" in rest or "chunk_index" not in template or "file_index" not in template:
+        return f"'data_path' {template!r} may use only {{chunk_index}} and {{file_index}}"
+    return None
+
+
+def _lerobot_fields_problem(info: dict[str, Any]) -> str | None:
+    if info.get("codebase_version") != fmt.CODEBASE_VERSION:
+        return f"'codebase_version' must be {fmt.CODEBASE_VERSION!r}, not {info.get('codebase_version')!r}"
+    if not _positive_int(info.get("chunks_size")):
+        return f"'chunks_size' must be a positive integer, not {info.get('chunks_size')!r}"
+    return _template_problem(info.get("data_path"))
+
+
+def fill_data_path(template: str, chunk: int, file: int) -> str:
+    """A data file's relative path from a checked template (:func:`_template_problem`)."""
+    return template.format(chunk_index=chunk, file_index=file)
+
+
+def lerobot_info(root: Path, info: dict[str, Any]) -> dict[str, Any]:
+    """forgevla's view of a LeRobot v3.0 dataset another tool wrote: cameras from its image features,
+    dimensions from ``action`` and ``observation.state``, instructions from ``meta/tasks.parquet``."""
+    path = root / fmt.INFO
+    feats = info.get("features")
+    if not isinstance(feats, dict) or not all(isinstance(v, dict) for v in feats.values()):
+        raise DatasetError(f"{path}: 'features' must map column names to {{dtype, shape}}")
+    problem = _lerobot_fields_problem(info) or _fps_problem(info)
+    if problem:
+        raise DatasetError(f"{path}: {problem}")
+    cameras: dict[str, Any] = {}
+    for name, ft in feats.items():
+        if not name.startswith(fmt.IMAGE_PREFIX) and ft.get("dtype") not in ("image", "video"):
+            continue
+        cam = name.removeprefix(fmt.IMAGE_PREFIX)
+        if ft.get("dtype") == "video":
+            raise DatasetError(
+                f"{path}: feature {name!r} is a video; forgevla reads LeRobot image features (re-record or "
+                "convert with use_videos=False)"
+            )
+        if ft.get("dtype") != "image" or not name.startswith(fmt.IMAGE_PREFIX):
+            raise DatasetError(f"{path}: feature {name!r} is not an observation.images.* image feature")
+        shape = ft.get("shape")
+        if not (isinstance(shape, list) and len(shape) == 3 and shape[2] == 3 and all(map(_positive_int, shape))):
+            raise DatasetError(f"{path}: feature {name!r} should have shape [height, width, 3], not {shape!r}")
+        cameras[cam] = {"height": shape[0], "width": shape[1], "codec": "png"}
+    if fmt.ACTION not in feats:
+        raise DatasetError(f"{path}: has no 'action' feature; forgevla trains on actions")
+    dims: dict[str, int | None] = {}
+    for key, name in (("action_dim", fmt.ACTION), ("state_dim", fmt.STATE)):
+        ft = feats.get(name)
+        if ft is None:
+            dims[key] = None
+            continue
+        shape = ft.get("shape")
+        if ft.get("dtype") not in ("float32", "float64") or not (
+            isinstance(shape, list) and len(shape) == 1 and _positive_int(shape[0])
+        ):
+            raise DatasetError(f"{path}: feature {name!r} should be a float32 vector, not {ft!r}")
+        dims[key] = int(shape[0])
+    derived = {
+        **info,
+        "layout": "lerobot",
+        "format": None,
+        "cameras": cameras,
+        "action_dim": dims["action_dim"],
+        "state_dim": dims["state_dim"],
+        "instructions": [t for t in read_tasks(root) if t != fmt.NO_TASK] or None,
+        "ingest": None,
+    }
+    derived.pop("features")
+    check_info(path, derived)
+    return {**derived, "features": feats}
+
+
+def read_tasks(root: Path) -> list[str]:
+    """``meta/tasks.parquet`` as a list indexed by task_index (empty when the file is absent)."""
+    path = root / fmt.TASKS
+    if not path.exists():
+        return []
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as err:
+        raise DatasetError(f"{path}: cannot read: {err}") from err
+    names = [n for n in table.column_names if not n.startswith("__index_level")]
+    if "task_index" not in names or "task" not in names:
+        raise DatasetError(f"{path}: needs columns 'task' and 'task_index' (it has {', '.join(names)})")
+    rows = table.select(["task", "task_index"]).to_pylist()
+    out: list[str | None] = [None] * len(rows)
+    for row in rows:
+        i, task = row["task_index"], row["task"]
+        if not (isinstance(i, int) and 0 <= i < len(rows)) or not isinstance(task, str) or out[i] is not None:
+            raise DatasetError(f"{path}: task_index must number the tasks 0..{len(rows) - 1}, each once")
+        out[i] = task
+    return [t for t in out if t is not None]
 
 
 def holds_data(root: Path) -> bool:
     """Whether ``root`` holds a dataset's files (a ``data/`` folder, a manifest, any parquet file outside the
     staging folder): such a folder without a valid ``info.json`` is refused, never described anew, since
     a fresh description would come from the next episode and not from the data already there."""
-    if (root / "data").exists() or (root / fmt.EPISODES).exists():
+    if any((root / p).exists() for p in ("data", fmt.EPISODES_DIR, fmt.LEGACY_EPISODES)):
         return True
     return any(fmt.STAGING not in p.relative_to(root).parts for p in root.rglob("*.parquet"))
 
@@ -146,7 +272,7 @@ def holds_data(root: Path) -> bool:
 def looks_like_dataset(root: Path) -> bool:
     """Whether ``root`` is meant as a dataset (has ``meta/info.json``, a manifest or a ``data/`` folder):
     such an input is opened as one, so that a damaged dataset fails as a dataset, not as 'no logs'."""
-    return root.is_dir() and any((root / p).exists() for p in (fmt.INFO, fmt.EPISODES, "data"))
+    return root.is_dir() and any((root / p).exists() for p in (fmt.INFO, fmt.EPISODES_DIR, fmt.LEGACY_EPISODES, "data"))
 
 
 def data_path(root: Path, rel: Any) -> Path:
@@ -168,6 +294,7 @@ def data_path(root: Path, rel: Any) -> Path:
 
 
 def _row_problem(root: Path, i: int, row: dict[str, Any]) -> str | None:
+    """A normalised manifest row (:func:`read_manifest`), in any layout."""
     if row["episode_index"] != i:
         return f"'episode_index' is {row['episode_index']!r}, expected {i} (the row's position)"
     if not (isinstance(row["length"], int) and row["length"] > 0):
@@ -190,30 +317,133 @@ def _row_problem(root: Path, i: int, row: dict[str, Any]) -> str | None:
     return None
 
 
-def check_manifest(root: Path, table: pa.Table) -> None:
-    """Columns of the stored types, and every row usable as it stands (see :func:`_row_problem`)."""
-    path = root / fmt.EPISODES
-    missing = set(fmt.EPISODES_SCHEMA.names) - set(table.column_names)
+def _span_problem(i: int, row: dict[str, Any], previous_end: int) -> str | None:
+    """LeRobot's episode span: contiguous global frame indices, as long as the episode."""
+    lo, hi = row.get("dataset_from_index"), row.get("dataset_to_index")
+    if not (isinstance(lo, int) and isinstance(hi, int)) or lo != previous_end or hi - lo != row["length"]:
+        return (
+            f"'dataset_from_index'..'dataset_to_index' ({lo!r}..{hi!r}) should be {previous_end}.."
+            f"{previous_end + row['length'] if isinstance(row['length'], int) else '?'} (contiguous, as long as "
+            "the episode)"
+        )
+    for key in ("data/chunk_index", "data/file_index"):
+        if not (isinstance(row.get(key), int) and row[key] >= 0):
+            return f"'{key}' must be an integer >= 0, not {row.get(key)!r}"
+    return None
+
+
+def _check_columns(path: Path, table: pa.Table, schema: pa.Schema) -> None:
+    missing = set(schema.names) - set(table.column_names)
     if missing:
         raise DatasetError(f"{path}: manifest lacks columns {sorted(missing)}")
-    for field in fmt.EPISODES_SCHEMA:
+    for field in schema:
         found = table.schema.field(field.name).type
-        if found != field.type:
+        if found != field.type and not (pa.types.is_list(found) and pa.types.is_list(field.type)):
             raise DatasetError(f"{path}: manifest column {field.name!r} is {found}, expected {field.type}")
-    for i, row in enumerate(table.select(fmt.EPISODES_SCHEMA.names).to_pylist()):
+
+
+def check_manifest(root: Path, table: pa.Table) -> None:
+    """A format-1 manifest: columns of the stored types, every row usable (see :func:`_row_problem`)."""
+    path = root / fmt.LEGACY_EPISODES
+    _check_columns(path, table, fmt.LEGACY_EPISODES_SCHEMA)
+    for i, row in enumerate(table.select(fmt.LEGACY_EPISODES_SCHEMA.names).to_pylist()):
         problem = _row_problem(root, i, row)
         if problem:
             raise DatasetError(f"{path}: row {i}: {problem}")
 
 
-def read_manifest(root: Path) -> pa.Table:
-    """The episodes table, verified (empty when no episode has been committed)."""
-    path = root / fmt.EPISODES
-    if not path.exists():
-        return fmt.EPISODES_SCHEMA.empty_table()
+LEROBOT_COLUMNS = (
+    "episode_index", "tasks", "length", "data/chunk_index", "data/file_index", "dataset_from_index",
+    "dataset_to_index",
+)  # fmt: skip
+"""What a LeRobot v3.0 episodes table must have for forgevla to read it."""
+
+
+def episode_files(root: Path) -> list[Path]:
+    """The episodes table's files, in LeRobot's order."""
+    return sorted((root / fmt.EPISODES_DIR).glob("*/*.parquet"))
+
+
+def read_manifest(root: Path, info: dict[str, Any]) -> list[dict[str, Any]]:
+    """The episodes, verified, one normalised row each (empty when none is committed): forgevla's fields
+    (``data_file``, source, segment, task, ...) and, in the v3.0 layouts, LeRobot's columns as stored.
+    Another writer's dataset gets forgevla's fields made up: its folder as the source, a checksum of its
+    metadata and episode, the first task of the episode."""
+    layout = info["layout"]
+    if layout == "legacy":
+        path = root / fmt.LEGACY_EPISODES
+        if not path.exists():
+            return []
+        table = _read_parquet(path)
+        check_manifest(root, table)
+        rows = table.to_pylist()
+        return rows
+    files = episode_files(root)
+    if not files:
+        return []
+    path = files[0] if len(files) == 1 else root / fmt.EPISODES_DIR
+    table = pa.concat_tables([_read_parquet(f) for f in files], promote_options="permissive")
+    _check_columns(path, table, fmt.EPISODES_SCHEMA if layout == "v3" else _lerobot_schema())
+    tasks = read_tasks(root) if layout == "lerobot" else []
+    identity = _dataset_identity(root, info) if layout == "lerobot" else ""
+    rows = table.to_pylist()
+    end = 0
+    for i, row in enumerate(rows):
+        if layout == "lerobot":
+            row.update(_foreign_fields(root, info, row, tasks, identity))
+        try:
+            row["data_file"] = fill_data_path(info["data_path"], row["data/chunk_index"], row["data/file_index"])
+        except (TypeError, ValueError):
+            row["data_file"] = None
+        problem = _row_problem(root, i, row) or _span_problem(i, row, end)
+        if problem:
+            raise DatasetError(f"{path}: row {i}: {problem}")
+        end = row["dataset_to_index"]
+    return rows
+
+
+def _lerobot_schema() -> pa.Schema:
+    return pa.schema([fmt.EPISODES_SCHEMA.field(n) for n in LEROBOT_COLUMNS])
+
+
+def _dataset_identity(root: Path, info: dict[str, Any]) -> str:
+    """A checksum of another writer's metadata (info.json, tasks, episodes table): with the episode index
+    it names an episode, so that ingesting the dataset again skips what was ingested."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps({k: v for k, v in info.items() if k != "layout"}, sort_keys=True).encode())
+    for p in [root / fmt.TASKS, *episode_files(root)]:
+        if p.exists():
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _foreign_fields(
+    root: Path, info: dict[str, Any], row: dict[str, Any], tasks: list[str], identity: str
+) -> dict[str, Any]:
+    import hashlib
+
+    instructions = [t for t in tasks if t != fmt.NO_TASK]
+    names = row.get("tasks") or []
+    task = names[0] if names and isinstance(names[0], str) and names[0] != fmt.NO_TASK else None
+    fps = float(info.get("fps") or 0.0)
+    stored = row.get("length")
+    length = stored if isinstance(stored, int) else 1
+    span = round((length - 1) / fps * 1e9) if fps > 0 else 0
+    return {
+        "source": str(root),
+        "source_sha256": hashlib.sha256(f"{identity}:{row.get('episode_index')}".encode()).hexdigest(),
+        "segment": f"episode-{row.get('episode_index')}",
+        "start_ns": 0,
+        "end_ns": span,
+        "task": task,
+        "task_index": instructions.index(task) if task in instructions else -1,
+        "task_confidence": None,
+    }
+
+
+def _read_parquet(path: Path) -> pa.Table:
     try:
-        table = pq.read_table(path)
+        return pq.read_table(path)
     except (OSError, pa.ArrowException) as err:
         raise DatasetError(f"{path}: cannot read manifest: {err}") from err
-    check_manifest(root, table)
-    return table

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
@@ -65,33 +66,54 @@ class Sample:
     encoded: dict[str, bytes] = field(default_factory=dict, repr=False)
 
 
-def fixed_vectors(table: pa.Table, name: str) -> npt.NDArray[np.float32]:
-    """A fixed-size-list column (state, action) as a T x width float32 array."""
+def fixed_vectors(table: pa.Table, name: str, width: int | None = None) -> npt.NDArray[np.float32]:
+    """A vector column (state, action: a fixed-size list, or a list of ``width`` items) as T x width."""
     col = table.column(name).combine_chunks()
-    width = col.type.list_size
-    return np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, width)
+    if pa.types.is_fixed_size_list(col.type):
+        width = col.type.list_size
+    values = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
+    if width is None or values.size != len(col) * width:
+        raise DatasetError(f"column {name!r} does not hold {width}-D vectors")
+    return values.reshape(-1, width)
+
+
+def image_bytes(table: pa.Table, name: str) -> list[bytes]:
+    """An image column's encoded frames: bare binary (format 1, staged files) or LeRobot's {bytes, path}."""
+    col = table.column(name).combine_chunks()
+    if pa.types.is_struct(col.type):
+        col = col.field("bytes")
+    frames = col.to_pylist()
+    if any(f is None for f in frames):
+        raise DatasetError(f"column {name!r} has a frame without its bytes (an image kept as a path is not read)")
+    return frames
 
 
 def read_episode_file(path: Path, camera: str) -> tuple[list[bytes], npt.NDArray[np.float32]]:
-    """One camera's encoded frames and the actions of a single episode's data file (a staged one, say)."""
+    """One camera's encoded frames and the actions of a single episode's file (a staged one, say)."""
     try:
         table = pq.read_table(path, columns=[fmt.IMAGE_PREFIX + camera, fmt.ACTION])
     except (OSError, pa.ArrowException) as err:
         raise DatasetError(f"{path}: cannot read episode: {err}") from err
-    return table.column(fmt.IMAGE_PREFIX + camera).to_pylist(), fixed_vectors(table, fmt.ACTION)
+    return image_bytes(table, fmt.IMAGE_PREFIX + camera), fixed_vectors(table, fmt.ACTION)
 
 
 class Dataset:
-    """An episodes or triplets folder written by :class:`~forgevla_cli.dataset.DatasetWriter`."""
+    """A dataset folder: forgevla's (written by :class:`~forgevla_cli.dataset.DatasetWriter`, a LeRobot
+    v3.0 dataset; or format 1) or a LeRobot v3.0 dataset with image features that another tool wrote."""
 
     def __init__(self, root: Path) -> None:
         self.root = root
         self.info: dict[str, Any] = read_info(root)
-        self.manifest: pa.Table = read_manifest(root)
-        self._rows: list[dict[str, Any]] = self.manifest.to_pylist()
+        self._rows: list[dict[str, Any]] = read_manifest(root, self.info)
+        self._cache: tuple[Path, pa.Table] | None = None
 
     def __len__(self) -> int:
         return len(self._rows)
+
+    @property
+    def layout(self) -> str:
+        """ "v3" (forgevla's LeRobot v3.0), "lerobot" (another writer's v3.0) or "legacy" (format 1)."""
+        return str(self.info["layout"])
 
     @property
     def num_samples(self) -> int:
@@ -120,29 +142,60 @@ class Dataset:
         try:
             return data_path(self.root, row["data_file"])
         except ValueError as err:
-            where = f"{self.root / fmt.EPISODES}: episode {row['episode_index']}"
+            where = f"{self.root}: episode {row['episode_index']}"
             raise DatasetError(f"{where}: 'data_file' {err}") from err
 
     def _schema_problem(self, schema: pa.Schema) -> str | None:
         """What a data file lacks of the columns info.json promises (a reader indexes them blindly)."""
-        wanted = fmt.sample_schema(self.cameras, int(self.info["action_dim"]), self.info.get("state_dim"))
-        for col in wanted:
-            if col.name not in schema.names:
-                return f"lacks column {col.name!r}"
-            if schema.field(col.name).type != col.type:
-                return f"column {col.name!r} is {schema.field(col.name).type}, expected {col.type}"
+        names = [fmt.IMAGE_PREFIX + c for c in self.cameras] + [fmt.ACTION]
+        if self.info.get("state_dim") is not None:
+            names.append(fmt.STATE)
+        if self.layout == "legacy":
+            names += ["timestamp", "frame_index"]
+        else:
+            names += ["timestamp", "frame_index", "episode_index"]
+        for name in names:
+            if name not in schema.names:
+                return f"lacks column {name!r}"
+            kind = schema.field(name).type
+            if name.startswith(fmt.IMAGE_PREFIX):
+                ok = pa.types.is_binary(kind) or pa.types.is_large_binary(kind)
+                if pa.types.is_struct(kind):
+                    ok = kind.get_field_index("bytes") >= 0 and pa.types.is_binary(kind.field("bytes").type)
+            elif name in (fmt.ACTION, fmt.STATE):
+                ok = (pa.types.is_list(kind) or pa.types.is_fixed_size_list(kind)) and pa.types.is_floating(
+                    kind.value_type
+                )
+            elif name == "timestamp" and self.layout != "legacy":
+                ok = pa.types.is_floating(kind)
+            else:
+                ok = pa.types.is_integer(kind)
+            if not ok:
+                return f"column {name!r} is {kind}, not what the dataset's features say"
         return None
 
-    def _file(self, row: dict[str, Any]) -> pq.ParquetFile:
+    def _table(self, row: dict[str, Any]) -> pa.Table:
+        """The rows of a manifest row's episode, from its data file (the last file read is kept: the
+        episodes of another writer's dataset share files)."""
         path = self.data_path(row)
-        try:
-            pf = pq.ParquetFile(path)
-        except (OSError, pa.ArrowException) as err:
-            raise DatasetError(f"{path}: cannot read episode {row['episode_index']}: {err}") from err
-        problem = self._schema_problem(pf.schema_arrow)
-        if problem:
-            raise DatasetError(f"{path}: episode {row['episode_index']}: {problem}")
-        return pf
+        if self._cache is not None and self._cache[0] == path:
+            table = self._cache[1]
+        else:
+            try:
+                pf = pq.ParquetFile(path)
+                problem = self._schema_problem(pf.schema_arrow)
+                if problem:
+                    raise DatasetError(f"{path}: episode {row['episode_index']}: {problem}")
+                table = pf.read()
+            except (OSError, pa.ArrowException) as err:
+                raise DatasetError(f"{path}: cannot read episode {row['episode_index']}: {err}") from err
+            self._cache = (path, table)
+        if self.layout != "legacy":
+            table = table.filter(pc.equal(table.column("episode_index"), row["episode_index"]))
+        if table.num_rows != row["length"]:
+            raise DatasetError(f"{path}: holds {table.num_rows} samples of episode {row['episode_index']}, "
+                               f"the manifest says {row['length']}")  # fmt: skip
+        return table
 
     def episode(self, index: int) -> EpisodeRecord:
         """Episode ``index`` (its position in the manifest)."""
@@ -150,22 +203,22 @@ class Dataset:
             raise DatasetError(f"{self.root}: no episode {index} (it has {len(self._rows)})")
         row = self._rows[index]
         path = self.data_path(row)
+        table = self._table(row)
         try:
-            table = self._file(row).read()
-        except (OSError, pa.ArrowException) as err:
-            raise DatasetError(f"{path}: cannot read: {err}") from err
-        if table.num_rows != row["length"]:
-            raise DatasetError(f"{path}: holds {table.num_rows} samples, the manifest says {row['length']}")
-        images = {cam: table.column(fmt.IMAGE_PREFIX + cam).to_pylist() for cam in self.cameras}
-        states = fixed_vectors(table, fmt.STATE) if fmt.STATE in table.column_names else None
+            images = {cam: image_bytes(table, fmt.IMAGE_PREFIX + cam) for cam in self.cameras}
+            state_dim = self.info.get("state_dim")
+            states = fixed_vectors(table, fmt.STATE, state_dim) if state_dim is not None else None
+            actions = fixed_vectors(table, fmt.ACTION, int(self.info["action_dim"]))
+        except DatasetError as err:
+            raise DatasetError(f"{path}: episode {index}: {err}") from err
         task_index = row["task_index"]
         return EpisodeRecord(
             index=int(row["episode_index"]),
             path=path,
             encoded_images=images,
-            actions=fixed_vectors(table, fmt.ACTION),
+            actions=actions,
             states=states,
-            timestamps=table.column("timestamp").to_numpy().astype(np.int64),
+            timestamps=self._times(table, row),
             task=row["task"],
             task_index=None if task_index is None or task_index < 0 else int(task_index),
             task_confidence=row["task_confidence"],
@@ -173,36 +226,38 @@ class Dataset:
             segment=row["segment"],
         )
 
+    def _times(self, table: pa.Table, row: dict[str, Any]) -> npt.NDArray[np.int64]:
+        """Each frame's time in nanoseconds: the source log's (forgevla's), else LeRobot's timestamp."""
+        if self.layout == "legacy":
+            return table.column("timestamp").to_numpy().astype(np.int64)
+        if fmt.LOG_TIME in table.column_names:
+            return table.column(fmt.LOG_TIME).to_numpy().astype(np.int64)
+        seconds = table.column("timestamp").to_numpy().astype(np.float64)
+        if not np.isfinite(seconds).all():
+            raise DatasetError(f"{self.data_path(row)}: episode {row['episode_index']} has a non-finite timestamp")
+        return np.round(seconds * 1e9).astype(np.int64)
+
     def episodes(self) -> Iterator[EpisodeRecord]:
         """Every episode in order, one in memory at a time."""
         for i in range(len(self._rows)):
             yield self.episode(i)
 
     def samples(self, decode: bool = True) -> Iterator[Sample]:
-        """Every sample in order, read one row group at a time (memory stays flat)."""
-        cams = self.cameras
-        for row in self._rows:
-            pf = self._file(row)
-            for g in range(pf.num_row_groups):
-                table = pf.read_row_group(g)
-                acts = fixed_vectors(table, fmt.ACTION)
-                states = fixed_vectors(table, fmt.STATE) if fmt.STATE in table.column_names else None
-                frames = table.column("frame_index").to_numpy()
-                stamps = table.column("timestamp").to_numpy()
-                enc = {cam: table.column(fmt.IMAGE_PREFIX + cam).to_pylist() for cam in cams}
-                for k in range(table.num_rows):
-                    encoded = {cam: enc[cam][k] for cam in cams}
-                    images = {cam: decode_image(b) for cam, b in encoded.items()} if decode else {}
-                    yield Sample(
-                        int(row["episode_index"]),
-                        int(frames[k]),
-                        int(stamps[k]),
-                        images,
-                        acts[k],
-                        None if states is None else states[k],
-                        row["task"],
-                        encoded,
-                    )
+        """Every sample in order, one episode in memory at a time."""
+        for ep in self.episodes():
+            for k in range(len(ep)):
+                encoded = {cam: frames[k] for cam, frames in ep.encoded_images.items()}
+                images = {cam: decode_image(b) for cam, b in encoded.items()} if decode else {}
+                yield Sample(
+                    ep.index,
+                    k,
+                    int(ep.timestamps[k]),
+                    images,
+                    ep.actions[k],
+                    None if ep.states is None else ep.states[k],
+                    ep.task,
+                    encoded,
+                )
 
 
 def is_dataset(path: Path) -> bool:

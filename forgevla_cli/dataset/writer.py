@@ -1,8 +1,11 @@
-"""Append episodes to a dataset folder, each atomically, resumable after a crash.
+"""Append episodes to a dataset folder (a LeRobot v3.0 dataset, see :mod:`forgevla_cli.dataset.format`),
+each source atomically, resumable after a crash.
 
-Data files are written to a temp name and renamed into place; the manifest (``meta/episodes.parquet``)
-is rewritten last, so a crash leaves the dataset exactly as it was before the interrupted source. A
-re-run skips every source whose checksum the manifest already holds.
+Workers stage an episode's frames before its index is known; the commit writes its data file (with
+LeRobot's index columns) under a temp name and renames it into place, then rewrites the manifest (the
+episodes table), which is the commit; ``stats.json`` and the totals in ``info.json`` follow, and are
+repaired from the manifest when a writer opens a dataset a crash left behind. A re-run skips every
+source whose checksum the manifest already holds.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Protocol
 
@@ -22,13 +25,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
-from forgevla_cli.dataset.meta import holds_data, read_info, read_manifest
+from forgevla_cli.dataset.meta import holds_data, read_info, read_manifest, read_tasks
 from forgevla_cli.errors import DatasetError, ForgevlaError
 from forgevla_cli.fsutil import (
     atomic_write_json,
     file_mode,
     fsync_dir,
-    link_or_copy,
     missing_top,
     open_lock,
     remove_empty_folders,
@@ -37,7 +39,7 @@ from forgevla_cli.fsutil import (
 )
 
 if TYPE_CHECKING:
-    from forgevla_cli.dataset.reader import Dataset
+    from forgevla_cli.dataset.reader import Dataset, EpisodeRecord
 
 
 class EpisodeLike(Protocol):
@@ -55,7 +57,7 @@ class EpisodeLike(Protocol):
 
 @dataclass(frozen=True)
 class StagedEpisode:
-    """An episode's data file written under a staging name, with what the manifest and checks need."""
+    """An episode's frames written under a staging name, with what the manifest and checks need."""
 
     path: Path
     length: int
@@ -68,22 +70,61 @@ class StagedEpisode:
     state_dim: int | None
     fps: float
     task_confidence: float | None = None
+    stats: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+FPS_TOLERANCE = 0.05
+"""How far an episode's median frame rate may be from the dataset's fps (a log's jitter)."""
+IMAGE_STAT_FRAMES = 8
+"""Frames per episode and camera whose pixels go into the image statistics (evenly spaced; LeRobot too
+samples an episode's frames for them)."""
+
+
+def vector_stats(values: npt.NDArray[Any]) -> dict[str, Any]:
+    """LeRobot's per-feature statistics of a T x D array: min, max, mean, std (each D), count ([T])."""
+    v = np.asarray(values, dtype=np.float64)
+    return {
+        "min": v.min(0).tolist(),
+        "max": v.max(0).tolist(),
+        "mean": v.mean(0).tolist(),
+        "std": v.std(0).tolist(),
+        "count": [int(v.shape[0])],
+    }
+
+
+def image_stats(frames: list[bytes]) -> dict[str, Any]:
+    """Per-channel statistics of a few of the frames, in [0, 1] and shaped 3 x 1 x 1 as LeRobot's (a frame
+    that does not decode cleanly is a :class:`DatasetError` naming it; libjpeg's warnings are captured)."""
+    from forgevla_cli.imaging import DecodeError, decode_image, strictly
+
+    picks = np.unique(np.linspace(0, len(frames) - 1, min(IMAGE_STAT_FRAMES, len(frames))).round().astype(int))
+    decoded = []
+    for i in picks:
+        try:
+            decoded.append(strictly(decode_image, frames[i]).reshape(-1, 3))
+        except DecodeError as err:
+            raise DatasetError(f"frame {i}: {err}") from err
+    pixels = np.concatenate(decoded).astype(np.float64) / 255.0
+    out = vector_stats(pixels)
+    shaped = {k: [[[x]] for x in out[k]] for k in ("min", "max", "mean", "std")}
+    return {**shaped, "count": [len(picks)]}
 
 
 def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
-    """Write one episode's data file into ``staging`` (any process may do this; the writer commits it).
-
-    Data files hold no episode index: the manifest row that points at a file says which episode it is.
-    """
+    """Write one episode's frames into ``staging`` (any process may do this; the writer commits it), and
+    its statistics (the decoding for the image statistics runs here, in the worker)."""
     n = int(ep.timestamps.size)
     cameras = list(ep.images)
     state_dim = None if ep.states is None else int(ep.states.shape[1])
-    schema = fmt.sample_schema(cameras, int(ep.actions.shape[1]), state_dim)
+    schema = fmt.staged_schema(cameras, int(ep.actions.shape[1]), state_dim)
     columns: list[Any] = [pa.array(np.arange(n, dtype=np.int64)), pa.array(ep.timestamps.astype(np.int64))]
     columns += [pa.array(ep.images[cam], type=pa.binary()) for cam in cameras]
+    stats = {fmt.IMAGE_PREFIX + cam: image_stats(ep.images[cam]) for cam in cameras}
     if ep.states is not None:
         columns.append(_fixed_list(ep.states))
+        stats[fmt.STATE] = vector_stats(ep.states)
     columns.append(_fixed_list(ep.actions))
+    stats[fmt.ACTION] = vector_stats(ep.actions)
     staging.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix="episode-", suffix=".parquet", dir=staging)
     os.fchmod(fd, file_mode())
@@ -109,6 +150,7 @@ def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
         action_dim=int(ep.actions.shape[1]),
         state_dim=state_dim,
         fps=round(fps, 3),
+        stats=stats,
     )
 
 
@@ -117,22 +159,40 @@ def _fixed_list(values: npt.NDArray[np.float32]) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
 
 
-def stage_existing(ds: Dataset, row: dict[str, Any], staging: Path) -> StagedEpisode:
-    """An episode of another dataset (its manifest row), staged for this one without rewriting its data file."""
-    info = ds.info
-    staging.mkdir(parents=True, exist_ok=True)
-    return StagedEpisode(
-        path=link_or_copy(ds.data_path(row), staging),
-        length=int(row["length"]),
-        segment=row["segment"],
-        start_ns=int(row["start_ns"]),
-        end_ns=int(row["end_ns"]),
-        task=None,
-        cameras=info["cameras"],
-        action_dim=int(info["action_dim"]),
-        state_dim=info["state_dim"],
-        fps=float(info.get("fps") or 0.0),
+@dataclass
+class _Stored:
+    """An episode of another dataset, in the shape :func:`stage_episode` takes."""
+
+    images: dict[str, list[bytes]]
+    codecs: dict[str, str]
+    image_shapes: dict[str, tuple[int, int]]
+    actions: npt.NDArray[np.float32]
+    states: npt.NDArray[np.float32] | None
+    timestamps: npt.NDArray[np.int64]
+    segment: str
+    task: str | None
+
+
+def stage_existing(ds: Dataset, ep: EpisodeRecord, staging: Path, task: str | None = None) -> StagedEpisode:
+    """An episode of another dataset staged for this one (its frames as stored, not re-encoded): its data
+    file is written anew, with this dataset's episode and task indices."""
+    cams = ds.info["cameras"]
+    stored = _Stored(
+        ep.encoded_images,
+        {c: cams[c]["codec"] for c in ep.encoded_images},
+        {c: (cams[c]["height"], cams[c]["width"]) for c in ep.encoded_images},
+        ep.actions,
+        ep.states,
+        ep.timestamps,
+        ep.segment,
+        task,
     )
+    try:
+        staged = stage_episode(staging, stored)
+    except DatasetError as err:
+        raise DatasetError(f"{ds.root}: episode {ep.index}: {err}") from err
+    fps = ds.fps or staged.fps
+    return StagedEpisode(**{**staged.__dict__, "fps": fps})
 
 
 def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
@@ -143,7 +203,9 @@ def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -
         os.fsync(f.fileno())
 
 
-def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
+def write_parquet_atomic(
+    path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP, fsync_folder: bool = True
+) -> None:
     """Write ``table`` beside ``path`` under a temp name, fsync, and rename it into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = temp_beside(path)  # locked until renamed: no cleaner takes it meanwhile
@@ -155,7 +217,8 @@ def write_parquet_atomic(path: Path, table: pa.Table, row_group: int = fmt.ROW_G
         raise
     finally:
         os.close(fd)
-    fsync_dir(path.parent)
+    if fsync_folder:
+        fsync_dir(path.parent)
 
 
 class DatasetWriter:
@@ -163,7 +226,7 @@ class DatasetWriter:
     neither the lock file nor the staging folder behind when closed.
 
     Episodes are staged (:func:`stage_episode`, in any process) under :attr:`staging`, then committed
-    per source with :meth:`commit`: files are renamed into place and the manifest is rewritten last.
+    per source with :meth:`commit`: data files are written into place and the manifest is rewritten last.
     """
 
     def __init__(
@@ -184,17 +247,22 @@ class DatasetWriter:
         try:
             self.info: dict[str, Any] | None = _existing_info(root)
             _check_compatible(root, self.info, fingerprint, instructions)
-            self._rows: list[dict[str, Any]] = read_manifest(root).to_pylist()
+            self._rows: list[dict[str, Any]] = read_manifest(root, self.info) if self.info else []
+            self._tasks: list[str] = read_tasks(root) if self.info else list(instructions or [])
         except BaseException:
             self.close()
             raise
         self.fingerprint = fingerprint
         self.fps = fps
         self.fixed_instructions = list(instructions) if instructions is not None else None
-        # leftovers of a killed run: staged episodes and half-written metadata and report temp files
+        # leftovers of a killed run: staged episodes, half-written metadata and report temp files, data
+        # files no manifest row names, and metadata the manifest is ahead of
         shutil.rmtree(self.staging, ignore_errors=True)
-        remove_leftovers(root / "meta")
-        remove_leftovers(root)
+        for folder in [root, root / "meta", *root.glob("meta/episodes/chunk-*"), *root.glob("data/chunk-*")]:
+            remove_leftovers(folder)
+        self._remove_orphans()
+        if self.info is not None and self._rows and self.info.get("total_frames") != _total(self._rows):
+            self._write_meta(self.info)
         self._sources = {r["source_sha256"] for r in self._rows}
 
     def __enter__(self) -> DatasetWriter:
@@ -224,28 +292,38 @@ class DatasetWriter:
         """Whether a source with this checksum is already committed (so a re-run skips it)."""
         return sha256 in self._sources
 
+    def _remove_orphans(self) -> None:
+        """Data files past the manifest (renamed into place by a run killed before its commit): LeRobot
+        reads every file under ``data/``, so none may stay."""
+        data = self.root / "data"
+        if not data.is_dir():
+            return
+        named = {r["data_file"] for r in self._rows}
+        for path in sorted(data.glob("chunk-*/file-*.parquet")):
+            if path.relative_to(self.root).as_posix() not in named:
+                path.unlink()
+
     def _new_info(self, ep: StagedEpisode) -> dict[str, Any]:
-        features: dict[str, Any] = {"timestamp": {"dtype": "int64", "shape": [1], "unit": "ns"}}
-        for cam, c in ep.cameras.items():
-            features[fmt.IMAGE_PREFIX + cam] = {
-                "dtype": "image",
-                "shape": [c["height"], c["width"], 3],
-                "codec": c["codec"],
-            }
-        if ep.state_dim is not None:
-            features[fmt.STATE] = {"dtype": "float32", "shape": [ep.state_dim]}
-        features[fmt.ACTION] = {"dtype": "float32", "shape": [ep.action_dim]}
+        fps = self.fps or ep.fps
         return {
+            "codebase_version": fmt.CODEBASE_VERSION,
+            "robot_type": None,
+            "total_episodes": 0,
+            "total_frames": 0,
+            "total_tasks": 0,
+            "chunks_size": fmt.CHUNK_SIZE,
+            "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 500,
+            "fps": int(fps) if float(fps).is_integer() else fps,
+            "splits": {},
+            "data_path": fmt.DATA_PATH,
+            "video_path": None,
+            "features": fmt.features(ep.cameras, ep.action_dim, ep.state_dim),
             "format": fmt.FORMAT_NAME,
             "format_version": fmt.FORMAT_VERSION,
-            "codebase_version": "v3.0",
-            "fps": self.fps or ep.fps,
             "cameras": ep.cameras,
             "action_dim": ep.action_dim,
             "state_dim": ep.state_dim,
-            "features": features,
-            "chunks_size": fmt.CHUNK_SIZE,
-            "data_path": fmt.DATA_PATH,
             "instructions": self.fixed_instructions,
             "ingest": self.fingerprint,
         }
@@ -270,6 +348,12 @@ class DatasetWriter:
             raise DatasetError(
                 f"{source}: state dimension {ep.state_dim} differs from the dataset's {info['state_dim']}"
             )
+        fps = float(info.get("fps") or 0.0)
+        if fps > 0 and ep.fps > 0 and abs(ep.fps / fps - 1) > FPS_TOLERANCE:
+            raise DatasetError(
+                f"{source}: {ep.fps:g} frames/s, the dataset's are {fps:g} (LeRobot's timestamps are "
+                "frame_index / fps: ingest at one --rate)"
+            )
 
     def commit(self, source: str, sha256: str, staged: Sequence[StagedEpisode]) -> list[int]:
         """Move one source's staged episodes into place and record them in the manifest (all or none)."""
@@ -285,8 +369,8 @@ class DatasetWriter:
         staged files are removed).
         """
         info = self.info
-        info_changed = False
         instructions: list[str] = list((info or {}).get("instructions") or [])
+        tasks = list(self._tasks)
         rows = list(self._rows)
         shas: list[str] = []
         folders: set[Path] = set()
@@ -306,42 +390,56 @@ class DatasetWriter:
                 continue
             if candidate is not info:
                 assert candidate is not None
-                info, info_changed = candidate, True
+                info = candidate
                 instructions = list(candidate.get("instructions") or [])
                 # described before any data file lands: a crash in between leaves an empty dataset, never
                 # data files without the info.json that describes them (which is refused)
                 atomic_write_json(self.root / fmt.INFO, candidate)
             indices = []
             for ep in staged:
+                assert info is not None
                 index = len(rows)
-                rel = fmt.data_file(index)
-                target = self.root / rel
-                target.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(ep.path, target)
-                folders.add(target.parent)
+                label = ep.task if ep.task is not None else fmt.NO_TASK
+                if label not in tasks:
+                    tasks.append(label)
+                    # the task table before the data file that uses its index
+                    write_parquet_atomic(self.root / fmt.TASKS, _tasks_table(tasks))
                 task_index = -1
                 if ep.task is not None:
                     if ep.task not in instructions:
                         instructions.append(ep.task)
-                        info_changed = True
                     task_index = instructions.index(ep.task)
-                rows.append(
-                    {
-                        "episode_index": index,
-                        "length": ep.length,
-                        "data_file": rel,
-                        "source": source,
-                        "source_sha256": sha256,
-                        "segment": ep.segment,
-                        "start_ns": ep.start_ns,
-                        "end_ns": ep.end_ns,
-                        "task": ep.task,
-                        "task_index": task_index,
-                        "task_confidence": (
-                            ep.task_confidence if ep.task_confidence is not None else 1.0 if ep.task else None
-                        ),
-                    }
-                )
+                start = rows[-1]["dataset_to_index"] if rows else 0
+                rel = fmt.data_file(index)
+                target = self.root / rel
+                frames = _data_table(ep, index, start, tasks.index(label), float(info["fps"]))
+                write_parquet_atomic(target, frames, fsync_folder=False)
+                ep.path.unlink(missing_ok=True)
+                folders.add(target.parent)
+                row = {
+                    "episode_index": index,
+                    "tasks": [label],
+                    "length": ep.length,
+                    "data/chunk_index": index // fmt.CHUNK_SIZE,
+                    "data/file_index": index % fmt.CHUNK_SIZE,
+                    "dataset_from_index": start,
+                    "dataset_to_index": start + ep.length,
+                    "meta/episodes/chunk_index": 0,
+                    "meta/episodes/file_index": 0,
+                    "source": source,
+                    "source_sha256": sha256,
+                    "segment": ep.segment,
+                    "start_ns": ep.start_ns,
+                    "end_ns": ep.end_ns,
+                    "task": ep.task,
+                    "task_index": task_index,
+                    "task_confidence": (
+                        ep.task_confidence if ep.task_confidence is not None else 1.0 if ep.task else None
+                    ),
+                    "data_file": rel,
+                }
+                row.update(_episode_stats(ep, frames))
+                rows.append(row)
                 indices.append(index)
             results.append(indices)
             shas.append(sha256)
@@ -350,14 +448,127 @@ class DatasetWriter:
         for folder in folders:
             fsync_dir(folder)
         assert info is not None
-        if info_changed:
-            info["instructions"] = instructions or None
-            atomic_write_json(self.root / fmt.INFO, info)
-        write_parquet_atomic(self.root / fmt.EPISODES, pa.Table.from_pylist(rows, schema=fmt.EPISODES_SCHEMA))
-        self.info = info
-        self._rows = rows
+        info["instructions"] = instructions or None
+        write_parquet_atomic(self.root / fmt.EPISODES, _manifest_table(rows))
+        self._rows, self._tasks = rows, tasks
+        self._write_meta(info)
         self._sources.update(shas)
         return results
+
+    def _write_meta(self, info: dict[str, Any]) -> None:
+        """``stats.json`` and ``info.json``'s totals, from the manifest (after it: a crash in between is
+        repaired by the next writer)."""
+        rows = self._rows
+        atomic_write_json(self.root / fmt.STATS, aggregate_stats(rows))
+        n = len(rows)
+        info = {k: v for k, v in info.items() if k != "layout"}
+        info.update(
+            total_episodes=n, total_frames=_total(rows), total_tasks=len(self._tasks), splits={"train": f"0:{n}"}
+        )
+        atomic_write_json(self.root / fmt.INFO, info)
+        self.info = {**info, "layout": "v3"}
+
+
+def _total(rows: list[dict[str, Any]]) -> int:
+    return int(rows[-1]["dataset_to_index"]) if rows else 0
+
+
+PANDAS_INDEX = {
+    "index_columns": ["task"],
+    "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+                        "metadata": {"encoding": "UTF-8"}}],
+    "columns": [
+        {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
+         "metadata": None},
+        {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+    ],
+    "creator": {"library": "pyarrow", "version": pa.__version__},
+    "pandas_version": "2.2.0",
+}  # fmt: skip
+"""The pandas metadata that makes ``pandas.read_parquet`` (LeRobot's ``load_tasks``) index the task table
+by the task string, as the file LeRobot writes with pandas does."""
+
+
+def _tasks_table(tasks: list[str]) -> pa.Table:
+    """``meta/tasks.parquet`` as LeRobot writes it: task_index, and the task string as the pandas index."""
+    import json
+
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "task": pa.array(tasks, pa.string())})
+    return table.replace_schema_metadata({b"pandas": json.dumps(PANDAS_INDEX).encode()})
+
+
+def _data_table(ep: StagedEpisode, index: int, start: int, task_index: int, fps: float) -> pa.Table:
+    """A staged episode's frames with LeRobot's columns: images as {bytes, path} structs, timestamp
+    (frame_index / fps, float32 seconds), episode, global frame and task indices."""
+    try:
+        staged = pq.read_table(ep.path)
+    except (OSError, pa.ArrowException) as err:
+        raise DatasetError(f"{ep.path}: cannot read a staged episode: {err}") from err
+    n = staged.num_rows
+    frame = np.arange(n, dtype=np.int64)
+    columns: dict[str, Any] = {}
+    for name in staged.column_names:
+        col = staged.column(name).combine_chunks()
+        if name.startswith(fmt.IMAGE_PREFIX):
+            col = pa.StructArray.from_arrays([col, pa.nulls(n, pa.string())], fields=list(fmt.IMAGE_STRUCT))
+        if name not in ("frame_index", fmt.LOG_TIME):
+            columns[name] = col
+    seconds = (frame / fps if fps > 0 else np.zeros(n)).astype(np.float32)
+    columns["timestamp"] = pa.array(seconds, pa.float32())
+    columns["frame_index"] = pa.array(frame)
+    columns["episode_index"] = pa.array(np.full(n, index, np.int64))
+    columns["index"] = pa.array(start + frame)
+    columns["task_index"] = pa.array(np.full(n, task_index, np.int64))
+    columns[fmt.LOG_TIME] = staged.column(fmt.LOG_TIME).combine_chunks()
+    return pa.table(columns)
+
+
+INDEX_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+def _episode_stats(ep: StagedEpisode, frames: pa.Table) -> dict[str, Any]:
+    """The manifest's ``stats/<feature>/<stat>`` columns of one episode."""
+    stats = dict(ep.stats)
+    for name in INDEX_FEATURES:
+        stats[name] = vector_stats(frames.column(name).to_numpy()[:, None])
+    return {f"stats/{feature}/{k}": v for feature, s in stats.items() for k, v in s.items()}
+
+
+def aggregate_stats(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``meta/stats.json``: each feature's statistics over every episode (count-weighted mean, the pooled
+    standard deviation, the extremes), as LeRobot's ``aggregate_stats``."""
+    features = sorted({k.split("/")[1] for r in rows for k in r if k.startswith("stats/") and k.endswith("/mean")})
+    out: dict[str, dict[str, Any]] = {}
+    for feature in features:
+        have = [r for r in rows if r.get(f"stats/{feature}/mean") is not None]
+
+        def get(key: str, feature: str = feature, have: list[dict[str, Any]] = have) -> list[npt.NDArray[np.float64]]:
+            return [np.asarray(r[f"stats/{feature}/{key}"], dtype=np.float64) for r in have]
+
+        counts = np.array([c.sum() for c in get("count")])
+        means, stds = np.stack(get("mean")), np.stack(get("std"))
+        w = (counts / counts.sum()).reshape(-1, *([1] * (means.ndim - 1)))
+        mean = (w * means).sum(0)
+        var = (w * (stds**2 + (means - mean) ** 2)).sum(0)
+        out[feature] = {
+            "min": np.stack(get("min")).min(0).tolist(),
+            "max": np.stack(get("max")).max(0).tolist(),
+            "mean": mean.tolist(),
+            "std": np.sqrt(var).tolist(),
+            "count": [int(counts.sum())],
+        }
+    return out
+
+
+def _manifest_table(rows: list[dict[str, Any]]) -> pa.Table:
+    """The episodes table: LeRobot's and forgevla's fixed columns, then the statistics columns."""
+    stats = sorted({k for r in rows for k in r if k.startswith("stats/")})
+    fixed = fmt.EPISODES_SCHEMA
+    columns = [pa.array([r[f.name] for r in rows], f.type) for f in fixed]
+    table = pa.Table.from_arrays(columns, schema=fixed)
+    for name in stats:
+        table = table.append_column(name, pa.array([r.get(name) for r in rows]))
+    return table
 
 
 def _diff(old: dict[str, Any], new: dict[str, Any]) -> str:
@@ -391,7 +602,15 @@ def _existing_info(root: Path) -> dict[str, Any] | None:
     A folder with data but no info.json is refused: writing a fresh one would describe the next episode,
     not the frames and dimensions already stored."""
     if (root / fmt.INFO).exists():
-        return read_info(root)
+        info = read_info(root)
+        if info["layout"] == "legacy":
+            raise DatasetError(
+                f"{root}: a forgevla format-1 dataset, which this forgevla reads but does not add to; write to "
+                f"another --out (`forgevla ingest {root} --out NEW` converts it to LeRobot v3.0)"
+            )
+        if info["layout"] == "lerobot":
+            raise DatasetError(f"{root}: a LeRobot dataset another tool wrote; forgevla adds only to its own")
+        return info
     if holds_data(root):
         raise DatasetError(
             f"{root}: holds dataset files but no {fmt.INFO}; refused (restore it, or write to another folder)"

@@ -308,31 +308,14 @@ class Experiment:
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
         )
 
-    def _server_refine(self, method: Method, folder: Path, r: int) -> Callable[[dict[str, Any], dict[str, Any]], None]:
-        """The server's own training of the aggregate on the public seed set (``server_epochs``), with its
-        optimiser state carried between rounds like a site's."""
-        from dataclasses import replace as with_
+    def _server_refine(self, method: Method, folder: Path, r: int) -> Any:
+        """The server's training of the aggregate on the public seed set (``server_epochs``), through
+        the same function as ``forgevla aggregate --seed-set``."""
+        from forgevla_cli.jobs.aggregate import seed_set_refine
 
-        from forgevla_cli.jobs.local_round import save_carried
-        from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
-        from forgevla_cli.training.policy import train_round
-
-        def refine(result: dict[str, Any], report: dict[str, Any]) -> None:
-            model = policy_from_checkpoint(result)
-            options = with_(
-                self._options(method, self.cfg.seed * 100_000 + 1000 * r + 999),
-                epochs=method.server_epochs,
-                prox_mu=0.0,
-            )
-            carried = self.carried(folder, "server", r)
-            data = self.data("seed-set", result)
-            metrics, _ = train_round(model, data, list(result["instructions"]), result["bank"], options, None, carried)
-            if carried is not None:
-                save_carried(folder / "sites" / "server.optimizer.pt", carried, r)
-            result["params"] = stored_params(model)
-            report["server_refine"] = metrics
-
-        return refine
+        state = folder / "sites" / "server.optimizer.pt" if self.cfg.carry_optimizer else None
+        options = self._options(method, self.cfg.seed * 100_000 + 1000 * r + 999)
+        return seed_set_refine(self.base / "data" / "seed-set", method.server_epochs, state, r, options)
 
     def central_round(self, method: Method, folder: Path, r: int) -> None:
         from forgevla_cli.federated.checkpoint import (

@@ -15,6 +15,7 @@ from forgevla_cli.federated.checkpoint import next_checkpoint_path, publish_chec
 from forgevla_cli.federated.options import AggregateOptions
 from forgevla_cli.federated.update import UpdateError, gather
 from forgevla_cli.fsutil import FolderBusy, folder_lock
+from forgevla_cli.training.options import RoundOptions
 
 SERVER_LOCK = ".forgevla-server.lock"
 """Held by the server step in the checkpoint folder: two aggregations at once are refused."""
@@ -46,6 +47,43 @@ class Published:
     rejected: Rejected
 
 
+Refine = Callable[[dict[str, Any], dict[str, Any]], None]
+"""Changes an aggregate (and its report) in place before the server step writes it."""
+REFINE_STATE = "server-refine.optimizer.pt"
+"""Beside the global checkpoints: the optimiser state of the server's training on its seed set."""
+
+
+def seed_set_refine(
+    seed_set: Path, epochs: int, state_file: Path | None, round_index: int, options: RoundOptions | None = None
+) -> Refine:
+    """The server's own training of the aggregate on the public seed set it already holds, ``epochs``
+    passes per round (task loss, and the CP loss against the refreshed bank when ``alpha_cp`` > 0),
+    its AdamW state carried between rounds in ``state_file`` like a site's (None: a fresh one).
+
+    Client drift at several local epochs pulls the average towards each site's few tasks; a few steps on
+    a set that holds every task pull it back (pipelines/experiments/RESULTS.md, "server seed step")."""
+    from dataclasses import replace
+
+    from forgevla_cli.jobs.local_round import load_carried, save_carried
+    from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
+    from forgevla_cli.training.options import round_options
+    from forgevla_cli.training.policy import site_data, train_round
+
+    base = replace(options or round_options({"seed": 1_000_003 * (round_index + 1)}), epochs=epochs, prox_mu=0.0)
+
+    def refine(result: dict[str, Any], report: dict[str, Any]) -> None:
+        model = policy_from_checkpoint(result)
+        data = site_data(result, seed_set, model)
+        carried = load_carried(state_file, round_index) if state_file is not None else None
+        metrics, _ = train_round(model, data, list(result["instructions"]), result["bank"], base, None, carried)
+        if carried is not None and state_file is not None:
+            save_carried(state_file, carried, round_index)
+        result["params"] = stored_params(model)
+        report["server_refine"] = {"seed_set": str(seed_set), "episodes": data.episodes, **metrics}
+
+    return refine
+
+
 def server_step(
     global_path: Path,
     checkpoint: dict[str, Any],
@@ -57,7 +95,7 @@ def server_step(
     on_rejected: Callable[[Rejected], None] | None = None,
     report_extra: dict[str, Any] | None = None,
     unread: Sequence[tuple[str, str]] = (),
-    refine: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+    refine: Refine | None = None,
 ) -> Published:
     """Aggregate ``updates`` of the round of ``checkpoint`` into ``target`` (default: the next
         ``global-NNNN.pt`` beside it). ``on_rejected`` hears of the updates left out as each check finds them;
@@ -88,7 +126,7 @@ def _step(
     on_rejected: Callable[[Rejected], None],
     report_extra: dict[str, Any],
     unread: Rejected,
-    refine: Callable[[dict[str, Any], dict[str, Any]], None] | None,
+    refine: Refine | None,
 ) -> Published:
     if target.exists():
         raise UsageError(f"{target}: exists; the server never writes over a checkpoint")

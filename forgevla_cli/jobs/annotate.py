@@ -87,13 +87,18 @@ def _dataset_sources(root: Path, staging: Path, done: set[str], camera: str) -> 
     for sha, indices in groups.items():
         work = SourceWork(rows[indices[0]]["source"], sha)
         if sha not in done:
-            for i in indices:
-                ep = ds.episode(i)
-                staged = stage_existing(ds, rows[i], staging)
-                where = f"{root}: episode {rows[i]['episode_index']}"
-                work.episodes.append(
-                    Pending(staged, rows[i]["source"], sha, ep.encoded_images[camera], ep.actions, where)
-                )
+            try:
+                for i in indices:
+                    ep = ds.episode(i)
+                    staged = stage_existing(ds, ep, staging)
+                    where = f"{root}: episode {rows[i]['episode_index']}"
+                    work.episodes.append(
+                        Pending(staged, rows[i]["source"], sha, ep.encoded_images[camera], ep.actions, where)
+                    )
+            except DatasetError as err:  # this source fails alone (--keep-going goes on with the others)
+                for p in work.episodes:
+                    p.staged.path.unlink(missing_ok=True)
+                work.episodes, work.error = [], str(err)
         yield work
 
 

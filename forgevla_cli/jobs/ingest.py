@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode
+from forgevla_cli.dataset.reader import Dataset
+from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode, stage_existing
 from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError
 from forgevla_cli.fsutil import check_output_paths, hash_files
 from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
@@ -120,21 +121,36 @@ def ingest(
     keep_going: bool = False,
     on_file: Callable[[FileOutcome], None] | None = None,
     on_start: Callable[[int], None] | None = None,
+    drop_tasks: bool = False,
 ) -> IngestReport:
-    """Ingest every log under ``inputs`` into the dataset at ``out``.
+    """Ingest every log under ``inputs``, and every episode of the datasets among them (forgevla's, of
+    either format, or LeRobot v3.0 ones another tool wrote), into the dataset at ``out``.
+
+    A dataset's episodes come first, as stored (frames not re-encoded), grouped by their source, with
+    their tasks unless ``drop_tasks`` (a labelled dataset standing in for an unannotated archive).
 
     Files are extracted in ``workers`` processes and committed in input order, so the dataset does not
     depend on the worker count. Without ``keep_going`` the first failing file stops the job (what was
     committed before it stays, and a re-run resumes).
     """
+    from forgevla_cli.dataset.reader import is_dataset, open_dataset
+
     check_output_paths(inputs, out)
-    logs = discover(inputs)
+    datasets = [open_dataset(p) for p in inputs if is_dataset(p)]
+    logs = discover([p for p in inputs if not is_dataset(p)])
     if on_start:
-        on_start(len(logs))
+        on_start(len(logs) + sum(len(_by_source(ds)) for ds in datasets))
     report = IngestReport(out=str(out))
-    if not logs:
-        raise UsageError(f"no logs found under {', '.join(str(p) for p in inputs)}")
+    if not logs and not any(len(ds) for ds in datasets):
+        raise UsageError(f"no logs or episodes found under {', '.join(str(p) for p in inputs)}")
     with DatasetWriter(out, options.fingerprint(), fps=options.rate) as writer:
+        for ds in datasets:
+            for outcome in _ingest_dataset(ds, writer, drop_tasks):
+                report.files.append(outcome)
+                if on_file:
+                    on_file(outcome)
+                if outcome.status == "failed" and not keep_going:
+                    return report
         known = writer.sources
 
         def commit(batch: list[tuple[LogFile, Answer]]) -> list[FileOutcome]:
@@ -174,6 +190,33 @@ def ingest(
             if stop:
                 break
     return report
+
+
+def _by_source(ds: Dataset) -> dict[str, list[int]]:
+    groups: dict[str, list[int]] = {}
+    for i, row in enumerate(ds.rows):
+        groups.setdefault(row["source_sha256"], []).append(i)
+    return groups
+
+
+def _ingest_dataset(ds: Dataset, writer: DatasetWriter, drop_tasks: bool) -> Iterator[FileOutcome]:
+    """A dataset's episodes into ``writer``, one commit per source (skipped when already there)."""
+    for sha, indices in _by_source(ds).items():
+        source = ds.rows[indices[0]]["source"]
+        name = f"{ds.root}: {source}" if source != str(ds.root) else f"{ds.root}: episode {indices[0]}"
+        if writer.has_source(sha):
+            yield FileOutcome(name, "skipped")
+            continue
+        try:
+            staged = []
+            for i in indices:
+                ep = ds.episode(i)
+                staged.append(stage_existing(ds, ep, writer.staging, None if drop_tasks else ep.task))
+            writer.commit(source, sha, staged)
+        except ForgevlaError as err:
+            yield FileOutcome(name, "failed", error=str(err), error_code=err.exit_code)
+            continue
+        yield FileOutcome(name, "ok", len(staged), sum(s.length for s in staged))
 
 
 def extract_in_order(

@@ -121,6 +121,13 @@ def inspect_hdf5(log: LogFile) -> dict[str, Any]:
         }
 
 
+STORAGE = {
+    "v3": "LeRobot v3.0 (forgevla format 2)",
+    "lerobot": "LeRobot v3.0 (written by another tool)",
+    "legacy": "forgevla format 1 (before LeRobot v3.0; forgevla ingest DIR --out NEW converts it)",
+}
+
+
 def inspect_dataset(path: Path) -> dict[str, Any]:
     """Format, episodes, samples, cameras, dimensions and tasks of a dataset folder."""
     ds = open_dataset(path)
@@ -131,7 +138,7 @@ def inspect_dataset(path: Path) -> dict[str, Any]:
     return {
         "path": str(path),
         "kind": "dataset",
-        "storage": f"{ds.info['format']} v{ds.info['format_version']}",
+        "storage": STORAGE[ds.layout],
         "episodes": len(ds),
         "samples": ds.num_samples,
         "sources": len(sources),

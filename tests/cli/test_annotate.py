@@ -70,13 +70,13 @@ def test_annotate_short_form_in_a_site_folder(trained: tuple[Path, Path], tmp_pa
     assert report["per_instruction"] == {"do task 0": 3, "do task 1": 3, "do task 2": 3}
     assert sum(report["confidence_histogram"]["counts"]) == 9
     # labels -> accuracy and a confusion matrix; a re-run skips everything and keeps the dataset
-    before = (site / "triplets" / "meta" / "episodes.parquet").read_bytes()
+    before = (site / "triplets" / "meta" / "episodes" / "chunk-000" / "file-000.parquet").read_bytes()
     code, out, err = run("annotate", "logs/", "--out", "triplets/", "--labels", "truth.json", "--json", cwd=site)
     assert code == 0, err
     summary = json.loads(out)
     assert summary["accuracy"] == 1.0 and summary["sources"] == {"skipped": 9}
     assert summary["confusion"] == [[3, 0, 0], [0, 3, 0], [0, 0, 3]]
-    assert (site / "triplets" / "meta" / "episodes.parquet").read_bytes() == before
+    assert (site / "triplets" / "meta" / "episodes" / "chunk-000" / "file-000.parquet").read_bytes() == before
 
 
 def test_confidence_rejection_and_resume_from_an_episodes_dataset(trained: tuple[Path, Path], tmp_path: Path) -> None:
@@ -91,7 +91,7 @@ def test_confidence_rejection_and_resume_from_an_episodes_dataset(trained: tuple
     summary = json.loads(out)
     assert summary["accepted"] == 0 and summary["rejected"] == 6
     assert {r["reason"].split()[0] for r in summary["rejected_episodes"]} == {"confidence"}
-    assert not (tmp_path / "all-rejected" / "meta" / "episodes.parquet").exists()
+    assert not (tmp_path / "all-rejected" / "meta" / "episodes" / "chunk-000" / "file-000.parquet").exists()
     # a re-run does not classify them again
     code, out, _ = run("annotate", "episodes", "--out", "all-rejected", "--classifier", clf,
                        "--min-confidence", "1", "--json", cwd=tmp_path)  # fmt: skip
@@ -148,10 +148,11 @@ def _damage_frames(episodes: Path, episode: int, frames: list[int], how: Callabl
     path = episodes / fmt.data_file(episode)
     table = pq.read_table(path)
     col = fmt.IMAGE_PREFIX + "front"
-    images = table.column(col).to_pylist()
+    images = [x["bytes"] for x in table.column(col).to_pylist()]
     for k in frames:
         images[k] = how(images[k])
-    pq.write_table(table.set_column(table.column_names.index(col), col, pa.array(images, pa.binary())), path)
+    structs = pa.array([{"bytes": b, "path": None} for b in images], fmt.IMAGE_STRUCT)
+    pq.write_table(table.set_column(table.column_names.index(col), col, structs), path)
 
 
 def test_a_corrupt_frame_fails_its_source_in_one_line(trained: tuple[Path, Path], tmp_path: Path) -> None:

@@ -395,9 +395,10 @@ def test_local_round_refuses_a_damaged_stored_frame_in_one_line(fed: Path, tmp_p
     data = sorted((site / "data").rglob("*.parquet"))[0]
     table = pq.read_table(data)
     column = next(n for n in table.column_names if n.startswith("observation.images."))
-    frames = table.column(column).to_pylist()
+    frames = [x["bytes"] for x in table.column(column).to_pylist()]
     frames[1] = frames[1][: len(frames[1]) // 2] + b"\xff\xd9"  # ends like a JPEG, half its data gone
-    table = table.set_column(table.column_names.index(column), column, pa.array(frames, pa.binary()))
+    structs = pa.array([{"bytes": b, "path": None} for b in frames], table.schema.field(column).type)
+    table = table.set_column(table.column_names.index(column), column, structs)
     pq.write_table(table, data)
     proc = subprocess.run(
         [sys.executable, "-m", "forgevla_cli", "local-round", str(site), "--global", str(_g(fed)), "--out",

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +56,7 @@ def test_a_successful_run_leaves_no_lock_or_staging(dataset: Path) -> None:
 def test_data_without_info_json_is_refused_never_redescribed(dataset: Path, remove: str) -> None:
     (dataset / fmt.INFO).unlink()
     if remove == "meta":
-        (dataset / fmt.EPISODES).unlink()
-        (dataset / "meta").rmdir()
+        shutil.rmtree(dataset / "meta")
     if remove == "all-but-a-parquet":
         (dataset / fmt.EPISODES).rename(dataset / "stray.parquet")
         for p in sorted(dataset.rglob("*"), key=lambda p: -len(p.parts)):
@@ -136,29 +136,38 @@ def _edit_manifest(ds: Path, column: str, values: list[Any], type_: pa.DataType 
 
 def test_data_file_outside_the_dataset_is_never_opened(dataset: Path, tmp_path: Path) -> None:
     first = fmt.data_file(0)
-    outside = tmp_path / "elsewhere.parquet"
-    outside.write_bytes((dataset / first).read_bytes())
+    outside = tmp_path / "elsewhere" / "chunk-000"
+    outside.mkdir(parents=True)
+    (outside / "file-000.parquet").write_bytes((dataset / first).read_bytes())
     manifest = dataset / fmt.EPISODES
+    template = fmt.DATA_PATH.removeprefix("data/")
     cases = [
-        (str(outside), f"'data_file' {str(outside)!r} is not a plain relative path"),
-        ("../elsewhere.parquet", "'data_file' '../elsewhere.parquet' is not a plain relative path"),
-        ("data/link.parquet", "'data_file' 'data/link.parquet' resolves outside the dataset folder"),
-        ("", "'data_file' is not a path"),
-        ("data/loop-a", "'data_file' 'data/loop-a' cannot be resolved"),
-    ]
-    (dataset / "data" / "link.parquet").symlink_to(outside)
-    (dataset / "data" / "loop-a").symlink_to(dataset / "data" / "loop-b")
-    (dataset / "data" / "loop-b").symlink_to(dataset / "data" / "loop-a")
+        (f"{tmp_path}/elsewhere/{template}", f"'data_file' {str(outside / 'file-000.parquet')!r} is not a plain "
+         "relative path"),
+        (f"../elsewhere/{template}", "'data_file' '../elsewhere/chunk-000/file-000.parquet' is not a plain relative "
+         "path"),
+        (f"link/{template}", "'data_file' 'link/chunk-000/file-000.parquet' resolves outside the dataset folder"),
+        (f"loop-a/{template}", "'data_file' 'loop-a/chunk-000/file-000.parquet' cannot be resolved"),
+    ]  # fmt: skip
+    (dataset / "link").symlink_to(tmp_path / "elsewhere")
+    (dataset / "loop-a").symlink_to(dataset / "loop-b")
+    (dataset / "loop-b").symlink_to(dataset / "loop-a")
     for value, problem in cases:
-        _edit_manifest(dataset, "data_file", [value, fmt.data_file(1)])
+        _edit_info(dataset, {"data_path": value})
         code, out, err = run("inspect", dataset)
-        assert (code, out) == (1, "") and err.startswith(f"ERROR: {manifest}: row 0: {problem}"), value
+        assert (code, out) == (1, "") and err.startswith(f"ERROR: {manifest}: row 0: {problem}"), (value, err)
         assert len(err.splitlines()) == 1, err
         code, _, err = _ingest_next(dataset)
         assert code == 1 and err.startswith(f"ERROR: {manifest}: row 0: {problem}") and len(err.splitlines()) == 1
+    # a template may name only the chunk and file indices
+    for value in ["data/{chunk_index.__class__}/{file_index}.parquet", "data/{0}/{chunk_index}{file_index}.parquet",
+                  "data/{chunk_index}.json"]:  # fmt: skip
+        _edit_info(dataset, {"data_path": value})
+        code, out, err = run("inspect", dataset)
+        assert code == 1 and err.startswith(f"ERROR: {dataset / fmt.INFO}: 'data_path' "), err
     # a symlink that stays inside the dataset is a path like any other
-    (dataset / "data" / "inside.parquet").symlink_to(dataset / first)
-    _edit_manifest(dataset, "data_file", ["data/inside.parquet", fmt.data_file(1)])
+    (dataset / "inside").symlink_to(dataset / "data")
+    _edit_info(dataset, {"data_path": f"inside/{template}"})
     assert len(open_dataset(dataset).episode(0)) == 6
 
 

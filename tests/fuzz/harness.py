@@ -227,7 +227,7 @@ SERVER_OUTS = ("global/global-0001.pt", "global/global-0001.pt.sha256", "global/
                "global/global-0000.pt.sha256", "global/.forgevla-server.lock")  # fmt: skip
 HDF5 = "put_the_bowl_on_the_plate_demo.hdf5"
 HDF5_MAP = ("--camera", "agentview_rgb", "--state", "joint_states")
-TRIPLETS = ("triplets/meta/info.json", "triplets/meta/episodes.parquet", *(
+TRIPLETS = ("triplets/meta/info.json", "triplets/meta/episodes/chunk-000/file-000.parquet", *(
     f"triplets/data/chunk-000/file-{i:03d}.parquet" for i in range(4)))  # fmt: skip
 ROUND = ("local-round", "triplets", "--global", "global", "--out", "out/u.pt", "--client", "a", *corpus.QUICK_ROUND)
 

@@ -111,7 +111,7 @@ def test_ingest_after_a_killed_ingest_leaves_no_staging_or_temp_file(seeds: Path
     staged = tmp_path / "ds" / ".staging" / "episode-abc.parquet"
     staged.parent.mkdir()
     staged.write_bytes(b"half an episode")  # what a killed ingest's worker leaves
-    killed_write(tmp_path / "ds" / "meta" / "episodes.parquet")
+    killed_write(tmp_path / "ds" / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     killed_write(tmp_path / "ds" / "annotate-report.json")
     outcome, code, err = harness.run_command(("ingest", "one.bag", "--out", "ds"), tmp_path, 120)
     assert (outcome, code) == ("ok", 0), err
@@ -157,6 +157,6 @@ def test_files_get_the_umasks_mode_or_0600_when_private(
     for folder in ("server", "site", "episodes", "annotated"):
         written.update({f"{folder}/{k}": v for k, v in _modes(tmp_path / folder).items()})
     assert {"server/global-0001.pt", "server/global-0001.json", "site/u.pt", "episodes/meta/info.json",
-            "episodes/meta/episodes.parquet", "episodes/data/chunk-000/file-000.parquet",
+            "episodes/meta/episodes/chunk-000/file-000.parquet", "episodes/data/chunk-000/file-000.parquet",
             "annotated/annotate-report.json", "annotated/data/chunk-000/file-000.parquet"} <= set(written)  # fmt: skip
     assert {k: oct(v) for k, v in written.items() if v != mode} == {}

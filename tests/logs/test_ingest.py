@@ -107,12 +107,12 @@ def test_resume_skips_committed_logs(tmp_path: Path) -> None:
     out = tmp_path / "out"
     first = ingest([logs[0]], out, _opts())
     assert [f.status for f in first.files] == ["ok"]
-    before = (out / "meta/episodes.parquet").read_bytes()
+    before = (out / "meta/episodes/chunk-000/file-000.parquet").read_bytes()
     again = ingest([tmp_path / "in"], out, _opts())
     assert [f.status for f in again.files] == ["skipped", "ok", "ok"]
     ds = open_dataset(out)
     assert [r["source"] for r in ds.rows] == [str(p) for p in logs]
-    assert before != (out / "meta/episodes.parquet").read_bytes()
+    assert before != (out / "meta/episodes/chunk-000/file-000.parquet").read_bytes()
     third = ingest([tmp_path / "in"], out, _opts())
     assert [f.status for f in third.files] == ["skipped"] * 3
     assert len(open_dataset(out)) == 3
@@ -135,7 +135,7 @@ def test_parallel_equals_serial(tmp_path: Path) -> None:
         write_basic_log(folder / f"{i}{suffix}", storage, frames=6 + i)
     ingest([folder], tmp_path / "serial", _opts(), workers=1)
     ingest([folder], tmp_path / "parallel", _opts(), workers=2)
-    for rel in ["meta/episodes.parquet", "meta/info.json"]:
+    for rel in ["meta/episodes/chunk-000/file-000.parquet", "meta/info.json"]:
         assert (tmp_path / "serial" / rel).read_bytes() == (tmp_path / "parallel" / rel).read_bytes()
     s, p = open_dataset(tmp_path / "serial"), open_dataset(tmp_path / "parallel")
     for a, b in zip(s.episodes(), p.episodes(), strict=True):
@@ -180,10 +180,10 @@ def test_interrupt_keeps_committed_work_and_resume_completes(tmp_path: Path, mon
     # what a hard kill can leave behind: a staged episode and a half-written manifest temp file
     (out / ".staging").mkdir()
     (out / ".staging" / "episode-x.parquet").write_bytes(b"partial")
-    (out / "meta" / ".episodes.parquet.abc.tmp").write_bytes(b"partial")
+    (out / "meta" / "episodes" / "chunk-000" / ".file-000.parquet.abc.tmp").write_bytes(b"partial")
     report = ingest([folder], out, _opts())
     assert [f.status for f in report.files] == ["skipped", "skipped", "ok", "ok"]
-    assert not list((out / "meta").glob(".*.tmp"))
+    assert not list((out / "meta").rglob(".*.tmp"))
     a, b = open_dataset(tmp_path / "clean"), open_dataset(out)
     assert [r["length"] for r in a.rows] == [r["length"] for r in b.rows]
     for x, y in zip(a.episodes(), b.episodes(), strict=True):

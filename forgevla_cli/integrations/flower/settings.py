@@ -42,6 +42,8 @@ RUN_DEFAULTS: dict[str, bool | int | float | str] = {
     "server-beta1": SERVER.server_beta1,
     "server-beta2": SERVER.server_beta2,
     "server-tau": SERVER.server_tau,
+    "seed-set": "",  # the public seed set the server trains each aggregate on (forgevla aggregate --seed-set)
+    "server-epochs": 0,  # its epochs per round (0: none)
     # forgevla local-round
     "epochs": LOCAL.epochs,
     "max-steps": 0,
@@ -80,6 +82,7 @@ RUN_BOUNDS: dict[str, Bound] = {
     "min-nodes": COUNT,
     "min-train-nodes": NON_NEGATIVE_COUNT,
     "round-timeout": POSITIVE,
+    "server-epochs": NON_NEGATIVE_COUNT,
 }
 """The Flower-only keys' ranges (the others are the options of local-round and aggregate, checked by
 their own factories)."""
@@ -109,6 +112,8 @@ class RunSettings:
     server_beta1: float
     server_beta2: float
     server_tau: float
+    seed_set: Path | None
+    server_epochs: int
     epochs: int
     max_steps: int | None
     batch_size: int
@@ -137,6 +142,9 @@ class RunSettings:
         }
         values["global_path"] = Path(f["global"]).expanduser()
         values["updates"] = Path(f["updates"]).expanduser() if f["updates"] else None
+        values["seed_set"] = Path(f["seed-set"]).expanduser() if f["seed-set"] else None
+        if values["server_epochs"] and values["seed_set"] is None:
+            raise ConfigError(f"{where}: server-epochs needs seed-set (the public seed set the server holds)")
 
         def label(name: str) -> str:
             return f"{where}: {name.replace('_', '-')}"

@@ -42,7 +42,7 @@ from forgevla_cli.integrations.flower.records import (
     update_from_content,
 )
 from forgevla_cli.integrations.flower.settings import RunSettings
-from forgevla_cli.jobs.aggregate import NoValidUpdate, server_step
+from forgevla_cli.jobs.aggregate import REFINE_STATE, NoValidUpdate, seed_set_refine, server_step
 from forgevla_cli.training.options import round_options
 
 NODE_POLL_S = 1.0
@@ -164,6 +164,11 @@ class ForgevlaStrategy(FedAvg):
         paths, dropped = self._write_updates(server_round, replies)
         rejected: list[tuple[str, str]] = []
         done = None
+        refine = None
+        if self.settings.seed_set is not None and self.settings.server_epochs:
+            state = self.path.parent / REFINE_STATE
+            round_index = int(self.checkpoint["round"])
+            refine = seed_set_refine(self.settings.seed_set, self.settings.server_epochs, state, round_index)
         try:
             done = server_step(
                 self.path,
@@ -175,6 +180,7 @@ class ForgevlaStrategy(FedAvg):
                 on_rejected=rejected.extend,
                 report_extra={"server_round": server_round},
                 unread=[("", r) for r in dropped],
+                refine=refine,
             )
         except (NothingValid, NoValidUpdate):
             pass
