@@ -3,11 +3,21 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-done
+# LeRobot's own dataset code, for the compatibility tests (tests/compat): a venv of its own, since lerobot 0.4.4
+# pins torch<2.11; installed with --no-deps on the CPU torch, plus what its dataset modules import.
+LEROBOT_VENV ?= $(or $(FORGEVLA_LEROBOT_VENV),.venv-lerobot)
+LEROBOT_PY := $(LEROBOT_VENV)/bin/python
+LEROBOT_STAMP := $(LEROBOT_VENV)/.setup-done
+# (within lerobot's own bounds; pip lists the rest of its requirements as missing: expected)
+LEROBOT_DEPS := 'datasets>=4,<4.2' 'huggingface-hub>=0.34.2,<0.36' 'jsonlines>=4,<5' 'deepdiff>=7.0.1,<9' \
+  draccus==0.10.0 'termcolor>=2.4,<4' 'packaging>=24.2,<26' 'einops>=0.8,<0.9' 'av>=15,<16' pandas pyarrow \
+  'imageio>=2.34,<3' 'accelerate>=1.10,<2'
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
 export OMP_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
+export FORGEVLA_LEROBOT_VENV := $(abspath $(LEROBOT_VENV))
 
-.PHONY: setup test lint demo bench clean
+.PHONY: setup setup-lerobot test lint demo bench clean
 
 setup: $(STAMP)
 
@@ -25,12 +35,26 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -c "import torch; assert torch.__version__.startswith('2.13.0') and not torch.version.cuda, torch.__version__"
 	touch $(STAMP)
 
+setup-lerobot: $(LEROBOT_STAMP)
+
+$(LEROBOT_STAMP): Makefile constraints.txt
+	test -x $(LEROBOT_PY) || python3 -m venv $(LEROBOT_VENV)
+	$(LEROBOT_PY) -m pip install -q --disable-pip-version-check -c constraints.txt torch==2.13.0
+	$(LEROBOT_PY) -m pip install -q --disable-pip-version-check --no-deps lerobot==0.4.4
+	$(LEROBOT_PY) -m pip install -q --disable-pip-version-check -c constraints.txt $(LEROBOT_DEPS)
+	$(LEROBOT_PY) -c "import torch; assert torch.__version__.startswith('2.13.0') and not torch.version.cuda, \
+	  'LeRobot venv: torch must be the CPU 2.13.0 wheel, got ' + torch.__version__ + ' cuda=' + str(torch.version.cuda)"
+	cd $(LEROBOT_VENV) && PYTHONPATH=$(CURDIR)/tests/compat/shim HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 \
+	  HF_HOME=$$PWD/.hf-home bin/python -c "import torchvision, lerobot.datasets.lerobot_dataset as m; \
+	  assert torchvision.__file__.startswith('$(CURDIR)/tests/compat/shim/'), torchvision.__file__; print('lerobot', m.__name__, 'imports')"
+	touch $(LEROBOT_STAMP)
+
 lint: setup
 	$(VENV)/bin/ruff check forgevla_cli tests pipelines samples
 	$(VENV)/bin/ruff format --check forgevla_cli tests pipelines samples
 	$(VENV)/bin/mypy
 
-test: lint
+test: lint setup-lerobot
 	$(VENV)/bin/pytest -q
 
 demo: setup

@@ -247,7 +247,12 @@ def read_tasks(root: Path) -> list[str]:
         table = pq.read_table(path)
     except (OSError, pa.ArrowException) as err:
         raise DatasetError(f"{path}: cannot read: {err}") from err
-    names = [n for n in table.column_names if not n.startswith("__index_level")]
+    names = table.column_names
+    if "task" not in names:  # pandas keeps an unnamed index as __index_level_0__ (LeRobot's task strings)
+        index = (table.schema.pandas_metadata or {}).get("index_columns") or []
+        if index and isinstance(index[0], str) and index[0] in names:
+            table = table.rename_columns(["task" if n == index[0] else n for n in names])
+            names = table.column_names
     if "task_index" not in names or "task" not in names:
         raise DatasetError(f"{path}: needs columns 'task' and 'task_index' (it has {', '.join(names)})")
     rows = table.select(["task", "task_index"]).to_pylist()

@@ -19,6 +19,9 @@ from forgevla_cli.dataset.meta import data_path, looks_like_dataset, read_info, 
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.imaging import DecodeError, decode_image
 
+TIMESTAMP_TOLERANCE_S = 1e-4
+"""LeRobot's own tolerance (``tolerance_s``) between a timestamp and frame_index / fps."""
+
 
 def _decode_all(path: Path, frames: list[bytes]) -> npt.NDArray[np.uint8]:
     try:
@@ -235,6 +238,9 @@ class Dataset:
         seconds = table.column("timestamp").to_numpy().astype(np.float64)
         if not np.isfinite(seconds).all():
             raise DatasetError(f"{self.data_path(row)}: episode {row['episode_index']} has a non-finite timestamp")
+        frames = table.column("frame_index").to_numpy().astype(np.float64)
+        if self.fps > 0 and np.abs(seconds - frames / self.fps).max(initial=0.0) <= TIMESTAMP_TOLERANCE_S:
+            seconds = frames / self.fps  # on LeRobot's grid: exact, not float32's rounding of it
         return np.round(seconds * 1e9).astype(np.int64)
 
     def episodes(self) -> Iterator[EpisodeRecord]:

@@ -248,7 +248,8 @@ class DatasetWriter:
             self.info: dict[str, Any] | None = _existing_info(root)
             _check_compatible(root, self.info, fingerprint, instructions)
             self._rows: list[dict[str, Any]] = read_manifest(root, self.info) if self.info else []
-            self._tasks: list[str] = read_tasks(root) if self.info else list(instructions or [])
+            self._tasks_on_disk: list[str] = read_tasks(root) if self.info else []
+            self._tasks: list[str] = self._tasks_on_disk if self.info else list(instructions or [])
         except BaseException:
             self.close()
             raise
@@ -402,8 +403,9 @@ class DatasetWriter:
                 label = ep.task if ep.task is not None else fmt.NO_TASK
                 if label not in tasks:
                     tasks.append(label)
-                    # the task table before the data file that uses its index
+                if tasks != self._tasks_on_disk:  # the task table before the data file that uses its index
                     write_parquet_atomic(self.root / fmt.TASKS, _tasks_table(tasks))
+                    self._tasks_on_disk = list(tasks)
                 task_index = -1
                 if ep.task is not None:
                     if ep.task not in instructions:
