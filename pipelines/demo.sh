@@ -10,7 +10,8 @@
 # Settings (environment): ROUNDS (10), EPOCHS (1, local epochs per round),
 # PRETRAIN_EPOCHS (20, the server's warm start on the seed set), EVAL_EPISODES (5 per task),
 # ROUND_EVAL (1 rollout per task for each round's model), CLASSIFIER_EPOCHS (20), THREADS (torch threads
-# per command; default: one per core), AGGREGATE (the server's options, "--strategy forgevla").
+# per command; default: one per core), AGGREGATE (the server's options, "--strategy forgevla --seed-set
+# samples/seed": the adaptive aggregation, then 2 epochs of the server's own training on the seed set).
 set -euo pipefail
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then
   awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0
@@ -18,9 +19,10 @@ fi
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 out="$(mkdir -p "${1:-$repo/build/demo}" && cd "${1:-$repo/build/demo}" && pwd)"
 # the recipe (pipelines/experiments/RESULTS.md, "The recipe on the demo's data"): a warm start on the seed
-# set, short local rounds, each site keeping its optimiser state, adaptive aggregation
+# set, short local rounds, each site keeping its optimiser state, adaptive aggregation, and the server
+# training each aggregate on the seed set it holds
 rounds="${ROUNDS:-10}" epochs="${EPOCHS:-1}" pretrain="${PRETRAIN_EPOCHS:-20}"
-aggregate="${AGGREGATE:---strategy forgevla}"
+aggregate="${AGGREGATE:---strategy forgevla --seed-set $repo/samples/seed}"
 eval_episodes="${EVAL_EPISODES:-5}" round_eval="${ROUND_EVAL:-1}"
 threads=()
 [[ -n "${THREADS:-}" ]] && threads=(--workers "$THREADS")

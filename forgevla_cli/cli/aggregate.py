@@ -14,13 +14,16 @@ from forgevla_cli.federated.checkpoint import next_checkpoint_path
 from forgevla_cli.federated.options import BOUNDS, DEFAULTS, SERVER_OPTIMIZERS, STRATEGIES
 from forgevla_cli.validate import NON_NEGATIVE_COUNT
 
+SERVER_EPOCHS = 2
+"""The server's epochs on its seed set per round when given one (pipelines/experiments/RESULTS.md)."""
+
 EXAMPLE = """\b
 Examples:
   forgevla aggregate updates/*.pt
   forgevla aggregate updates/*.pt --global global/ --out global/global-0003.pt
   forgevla aggregate updates/*.pt --strategy fedavg
   forgevla aggregate updates/*.pt --server-opt fedadam --server-lr 0.05   # state kept in the checkpoint
-  forgevla aggregate updates/*.pt --seed-set seed-triplets/ --server-epochs 2   # the server seed step
+  forgevla aggregate updates/*.pt --seed-set seed-triplets/   # + 2 epochs on the public seed set (the recipe)
   forgevla aggregate updates/*.pt --skip-invalid --max-update-norm 50
   forgevla aggregate updates/*.pt --participation-prob 0.5 --population-samples 120000
 
@@ -80,10 +83,8 @@ file); the report goes beside it as global-NNNN.json.
 @click.option(
     "--server-epochs",
     type=bounded(NON_NEGATIVE_COUNT),
-    default=0,
-    show_default=True,
-    help="Epochs on --seed-set after each aggregation (the recipe: 2); its optimiser state is kept beside "
-    "the checkpoints.",
+    help=f"Epochs on --seed-set after each aggregation [default with --seed-set: {SERVER_EPOCHS}]; its "
+    "optimiser state is kept beside the checkpoints.",
 )
 @click.option("--skip-invalid", is_flag=True, help="Aggregate the valid updates, list the others, exit 1.")
 @click.option("--max-update-norm", type=bounded(BOUNDS["max_update_norm"]), help="Reject larger updates.")
@@ -108,7 +109,7 @@ def aggregate_command(
     server_beta2: float,
     server_tau: float,
     seed_set: Path | None,
-    server_epochs: int,
+    server_epochs: int | None,
     as_json: bool,
 ) -> None:
     """Aggregate UPDATE files into the next global checkpoint and refresh the task bank.
@@ -143,6 +144,8 @@ def aggregate_command(
     path, ckpt, sha = global_checkpoint(global_path, verify=True)
     if server_epochs and seed_set is None:
         raise UsageError("--server-epochs needs --seed-set DIR (the public seed set the server holds)")
+    if server_epochs is None:
+        server_epochs = SERVER_EPOCHS
     refine = None
     if seed_set is not None and server_epochs:
         from forgevla_cli.jobs.aggregate import REFINE_STATE, seed_set_refine

@@ -303,6 +303,31 @@ def test_server_lr_sweep_rows(tmp_path: Path) -> None:
                                                                 f"run = []\nserver_lrs = {sweep}"))  # fmt: skip
         code, _, err = run("experiment", config, "--out", tmp_path / "x")
         assert code == 2 and message in err, err
+    # named variants: a base method with some of its settings changed; bad ones are one clear error
+    config.write_text(TINY.format(rollouts="false").replace(
+        'run = ["centralized", "fedavg", "forgevla"]',
+        'run = ["fedavg"]\n[methods.variants]\nfedavg-seed2 = { base = "fedavg", server_epochs = 2 }\n'
+        'slow = { base = "forgevla", lr_scale = 0.5, server_lr = 2 }',
+    ))  # fmt: skip
+    grid = load_experiment(config).grid()
+    assert [(m.name, m.base, m.server_epochs, m.lr_scale, m.server_lr, m.alpha_cp > 0) for m in grid] == [
+        ("fedavg", "", 0, 1.0, None, False),
+        ("fedavg-seed2", "fedavg", 2, 1.0, None, False),
+        ("slow", "forgevla", 0, 0.5, 2.0, True),
+    ]
+    for variant, message in (
+        ('{ "../x" = { base = "fedavg" } }', "variants.../x: a variant's name should be a new name"),
+        ('{ fedavg = { base = "fedavg" } }', "variants.fedavg: a variant's name should be a new name"),
+        ('{ v = { base = "centralized" } }', "variants.v: needs base = one of"),
+        ('{ v = { base = "fedavg", lr_scale = nan } }', "variants.v.lr_scale"),
+        ('{ v = { base = "fedavg", server_epochs = -1 } }', "variants.v.server_epochs"),
+        ('{ v = { base = "fedavg", epochs = 3 } }', "variants.v: unknown key 'epochs'"),
+        ('{ fedavg-lr3 = { base = "fedavg" } }', "two rows of the grid are named fedavg-lr3"),
+    ):
+        rows = f"run = []\nserver_lrs = {{ fedavg = [3] }}\nvariants = {variant}"
+        config.write_text(TINY.format(rollouts="false").replace('run = ["centralized", "fedavg", "forgevla"]', rows))
+        code, _, err = run("experiment", config, "--out", tmp_path / "x")
+        assert code == 2 and message in err and err.count("ERROR") == 1, err
     # the best row of each swept method, and each row's share of centralized's success
     rounds = [{"round": 1, "norm_ratio": 2.0, "server_step_norm": 0.1}]
     results = {

@@ -221,3 +221,45 @@ def test_local_round_keeps_the_sites_optimiser_state(fed: Path, tmp_path: Path) 
     code, _, err = run("local-round", fed / "site-a", "--global", fed / "global", "--out", tmp_path / "u9.pt",
                        "--client", "a", "--round-decay", "nan", *QUICK)  # fmt: skip
     assert code == 2 and "round-decay" in err and not (tmp_path / "u9.pt").exists()
+
+
+def test_the_server_trains_the_aggregate_on_its_seed_set(fed: Path, tmp_path: Path) -> None:
+    from forgevla_cli.jobs.aggregate import REFINE_STATE
+    from forgevla_cli.models.policy import policy_from_checkpoint
+    from forgevla_cli.training.policy import action_error, site_data
+
+    glob = tmp_path / "global"
+    shutil.copytree(fed / "global", glob)
+    updates = [fed / "updates" / "a.pt", fed / "updates" / "b.pt"]
+    plain, refined = tmp_path / "plain.pt", glob / "global-0001.pt"
+    assert run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", plain)[0] == 0
+    code, out, err = run("aggregate", *updates, "--global", glob, "--seed-set", fed / "seed", "--server-epochs", "8",
+                         "--json")  # fmt: skip
+    assert code == 0, err
+    report = json.loads(out)["server_refine"]
+    assert report["episodes"] == 4 and report["steps"] > 0 and report["seed_set"] == str(fed / "seed")
+    errors = []
+    for path in (plain, refined):
+        ckpt = load_checkpoint(path)
+        model = policy_from_checkpoint(ckpt)
+        errors.append(action_error(model, site_data(ckpt, fed / "seed", model), TASKS))
+    assert errors[1] < 0.9 * errors[0], errors  # epochs on the seed set fit it better than the average
+    state = torch.load(glob / REFINE_STATE, weights_only=True)
+    assert state["round"] == 0 and state["after"] is not None
+    # the same round again (its checkpoint lost): the same start state, the same result
+    first = load_checkpoint(refined)["params"]
+    refined.unlink()
+    code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--seed-set", fed / "seed",
+                       "--server-epochs", "8")  # fmt: skip
+    assert code == 0, err
+    again = load_checkpoint(refined)["params"]
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    # --server-epochs 0 is the plain aggregate; without a seed set it is a usage error
+    code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", tmp_path / "zero.pt",
+                       "--seed-set", fed / "seed", "--server-epochs", "0")  # fmt: skip
+    assert code == 0, err
+    zero, flat = load_checkpoint(tmp_path / "zero.pt")["params"], load_checkpoint(plain)["params"]
+    assert all(torch.equal(zero[k], flat[k]) for k in zero)
+    code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", tmp_path / "x.pt",
+                       "--server-epochs", "2")  # fmt: skip
+    assert code == 2 and err.count("ERROR") == 1 and "--seed-set" in err and not (tmp_path / "x.pt").exists()

@@ -43,7 +43,7 @@ RUN_DEFAULTS: dict[str, bool | int | float | str] = {
     "server-beta2": SERVER.server_beta2,
     "server-tau": SERVER.server_tau,
     "seed-set": "",  # the public seed set the server trains each aggregate on (forgevla aggregate --seed-set)
-    "server-epochs": 0,  # its epochs per round (0: none)
+    "server-epochs": 2,  # its epochs per round, when seed-set is given (0: none)
     # forgevla local-round
     "epochs": LOCAL.epochs,
     "max-steps": 0,
@@ -143,8 +143,6 @@ class RunSettings:
         values["global_path"] = Path(f["global"]).expanduser()
         values["updates"] = Path(f["updates"]).expanduser() if f["updates"] else None
         values["seed_set"] = Path(f["seed-set"]).expanduser() if f["seed-set"] else None
-        if values["server_epochs"] and values["seed_set"] is None:
-            raise ConfigError(f"{where}: server-epochs needs seed-set (the public seed set the server holds)")
 
         def label(name: str) -> str:
             return f"{where}: {name.replace('_', '-')}"
