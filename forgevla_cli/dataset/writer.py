@@ -130,8 +130,8 @@ def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
     os.fchmod(fd, file_mode())
     os.close(fd)
     path = Path(tmp)
-    try:
-        write_parquet(path, pa.Table.from_arrays(columns, schema=schema))
+    try:  # no fsync: a staged file a crash cuts short is thrown away; the commit's copy is synced
+        write_parquet(path, pa.Table.from_arrays(columns, schema=schema), fsync=False)
     except BaseException:
         path.unlink(missing_ok=True)
         raise
@@ -195,12 +195,13 @@ def stage_existing(ds: Dataset, ep: EpisodeRecord, staging: Path, task: str | No
     return StagedEpisode(**{**staged.__dict__, "fps": fps})
 
 
-def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP) -> None:
+def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP, fsync: bool = True) -> None:
     """Write ``table`` to ``path`` and fsync it (images uncompressed: they are JPEG/PNG already)."""
     codecs = {n: "none" if n.startswith(fmt.IMAGE_PREFIX) else "zstd" for n in table.column_names}
     pq.write_table(table, path, row_group_size=row_group, compression=codecs, use_dictionary=False)
-    with open(path, "rb") as f:
-        os.fsync(f.fileno())
+    if fsync:
+        with open(path, "rb") as f:
+            os.fsync(f.fileno())
 
 
 def write_parquet_atomic(

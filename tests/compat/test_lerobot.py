@@ -89,9 +89,9 @@ def test_lerobot_reads_our_simulated_seed_set(tmp_path: Path) -> None:
     assert np.allclose(stats["action"]["mean"], theirs["action"].mean(0), atol=1e-5)
 
 
-def test_a_dataset_lerobots_writer_made_ingests_and_annotates(tmp_path: Path, site: Path) -> None:
+def test_a_dataset_lerobots_writer_made_ingests_trains_and_annotates(tmp_path: Path, site: Path) -> None:
     rng = np.random.default_rng(0)
-    lengths = [5, 7, 4]
+    lengths = [14, 16, 13]
     n = sum(lengths)
     frames = rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8)
     spec = {
@@ -124,3 +124,12 @@ def test_a_dataset_lerobots_writer_made_ingests_and_annotates(tmp_path: Path, si
         assert_same_as_lerobot(tmp_path / folder)  # and LeRobot reads what forgevla made of its dataset
     code, out, _ = run("ingest", made, "--out", tmp_path / "labelled", "--json")
     assert code == 0 and json.loads(out)["files_skipped"] == 3  # episodes already there are skipped
+    # the labelled LeRobot dataset as a seed set, and the unlabelled copy annotated with its classifier
+    code, _, err = run("-q", "train-classifier", made, "--out", tmp_path / "c.pt", "--epochs", "2", "-j", "1")
+    assert code == 0, err
+    code, _, err = run("-q", "annotate", made, "--out", tmp_path / "triplets", "--classifier", tmp_path / "c.pt",
+                       "--min-confidence", "0")  # fmt: skip
+    assert code == 0, err
+    triplets = open_dataset(tmp_path / "triplets")
+    assert len(triplets) == 3 and {r["task"] for r in triplets.rows} <= {"do task 0", "do task 1"}
+    assert_same_as_lerobot(tmp_path / "triplets")
