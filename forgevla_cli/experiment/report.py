@@ -48,6 +48,8 @@ def step_sizes(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
             "base": r.get("base", n),
             "server_opt": r.get("server_opt"),
             "server_lr": r.get("server_lr"),
+            "server_epochs": r.get("server_epochs") or 0,
+            "lr_scale": r.get("lr_scale", 1.0),
             "score": score(r)[1],
             "norm_ratio": _mean_round(r, "norm_ratio"),
             "server_step_norm": _mean_round(r, "server_step_norm"),
@@ -77,13 +79,15 @@ def _step_lines(steps: dict[str, Any], h: str = "##") -> list[str]:
         "",
         f"{h} Server step",
         "",
-        "Per federated method: its server optimiser and learning rate (empty: the optimiser's default), its score "
+        "Per federated method: its server optimiser and learning rate (empty: the optimiser's default), the "
+        "server's epochs on the seed set per round (`server_epochs`), the sites' learning-rate scale, its score "
         "(the mean over seeds), "
         "the mean over rounds of |aggregate| / |FedAvg mean| (eq. 6's step against FedAvg's, before the server "
         "optimiser) and of the server step's norm. **Bold**: the best row of each swept method.",
         "",
-        "| Method | Server opt | Server lr | Score | Of centralized | Result / mean norm | Server step norm |",
-        "|---|---|---|---|---|---|---|",
+        "| Method | Server opt | Server lr | Server epochs | Site lr x | Score | Of centralized | Result / mean norm "
+        "| Server step norm |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     share = steps.get("of_centralized", {})
     for n, r in rows.items():
@@ -92,7 +96,8 @@ def _step_lines(steps: dict[str, Any], h: str = "##") -> list[str]:
         lr = "" if r["server_lr"] is None else f"{r['server_lr']:g}"
         pct = f"{100 * share[n]:.0f}%" if n in share else "-"
         lines.append(
-            f"| {name} | {r['server_opt'] or ''} | {lr} | {_num(r['score'], 3)} | {pct} | "
+            f"| {name} | {r['server_opt'] or ''} | {lr} | {r['server_epochs']} | {r['lr_scale']:g} | "
+            f"{_num(r['score'], 3)} | {pct} | "
             f"{_num(r['norm_ratio'], 2)} | {_num(r['server_step_norm'], 3)} |"
         )
     return lines
