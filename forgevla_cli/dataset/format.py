@@ -108,16 +108,6 @@ def staged_schema(cameras: list[str], action_dim: int, state_dim: int | None) ->
     return pa.schema(fields)
 
 
-def legacy_sample_schema(cameras: list[str], action_dim: int, state_dim: int | None) -> pa.Schema:
-    """Columns of a format-1 data file."""
-    fields = [pa.field("frame_index", pa.int64()), pa.field("timestamp", pa.int64())]
-    fields += [pa.field(IMAGE_PREFIX + cam, pa.binary()) for cam in cameras]
-    if state_dim is not None:
-        fields.append(pa.field(STATE, pa.list_(pa.float32(), state_dim)))
-    fields.append(pa.field(ACTION, pa.list_(pa.float32(), action_dim)))
-    return pa.schema(fields)
-
-
 def features(cameras: dict[str, dict[str, int | str]], action_dim: int, state_dim: int | None) -> dict[str, object]:
     """info.json's ``features``: LeRobot's {dtype, shape, names} for every data column."""
     out: dict[str, object] = {}

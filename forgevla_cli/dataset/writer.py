@@ -17,7 +17,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Protocol
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
+from forgevla_cli.dataset.episode import Episode
 from forgevla_cli.dataset.meta import holds_data, read_info, read_manifest, read_tasks
 from forgevla_cli.errors import DatasetError, ForgevlaError
 from forgevla_cli.fsutil import (
@@ -40,19 +41,6 @@ from forgevla_cli.fsutil import (
 
 if TYPE_CHECKING:
     from forgevla_cli.dataset.reader import Dataset, EpisodeRecord
-
-
-class EpisodeLike(Protocol):
-    """What the writer needs of an episode (``forgevla_cli.logs.episode.Episode`` has it)."""
-
-    images: dict[str, list[bytes]]
-    codecs: dict[str, str]
-    image_shapes: dict[str, tuple[int, int]]
-    actions: npt.NDArray[np.float32]
-    states: npt.NDArray[np.float32] | None
-    timestamps: npt.NDArray[np.int64]
-    segment: str
-    task: str | None
 
 
 @dataclass(frozen=True)
@@ -110,7 +98,7 @@ def image_stats(frames: list[bytes]) -> dict[str, Any]:
     return {**shaped, "count": [len(picks)]}
 
 
-def stage_episode(staging: Path, ep: EpisodeLike) -> StagedEpisode:
+def stage_episode(staging: Path, ep: Episode) -> StagedEpisode:
     """Write one episode's frames into ``staging`` (any process may do this; the writer commits it), and
     its statistics (the decoding for the image statistics runs here, in the worker)."""
     n = int(ep.timestamps.size)
@@ -159,25 +147,11 @@ def _fixed_list(values: npt.NDArray[np.float32]) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
 
 
-@dataclass
-class _Stored:
-    """An episode of another dataset, in the shape :func:`stage_episode` takes."""
-
-    images: dict[str, list[bytes]]
-    codecs: dict[str, str]
-    image_shapes: dict[str, tuple[int, int]]
-    actions: npt.NDArray[np.float32]
-    states: npt.NDArray[np.float32] | None
-    timestamps: npt.NDArray[np.int64]
-    segment: str
-    task: str | None
-
-
 def stage_existing(ds: Dataset, ep: EpisodeRecord, staging: Path, task: str | None = None) -> StagedEpisode:
     """An episode of another dataset staged for this one (its frames as stored, not re-encoded): its data
     file is written anew, with this dataset's episode and task indices."""
     cams = ds.info["cameras"]
-    stored = _Stored(
+    stored = Episode(
         ep.encoded_images,
         {c: cams[c]["codec"] for c in ep.encoded_images},
         {c: (cams[c]["height"], cams[c]["width"]) for c in ep.encoded_images},

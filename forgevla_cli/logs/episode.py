@@ -7,10 +7,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import numpy.typing as npt
-
 from forgevla_cli.config import parse_image_size
+from forgevla_cli.dataset.episode import Episode
 from forgevla_cli.errors import ConfigError, UsageError
 from forgevla_cli.logs.mapping import StreamMapping, check_camera_names
 from forgevla_cli.logs.readers import LogFile
@@ -52,23 +50,6 @@ class ExtractOptions:
 
 BOUNDS: dict[str, Bound] = {"rate": POSITIVE, "max_age": NON_NEGATIVE, "split_gap": POSITIVE, "hdf5_fps": POSITIVE}
 """The ranges of the numeric options: ``ingest``'s flags and the ``[ingest]`` table check these."""
-
-
-@dataclass
-class Episode:
-    """One episode before it is written: per-camera encoded frames, actions, states, stamps."""
-
-    images: dict[str, list[bytes]]
-    codecs: dict[str, str]
-    image_shapes: dict[str, tuple[int, int]]
-    actions: npt.NDArray[np.float32]
-    states: npt.NDArray[np.float32] | None
-    timestamps: npt.NDArray[np.int64]
-    segment: str
-    task: str | None = None
-
-    def __len__(self) -> int:
-        return int(self.timestamps.size)
 
 
 @dataclass

@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from forgevla_cli.dataset.episode import Episode
 from forgevla_cli.errors import LogError
 from forgevla_cli.imaging import DecodeError, decoder_messages
 from forgevla_cli.logs import align
-from forgevla_cli.logs.episode import Episode, ExtractOptions, ExtractResult
+from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
 from forgevla_cli.logs.mapping import StreamSpec, resolve_mapping
 from forgevla_cli.logs.messages import (
     IMAGE_TYPES,

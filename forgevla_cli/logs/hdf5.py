@@ -12,8 +12,9 @@ from typing import Any
 
 import numpy as np
 
+from forgevla_cli.dataset.episode import Episode
 from forgevla_cli.errors import LogError
-from forgevla_cli.logs.episode import Episode, ExtractOptions, ExtractResult
+from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
 from forgevla_cli.logs.mapping import StreamMapping, StreamSpec, resolve_mapping
 from forgevla_cli.logs.messages import IMAGE, encode_array
 from forgevla_cli.logs.readers import LogFile
