@@ -48,8 +48,8 @@ def step_sizes(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
             "base": r.get("base", n),
             "server_opt": r.get("server_opt"),
             "server_lr": r.get("server_lr"),
-            "server_epochs": r.get("server_epochs") or 0,
-            "lr_scale": r.get("lr_scale", 1.0),
+            "server_epochs": r.get("server_epochs") or 0,  # absent in an older forgevla's results
+            "lr_scale": r.get("lr_scale") or 1.0,
             "score": score(r)[1],
             "norm_ratio": _mean_round(r, "norm_ratio"),
             "server_step_norm": _mean_round(r, "server_step_norm"),

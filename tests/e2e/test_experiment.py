@@ -277,7 +277,7 @@ def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_pa
 def test_server_lr_sweep_rows(tmp_path: Path) -> None:
     """``server_lrs`` adds one row per learning rate of a method; bad sweeps are one clear error."""
     from forgevla_cli.experiment.config import load_experiment
-    from forgevla_cli.experiment.report import step_sizes
+    from forgevla_cli.experiment.report import _step_lines, step_sizes
 
     config = tmp_path / "sweep.toml"
     config.write_text(TINY.format(rollouts="false").replace(
@@ -339,5 +339,7 @@ def test_server_lr_sweep_rows(tmp_path: Path) -> None:
     }  # fmt: skip
     steps = step_sizes(results)
     assert steps["best"] == {"fedavg": "fedavg-lr3"}
+    table = "\n".join(_step_lines(steps))  # rows of an older forgevla lack server_epochs and lr_scale
+    assert "| **fedavg-lr3** | sgd | 3 | 0 | 1 | 0.600 | 75% |" in table
     assert steps["of_centralized"] == pytest.approx({"fedavg": 0.25, "fedavg-lr3": 0.75})
     assert steps["rows"]["fedavg-lr3"]["norm_ratio"] == 2.0
