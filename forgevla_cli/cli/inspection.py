@@ -32,7 +32,8 @@ def _render(report: dict[str, Any]) -> None:
             f"from {report['sources']} logs"
         )
         for cam, c in report["cameras"].items():
-            console.print(f"  camera {cam}: {c['width']}x{c['height']} {c['codec']}")
+            kept = " (decoded from video, read as png)" if c.get("video") else ""
+            console.print(f"  camera {cam}: {c['width']}x{c['height']} {c['codec']}{kept}")
         console.print(f"  action dim {report['action_dim']}, state dim {report['state_dim']}")
         for task, n in report["tasks"].items():
             console.print(f"  task {task!r}: {n} episodes")

@@ -156,17 +156,23 @@ def read_info(root: Path) -> dict[str, Any]:
     return {**info, "layout": "v3" if version == fmt.FORMAT_VERSION else "legacy"}
 
 
-TEMPLATE_FIELD = re.compile(r"\{(chunk_index|file_index)(:0?[1-9]d)?\}")
+TEMPLATE_FIELD = re.compile(r"\{(chunk_index|file_index|video_key)(:0?[1-9]d)?\}")
 
 
-def _template_problem(template: Any) -> str | None:
-    """A data path template may name only chunk_index and file_index (it is formatted, then kept inside
-    the dataset by :func:`data_path`)."""
-    if not isinstance(template, str) or not template.endswith(".parquet"):
-        return f"'data_path' must be a template ending in .parquet, not {template!r}"
+def _template_problem(template: Any, key: str = "data_path", suffix: str = ".parquet") -> str | None:
+    """A path template may name only chunk_index and file_index (and, for videos, video_key): it is
+    formatted, then kept inside the dataset by :func:`data_path`."""
+    if not isinstance(template, str) or not template.endswith(suffix):
+        return f"'{key}' must be a template ending in {suffix}, not {template!r}"
     rest = TEMPLATE_FIELD.sub("", template)
-    if "{" in rest or "}" in rest or "chunk_index" not in template or "file_index" not in template:
-        return f"'data_path' {template!r} may use only {{chunk_index}} and {{file_index}}"
+    needed = ("chunk_index", "file_index") + (("video_key",) if key == "video_path" else ())
+    if (
+        "{" in rest
+        or "}" in rest
+        or not all(n in template for n in needed)
+        or (key == "data_path" and "video_key" in template)
+    ):
+        return f"'{key}' {template!r} may use only {{{'}, {'.join(needed)}}}"
     return None
 
 
@@ -198,17 +204,14 @@ def lerobot_info(root: Path, info: dict[str, Any]) -> dict[str, Any]:
         if not name.startswith(fmt.IMAGE_PREFIX) and ft.get("dtype") not in ("image", "video"):
             continue
         cam = name.removeprefix(fmt.IMAGE_PREFIX)
-        if ft.get("dtype") == "video":
-            raise DatasetError(
-                f"{path}: feature {name!r} is a video; forgevla reads LeRobot image features (re-record or "
-                "convert with use_videos=False)"
-            )
-        if ft.get("dtype") != "image" or not name.startswith(fmt.IMAGE_PREFIX):
+        if ft.get("dtype") == "video" and (problem := _template_problem(info.get("video_path"), "video_path", ".mp4")):
+            raise DatasetError(f"{path}: {problem}")
+        if not name.startswith(fmt.IMAGE_PREFIX) or ft.get("dtype") not in ("image", "video"):
             raise DatasetError(f"{path}: feature {name!r} is not an observation.images.* image feature")
         shape = ft.get("shape")
         if not (isinstance(shape, list) and len(shape) == 3 and shape[2] == 3 and all(map(_positive_int, shape))):
             raise DatasetError(f"{path}: feature {name!r} should have shape [height, width, 3], not {shape!r}")
-        cameras[cam] = {"height": shape[0], "width": shape[1], "codec": "png"}
+        cameras[cam] = {"height": shape[0], "width": shape[1], "codec": "png", "video": ft["dtype"] == "video"}
     if fmt.ACTION not in feats:
         raise DatasetError(f"{path}: has no 'action' feature; forgevla trains on actions")
     dims: dict[str, int | None] = {}
@@ -400,11 +403,32 @@ def read_manifest(root: Path, info: dict[str, Any]) -> list[dict[str, Any]]:
             row["data_file"] = fill_data_path(info["data_path"], row["data/chunk_index"], row["data/file_index"])
         except (TypeError, ValueError):
             row["data_file"] = None
-        problem = _row_problem(root, i, row) or _span_problem(i, row, end)
+        problem = _row_problem(root, i, row) or _span_problem(i, row, end) or _video_problem(root, info, row)
         if problem:
             raise DatasetError(f"{path}: row {i}: {problem}")
         end = row["dataset_to_index"]
     return rows
+
+
+def _video_problem(root: Path, info: dict[str, Any], row: dict[str, Any]) -> str | None:
+    """Where each video camera's frames of the episode are: its file (inside the dataset) and start time,
+    kept in the row as ``video_file/<camera>`` and ``video_from/<camera>``."""
+    for cam, c in info["cameras"].items():
+        if not c.get("video"):
+            continue
+        key = fmt.IMAGE_PREFIX + cam
+        chunk, file, start = (row.get(f"videos/{key}/{k}") for k in ("chunk_index", "file_index", "from_timestamp"))
+        if not (isinstance(chunk, int) and isinstance(file, int) and chunk >= 0 and file >= 0):
+            return f"'videos/{key}/chunk_index' and 'file_index' must be integers >= 0, not {chunk!r}, {file!r}"
+        if not (isinstance(start, float | int) and math.isfinite(start) and start >= 0):
+            return f"'videos/{key}/from_timestamp' must be a finite number >= 0, not {start!r}"
+        rel = info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
+        try:
+            data_path(root, rel)
+        except ValueError as err:
+            return f"video file {err}"
+        row[f"video_file/{cam}"], row[f"video_from/{cam}"] = rel, float(start)
+    return None
 
 
 def _lerobot_schema() -> pa.Schema:

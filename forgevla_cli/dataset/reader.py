@@ -150,7 +150,7 @@ class Dataset:
 
     def _schema_problem(self, schema: pa.Schema) -> str | None:
         """What a data file lacks of the columns info.json promises (a reader indexes them blindly)."""
-        names = [fmt.IMAGE_PREFIX + c for c in self.cameras] + [fmt.ACTION]
+        names = [fmt.IMAGE_PREFIX + c for c in self.cameras if not self._is_video(c)] + [fmt.ACTION]
         if self.info.get("state_dim") is not None:
             names.append(fmt.STATE)
         if self.layout == "legacy":
@@ -176,6 +176,21 @@ class Dataset:
             if not ok:
                 return f"column {name!r} is {kind}, not what the dataset's features say"
         return None
+
+    def _is_video(self, camera: str) -> bool:
+        return bool(self.info["cameras"][camera].get("video"))
+
+    def _frames(self, table: pa.Table, row: dict[str, Any], camera: str) -> list[bytes]:
+        """A camera's encoded frames of one episode: stored images, or decoded from a LeRobot video file
+        (as PNG, see :mod:`forgevla_cli.dataset.video`)."""
+        if not self._is_video(camera):
+            return image_bytes(table, fmt.IMAGE_PREFIX + camera)
+        from forgevla_cli.dataset.video import episode_frames
+
+        if self.fps <= 0:
+            raise DatasetError(f"{self.root}: a video dataset needs its fps")
+        path = data_path(self.root, row[f"video_file/{camera}"])
+        return episode_frames(path, row[f"video_from/{camera}"], self.fps, table.num_rows)
 
     def _table(self, row: dict[str, Any]) -> pa.Table:
         """The rows of a manifest row's episode, from its data file (the last file read is kept: the
@@ -208,7 +223,7 @@ class Dataset:
         path = self.data_path(row)
         table = self._table(row)
         try:
-            images = {cam: image_bytes(table, fmt.IMAGE_PREFIX + cam) for cam in self.cameras}
+            images = {cam: self._frames(table, row, cam) for cam in self.cameras}
             state_dim = self.info.get("state_dim")
             states = fixed_vectors(table, fmt.STATE, state_dim) if state_dim is not None else None
             actions = fixed_vectors(table, fmt.ACTION, int(self.info["action_dim"]))

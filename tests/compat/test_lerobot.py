@@ -133,3 +133,32 @@ def test_a_dataset_lerobots_writer_made_ingests_trains_and_annotates(tmp_path: P
     triplets = open_dataset(tmp_path / "triplets")
     assert len(triplets) == 3 and {r["task"] for r in triplets.rows} <= {"do task 0", "do task 1"}
     assert_same_as_lerobot(tmp_path / "triplets")
+
+
+def test_a_lerobot_video_dataset_ingests_frame_for_frame(tmp_path: Path) -> None:
+    """Video features: each frame decoded as LeRobot's reader decodes it (the same PyAV), kept as PNG."""
+    lengths = [12, 9]
+    n = sum(lengths)
+    y, x = np.mgrid[0:32, 0:32]
+    frames = np.stack([np.stack([(x * 8 + k * 4) % 256, (y * 8) % 256, np.full_like(x, 40 + 5 * k)], -1)
+                       for k in range(n)]).astype(np.uint8)  # fmt: skip
+    rng = np.random.default_rng(2)
+    spec = {
+        "fps": 10,
+        "episode_lengths": np.array(lengths),
+        "tasks": np.array(["do task 0", "do task 1"]),
+        "action": rng.normal(size=(n, 2)).astype(np.float32),
+        "images_front": frames,
+    }
+    made = write_with_lerobot(tmp_path / "video", spec, videos=True)
+    theirs = read_with_lerobot(made)
+    ds = open_dataset(made)
+    assert ds.layout == "lerobot" and ds.info["cameras"]["front"]["video"] is True
+    mine = np.stack([decode_image(b) for ep in ds.episodes() for b in ep.encoded_images["front"]])
+    assert np.abs(mine.astype(int) - theirs["observation.images.front"].astype(int)).max() <= 1
+    assert np.abs(mine.astype(int) - frames.astype(int)).mean() < 8  # h264 is lossy, but these are the frames
+    assert run("-q", "ingest", made, "--out", tmp_path / "ingested")[0] == 0
+    got = np.stack([decode_image(b) for ep in open_dataset(tmp_path / "ingested").episodes()
+                    for b in ep.encoded_images["front"]])  # fmt: skip
+    assert np.array_equal(got, mine)  # PNG: exactly the decoded frames
+    assert_same_as_lerobot(tmp_path / "ingested")
