@@ -237,7 +237,10 @@ class DatasetWriter:
         for folder in [root, root / "meta", *root.glob("meta/episodes/chunk-*"), *root.glob("data/chunk-*")]:
             remove_leftovers(folder)
         self._remove_orphans()
-        if self.info is not None and self._rows and self.info.get("total_frames") != _total(self._rows):
+        stale = self.info is not None and (
+            self.info.get("total_frames") != _total(self._rows) or not (root / fmt.STATS).exists()
+        )
+        if self.info is not None and self._rows and stale:
             self._write_meta(self.info)
         self._sources = {r["source_sha256"] for r in self._rows}
 

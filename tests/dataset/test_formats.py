@@ -110,3 +110,30 @@ def test_pooled_stats_match_a_direct_computation() -> None:
     pooled, direct = aggregate_stats(rows)["x"], vector_stats(np.concatenate(parts))
     for key in ("min", "max", "mean", "std", "count"):
         assert np.allclose(pooled[key], direct[key]), key
+
+
+def test_a_writer_repairs_what_a_crash_left(tmp_path: Path) -> None:
+    """A data file renamed into place by a run killed before its commit is removed (LeRobot reads every
+    file under data/), and info.json's totals and stats.json, written after the episodes table, are
+    rewritten from it."""
+    from forgevla_cli.dataset.writer import DatasetWriter
+
+    old = tmp_path / "old"
+    write_format1(old, [4, 6])
+    root = tmp_path / "new"
+    assert run("-q", "ingest", old, "--out", root)[0] == 0
+    info = json.loads((root / fmt.INFO).read_text())
+    stray = root / fmt.data_file(2)
+    stray.write_bytes((root / fmt.data_file(1)).read_bytes())
+    (root / fmt.INFO).write_text(json.dumps({**info, "total_episodes": 1, "total_frames": 4}))
+    (root / fmt.STATS).unlink()
+    with DatasetWriter(root, info["ingest"]):
+        pass
+    assert not stray.exists()
+    repaired = json.loads((root / fmt.INFO).read_text())
+    assert (repaired["total_episodes"], repaired["total_frames"]) == (2, 10) and (root / fmt.STATS).exists()
+    assert len(open_dataset(root)) == 2
+    (root / fmt.STATS).unlink()  # the totals right, the stats lost
+    with DatasetWriter(root, info["ingest"]):
+        pass
+    assert json.loads((root / fmt.STATS).read_text())["action"]["count"] == [10]
