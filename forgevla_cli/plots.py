@@ -134,3 +134,23 @@ def plot_lines(series: dict[str, list[tuple[float, float]]], path: Path, xlabel:
     ax.set_title(title)
     ax.legend(fontsize=8)
     _save(fig, path)
+
+
+def plot_intervals(
+    series: dict[str, list[tuple[float, float, float, float]]], path: Path, xlabel: str, ylabel: str, title: str
+) -> None:
+    """One line per name over (x, y, low, high) points, the interval as an error bar (e.g. success
+    against the local epochs per round, per method)."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, (name, points) in enumerate(series.items()):
+        shift = 0.03 * (i - (len(series) - 1) / 2)  # side by side where the intervals overlap
+        xs = [p[0] + shift for p in points]
+        ys = [p[1] for p in points]
+        err = [[p[1] - p[2] for p in points], [p[3] - p[1] for p in points]]
+        ax.errorbar(xs, ys, yerr=err, marker="o", capsize=3, label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    _save(fig, path)

@@ -114,3 +114,40 @@ def report_command(dirs: tuple[Path, ...], out: Path | None) -> None:
     from forgevla_cli.experiment.report import regenerate
 
     click.echo(regenerate(list(dirs), out), nl=False)
+
+
+@experiment_command.command("compare")
+@click.argument("dirs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option("--out", "-o", type=click.Path(dir_okay=False, path_type=Path), help="Write the markdown table here.")
+@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="PNG: success against the setting.")
+@click.option("--rows", help="Comma-separated rows for the plot [default: every row in two runs or more].")
+@json_option
+def compare_command(
+    dirs: tuple[Path, ...], out: Path | None, plot: Path | None, rows: str | None, as_json: bool
+) -> None:
+    """Runs side by side (e.g. the same grid at P = 1, 2, 3, 5): each method's success per run with its
+    95% interval and its paired difference from the first run on the same seeds; BASE* rows are BASE's
+    best server learning rate in each run. --plot draws success against the numeric setting that varies.
+
+    \b
+    Example:
+      forgevla experiment compare results/drift-p1 results/drift-p2 results/drift-p3 --plot drift.png
+    """
+    import sys
+
+    from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare
+    from forgevla_cli.experiment.report import load_summary
+    from forgevla_cli.fsutil import atomic_write_bytes
+
+    result = compare([(p.name if p.is_dir() else p.parent.name, load_summary(p)) for p in dirs])
+    text = compare_markdown(
+        result, "forgevla experiment compare " + " ".join(sys.argv[sys.argv.index("compare") + 1 :])
+    )
+    if out is not None:
+        atomic_write_bytes(out, text.encode())
+    if plot is not None:
+        plot_compare(result, plot, [r.strip() for r in rows.split(",")] if rows else None)
+    if as_json:
+        echo_json(result)
+    else:
+        click.echo(text, nl=False)

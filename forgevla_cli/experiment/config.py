@@ -11,7 +11,15 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.options import DEFAULTS as SERVER
 from forgevla_cli.training.options import DEFAULTS as LOCAL
-from forgevla_cli.validate import NON_NEGATIVE, NON_NEGATIVE_COUNT, POSITIVE, Bound, check_value, is_name
+from forgevla_cli.validate import (
+    COUNT,
+    NON_NEGATIVE,
+    NON_NEGATIVE_COUNT,
+    POSITIVE,
+    Bound,
+    check_value,
+    is_name,
+)
 
 BASE_METHODS = (
     "centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only", "fedavgm", "fedadam", "fedyogi"
@@ -58,6 +66,10 @@ class ExperimentConfig:
     episodes_per_task: int = 20
     seed_fraction: float = 0.1
     held_out_per_task: int = 2
+    # the clients' labels: the simulator's, or `forgevla annotate` with a classifier trained on the seed set
+    labels: str = "simulator"
+    min_confidence: float = 0.5  # annotate --min-confidence: episodes below it are rejected, as a site would
+    classifier_epochs: int = 40  # train-classifier --epochs
     # partition: task-level non-i.i.d., s tasks per client
     clients: int = 10
     tasks_per_client: int = 3
@@ -70,6 +82,7 @@ class ExperimentConfig:
     pretrain_epochs: int = 0
     pretrain_lr: float = 1e-3
     carry_optimizer: bool = False
+    server_epochs: int = 0  # every federated method's server step trains the aggregate on the seed set
     lr_schedule: str = LOCAL.schedule
     round_decay: float = LOCAL.round_decay
     # the defaults of `forgevla local-round` and `forgevla aggregate`
@@ -125,23 +138,32 @@ class ExperimentConfig:
 
     def _methods(self, names: tuple[str, ...]) -> list[Method]:
         out: list[Method] = []
-        opt = self.server_opt
+
+        def fed(name: str, alpha_cp: float, strategy: str, prox_mu: float = 0.0, opt: str = "") -> Method:
+            return Method(name, alpha_cp, strategy, prox_mu, False, opt or self.server_opt, None, "", 1.0,
+                          self.server_epochs)  # fmt: skip
+
         for name in names:
             if name == "centralized":
                 out.append(Method(name, 0.0, "fedavg", centralized=True))
             elif name == "fedavg":
-                out.append(Method(name, 0.0, "fedavg", server_opt=opt))
+                out.append(fed(name, 0.0, "fedavg"))
             elif name == "fedprox":
-                out += [Method(f"fedprox-{mu:g}", 0.0, "fedavg", prox_mu=mu, server_opt=opt) for mu in self.fedprox_mu]
+                out += [fed(f"fedprox-{mu:g}", 0.0, "fedavg", prox_mu=mu) for mu in self.fedprox_mu]
             elif name == "forgevla":
-                out.append(Method(name, self.alpha_cp, "forgevla", server_opt=opt))
+                out.append(fed(name, self.alpha_cp, "forgevla"))
             elif name == "cp-only":
-                out.append(Method(name, self.alpha_cp, "fedavg", server_opt=opt))
+                out.append(fed(name, self.alpha_cp, "fedavg"))
             elif name == "ag-only":
-                out.append(Method(name, 0.0, "forgevla", server_opt=opt))
+                out.append(fed(name, 0.0, "forgevla"))
             elif name in SERVER_OPT_METHODS:
-                out.append(Method(name, 0.0, "fedavg", server_opt=name))
+                out.append(fed(name, 0.0, "fedavg", opt=name))
         return out
+
+
+LABELS = ("simulator", "classifier")
+"""Where the clients' instructions come from: the simulator's ground truth, or ``forgevla annotate``
+with a classifier trained on the grid's seed set (the paper's pipeline, errors included)."""
 
 
 VARY = {
@@ -156,7 +178,14 @@ is simulated once)."""
 # TOML table -> the fields it may set
 TABLES = {
     "": ("suite", "seed", "seeds", "vary", "tasks"),
-    "data": ("episodes_per_task", "seed_fraction", "held_out_per_task"),
+    "data": (
+        "episodes_per_task",
+        "seed_fraction",
+        "held_out_per_task",
+        "labels",
+        "min_confidence",
+        "classifier_epochs",
+    ),
     "partition": ("clients", "tasks_per_client"),
     "federation": (
         "rounds",
@@ -165,6 +194,7 @@ TABLES = {
         "pretrain_epochs",
         "pretrain_lr",
         "carry_optimizer",
+        "server_epochs",
         "lr_schedule",
         "round_decay",
         "batch_size",
@@ -370,6 +400,12 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     round_options({**values, "epochs": cfg.local_epochs, "schedule": cfg.lr_schedule}, None, label)
     check_value(cfg.pretrain_lr, POSITIVE, label("pretrain_lr"))
     check_value(cfg.pretrain_epochs, NON_NEGATIVE_COUNT, label("pretrain_epochs"))
+    check_value(cfg.server_epochs, NON_NEGATIVE_COUNT, label("server_epochs"))
+    check_value(cfg.classifier_epochs, COUNT, label("classifier_epochs"))
+    if cfg.labels not in LABELS:
+        raise UsageError(f"{path}: labels = {cfg.labels!r}: one of {', '.join(LABELS)}")
+    if not 0 <= cfg.min_confidence < 1:
+        raise UsageError(f"{path}: min_confidence must be in [0, 1)")
     unknown = [n for n in cfg.methods if n not in BASE_METHODS]
     if unknown:
         raise UsageError(f"{path}: unknown method(s) {', '.join(unknown)} (known: {', '.join(BASE_METHODS)})")

@@ -275,6 +275,7 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
     methods = summary["methods"]
     lines += _table_lines(cfg, methods, h2)
     lines += _step_lines(step_sizes(methods), h2)
+    lines += _annotation_lines(summary, h2)
     lines += _per_seed_lines(summary, h2)
     lines += _claim_lines(summary, h2)
     lines += [
@@ -313,6 +314,52 @@ ROUND_PLOTS = {
 """The aggregation diagnostics plotted per round and federated method."""
 
 
+def annotation(per_seed: PerSeed) -> dict[str, Any] | None:
+    """Under ``labels = "classifier"``: per client, the episodes annotated and accepted and the accuracy
+    against the simulator's labels, summed (counts) and averaged (accuracies) over seeds."""
+    records = [next((r["annotation"] for r in rows.values() if "annotation" in r), None) for rows in per_seed.values()]
+    found = [r for r in records if r]
+    if not found:
+        return None
+    out: dict[str, Any] = {}
+    for client in sorted({c for r in found for c in r}):
+        rows = [r[client] for r in found if client in r]
+        accs = [x["accuracy"] for x in rows if x.get("accuracy") is not None]
+        kept = [x["accuracy_accepted"] for x in rows if x.get("accuracy_accepted") is not None]
+        out[client] = {
+            "seeds": len(rows),
+            "episodes": sum(int(x["episodes"]) for x in rows),
+            "accepted": sum(int(x["accepted"]) for x in rows),
+            "accuracy": sum(accs) / len(accs) if accs else None,
+            "accuracy_accepted": sum(kept) / len(kept) if kept else None,
+        }
+    return out
+
+
+def _annotation_lines(summary: dict[str, Any], h: str) -> list[str]:
+    record = summary.get("annotation")
+    if not record:
+        return []
+    cfg = config_from_dict(summary["config"])
+    lines = [
+        "",
+        f"{h} Annotation",
+        "",
+        f"Each client's episodes labelled by `forgevla annotate` with a classifier trained on the seed set "
+        f"({cfg.classifier_epochs} epochs at most), episodes under confidence {cfg.min_confidence:g} rejected; "
+        "accuracy against the simulator's labels, the mean over seeds.",
+        "",
+        "| client | accepted / episodes | accuracy | accuracy of the accepted |",
+        "|---|---|---|---|",
+    ]
+    for client, row in record.items():
+        lines.append(
+            f"| {client} | {row['accepted']} / {row['episodes']} | {_pct(row['accuracy'])} "
+            f"| {_pct(row['accuracy_accepted'])} |"
+        )
+    return lines
+
+
 def build_summary(cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] | None) -> dict[str, Any]:
     """results.json: the config, each seed's raw per-method results (the source of every number), and what
     is derived from them (the means with intervals, the claims, the headline, the server step)."""
@@ -326,6 +373,7 @@ def build_summary(cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] 
         "claims": claims(cfg, per_seed, methods),
         "headline": headline(cfg, per_seed, methods),
         "server_step": step_sizes(methods),
+        "annotation": annotation(per_seed),
         "run": run,
         "per_seed": {str(s): r for s, r in per_seed.items()},
     }

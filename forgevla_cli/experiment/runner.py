@@ -109,6 +109,7 @@ class Experiment:
         check_folder_config(self.out, self.cfg)
         self.log(f"{STARTED}: seed {self.cfg.seed}, data and round 0 from seed {data_seed(self.cfg)}")
         self.make_data()
+        self.make_labels()
         init = self.make_init()
         known = {m.name for m in self.cfg.grid()} | set(self.cfg.methods)
         unknown = sorted(set(only) - known)
@@ -166,6 +167,79 @@ class Experiment:
             if report["episodes_failed"]:
                 raise UsageError(f"{folder}: {report['episodes_failed']} simulated episode(s) failed")
 
+    def client_folder(self, name: str) -> Path:
+        """A client's triplets: the simulator's labels, or under ``labels = "classifier"`` what
+        ``forgevla annotate`` accepted of them (the seed and held-out sets keep their true labels)."""
+        if self.cfg.labels == "classifier" and name in self.clients:
+            return self.base / "annotated" / name
+        return self.base / "data" / name
+
+    def make_labels(self) -> None:
+        """``labels = "classifier"``: train the classifier on the seed set and annotate every client's
+        episodes with it, as the sites would (low-confidence episodes rejected); each client's accuracy
+        against the simulator's labels goes to ``annotation.json``."""
+        from forgevla_cli.dataset.reader import is_dataset, open_dataset
+        from forgevla_cli.jobs.annotate import AnnotateOptions, annotate
+        from forgevla_cli.logs.extract import ExtractOptions
+        from forgevla_cli.models.classifier import load_classifier
+
+        if self.cfg.labels != "classifier":
+            return
+        clf = self.base / "classifier.pt"
+        if not clf.exists():
+            self.train_label_classifier(clf)
+        classifier = load_classifier(clf)
+        record_path = self.base / "annotation.json"
+        record: dict[str, Any] = json.loads(record_path.read_text()) if record_path.exists() else {}
+        for name in self.clients:
+            if name in record:
+                continue
+            source = self.base / "data" / name
+            ds = open_dataset(source)
+            truth = {row["source"]: (ds.instructions or [])[int(row["task_index"])] for row in ds.rows}
+            labels = self.base / "annotated" / f"{name}.labels.json"
+            atomic_write_json(labels, truth)
+            out = self.client_folder(name)
+            options = AnnotateOptions(min_confidence=self.cfg.min_confidence, workers=1)
+            _, summary = annotate([source], out, classifier, clf, ExtractOptions(), options, labels)
+            record[name] = {
+                k: summary.get(k) for k in ("episodes", "accepted", "rejected", "accuracy", "accuracy_accepted")
+            }
+            record[name]["has_data"] = is_dataset(out) and len(open_dataset(out)) > 0
+            atomic_write_json(record_path, record)
+            acc = summary.get("accuracy")
+            self.log(
+                f"annotate {name}: {summary['accepted']}/{summary['episodes']} accepted"
+                + (f", accuracy {acc:.2f}" if acc is not None else "")
+            )
+
+    def train_label_classifier(self, path: Path) -> None:
+        from forgevla_cli.jobs.train_classifier import load_seed
+        from forgevla_cli.logs.extract import ExtractOptions
+        from forgevla_cli.models.backbones import parse_backbone
+        from forgevla_cli.models.classifier import save_classifier
+        from forgevla_cli.sim.suites import get_suite
+        from forgevla_cli.training.classifier import TrainOptions, train_classifier
+
+        suite = get_suite(self.cfg.suite)
+        names = [suite.task(t).instruction for t in task_list(self.cfg)]
+        seed_set = load_seed([self.base / "data" / "seed-set"], names, None, ExtractOptions())
+        options = TrainOptions(parse_backbone("compact"), epochs=self.cfg.classifier_epochs, seed=data_seed(self.cfg))
+        result = train_classifier(seed_set, options)
+        save_classifier(path, result.payload)
+        atomic_write_json(path.with_suffix(".json"), result.report)
+        self.log(f"classifier: {path} (validation accuracy {result.report.get('val_accuracy')})")
+
+    @property
+    def active_clients(self) -> list[str]:
+        """The clients with training data (under ``labels = "classifier"`` one whose every episode was
+        rejected sits the rounds out, as a site with nothing accepted would)."""
+        path = self.base / "annotation.json"
+        if self.cfg.labels != "classifier" or not path.exists():
+            return self.clients
+        record = json.loads(path.read_text())
+        return [c for c in self.clients if record.get(c, {}).get("has_data", True)]
+
     def make_init(self) -> Path:
         from forgevla_cli.federated.checkpoint import save_checkpoint
         from forgevla_cli.jobs.init import init_checkpoint
@@ -218,7 +292,7 @@ class Experiment:
         from forgevla_cli.training.policy import site_data
 
         if name not in self._data:
-            self._data[name] = site_data(ckpt, self.base / "data" / name, policy_from_checkpoint(ckpt))
+            self._data[name] = site_data(ckpt, self.client_folder(name), policy_from_checkpoint(ckpt))
         return self._data[name]
 
     # -- methods --------------------------------------------------------------------------------------
@@ -278,6 +352,8 @@ class Experiment:
         t0 = time.perf_counter()
         files = []
         for c, name in enumerate(self.clients):
+            if name not in self.active_clients:
+                continue
             file = updates / f"{name}.pt"
             files.append(file)
             if file.exists():
@@ -332,7 +408,10 @@ class Experiment:
         path = checkpoint_path(folder / "global", r)
         ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)
         if "union" not in self._data:
-            self._data["union"] = concat_data([self.data(n, ckpt) for n in self.clients])
+            # the pool of every site's data; with a server seed step, the public seed set too (the
+            # federated methods train on it, so the centralized reference does)
+            names = self.active_clients + (["seed-set"] if self.cfg.server_epochs else [])
+            self._data["union"] = concat_data([self.data(n, ckpt) for n in names])
         data = self._data["union"]
         t0 = time.perf_counter()
         model = policy_from_checkpoint(ckpt)
@@ -382,6 +461,8 @@ class Experiment:
             "params": sum(p.numel() for p in model.parameters()),
             "trainable_params": sum(p.numel() for p in model.parameters() if p.requires_grad),
         }
+        if cfg.labels == "classifier":  # the data this row trained on: what the classifier labelled
+            result["annotation"] = json.loads((self.base / "annotation.json").read_text())
         held = self.data("held-out", ckpt)
         result["action_error"] = action_error(model, held, list(ckpt["instructions"]))
         rounds = []

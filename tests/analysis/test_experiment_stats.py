@@ -209,6 +209,46 @@ def test_server_step_over_seeds() -> None:
     assert steps["of_centralized"]["fedavg"] == pytest.approx(0.5)
     assert steps["rows"]["fedavg-lr3"]["norm_ratio"] == pytest.approx(1.5)
     text = markdown(build_summary(CFG, data, None))
-    assert "## Server step" in text and "| **fedavg-lr3** | sgd | 3 | 0.667 | 67% |" in text
+    assert "## Server step" in text and "| **fedavg-lr3** | sgd | 3 | 0 | 1 | 0.667 | 67% |" in text
     assert "## Per seed" in text and "| fedavg-lr3 | 60.0 | 80.0 | 60.0 |" in text
     assert "**holds** (centralized - forgevla +0.0 pts [+0.0, +0.0]; " in text
+
+
+def test_compare_runs_side_by_side(tmp_path: Path) -> None:
+    """`forgevla experiment compare`: per method, each run's success and its paired difference from the
+    first run (the mean of the per-seed differences, a verdict from the interval's side); BASE* rows pick
+    each run's best server lr; the varying setting labels the columns and is the plot's x."""
+    from dataclasses import replace
+
+    from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare
+    from forgevla_cli.experiment.report import build_summary
+
+    first = per_seed()
+    second = per_seed()
+    for s in range(3):
+        second[s]["fedavg"] = result([9, 9], 0.2, base="fedavg")  # 0.5 -> 0.9 on every seed
+        second[s]["fedavg-lr3"] = result([2, 2], 0.2, base="fedavg", server_lr=3.0)
+        second[s]["fedavg-lr2"] = result([7, 7], 0.2, base="fedavg", server_lr=2.0)
+    del second[2]["forgevla"]  # a method that ran on fewer seeds pairs on the seeds both ran
+    runs = [
+        ("p1", build_summary(CFG, first, None)),
+        ("p3", build_summary(replace(CFG, local_epochs=5, rounds=6), second, None)),
+    ]
+    out = compare(runs)
+    assert out["varying"] == ["local_epochs", "rounds"]
+    rows = {r["row"]: r["cells"] for r in out["rows"]}
+    d = rows["fedavg"][1]["vs_first"]
+    assert d["mean"] == pytest.approx(0.4) and d["verdict"] == "higher" and d["seeds"] == [0, 1, 2]
+    assert rows["centralized"][1]["vs_first"]["verdict"] == "not resolved at 95%"  # 1.0 and 1.0: a tie
+    assert rows["forgevla"][1]["vs_first"]["seeds"] == [0, 1]
+    assert rows["fedavg*"][0]["method"] == "fedavg-lr3" and rows["fedavg*"][1]["method"] == "fedavg-lr2"
+    assert rows["fedavg*"][1]["vs_first"]["mean"] == pytest.approx(0.1)
+    text = compare_markdown(out, "forgevla experiment compare p1 p3")
+    assert "| fedavg | 50.0 [" in text and "+40.0 [+" in text and "higher" in text
+    assert "`p3` (local_epochs = 5, rounds = 6)" in text and "(2)" in text
+    plot_compare(out, tmp_path / "drift.png", ["fedavg", "fedavg*"])
+    assert (tmp_path / "drift.png").stat().st_size > 1000
+    lower = compare(runs[::-1])
+    assert {r["row"]: r["cells"] for r in lower["rows"]}["fedavg"][1]["vs_first"]["verdict"] == "lower"
+    with pytest.raises(Exception, match="two runs or more"):
+        compare(runs[:1])

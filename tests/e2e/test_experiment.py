@@ -343,3 +343,50 @@ def test_server_lr_sweep_rows(tmp_path: Path) -> None:
     assert "| **fedavg-lr3** | sgd | 3 | 0 | 1 | 0.600 | 75% |" in table
     assert steps["of_centralized"] == pytest.approx({"fedavg": 0.25, "fedavg-lr3": 0.75})
     assert steps["rows"]["fedavg-lr3"]["norm_ratio"] == 2.0
+
+
+def test_classifier_labels_iid_partition_and_server_epochs(tmp_path: Path) -> None:
+    """``labels = "classifier"``: the clients train on what ``forgevla annotate`` made of their episodes with
+    a classifier trained on the seed set, each client's accuracy against the simulator's labels recorded;
+    ``tasks_per_client = M`` is the i.i.d. control; ``server_epochs`` gives every federated row the server's
+    seed step (and the centralized pool the seed set)."""
+    from forgevla_cli.dataset.reader import open_dataset
+    from forgevla_cli.experiment.config import load_experiment
+
+    config = tmp_path / "labels.toml"
+    config.write_text(
+        TINY.format(rollouts="false")
+        .replace('seeds = [3, 4]\nvary = "training"', "seed = 5")
+        .replace("episodes_per_task = 2\n", "episodes_per_task = 4\n", 1)
+        .replace("held_out_per_task = 1", 'held_out_per_task = 1\nlabels = "classifier"\nmin_confidence = 0.0\n'
+                 "classifier_epochs = 2")
+        .replace("tasks_per_client = 1", "tasks_per_client = 2")
+        .replace("rounds = 3", "rounds = 2\nserver_epochs = 1")
+        .replace('run = ["centralized", "fedavg", "forgevla"]', 'run = ["centralized", "fedavg"]')
+    )  # fmt: skip
+    assert [(m.name, m.server_epochs) for m in load_experiment(config).grid()] == [("centralized", 0), ("fedavg", 1)]
+    out = tmp_path / "run"
+    code, _, err = run("experiment", config, "--out", out)
+    assert code == 0, err
+    seed = out / "seed-5"
+    partition = json.loads((seed / "partition.json").read_text())
+    assert all(sorted(tasks) == ["0", "1"] for tasks in partition.values()), partition  # every client both tasks
+    record = json.loads((seed / "annotation.json").read_text())
+    assert sorted(record) == ["client-00", "client-01"]
+    for client, row in record.items():
+        truth = open_dataset(seed / "data" / client)
+        labelled = open_dataset(seed / "annotated" / client)
+        assert row["episodes"] == len(truth) == row["accepted"] + row["rejected"] and row["rejected"] == 0
+        true_task = {r["source"]: truth.instructions[r["task_index"]] for r in truth.rows}  # type: ignore[index]
+        hits = [labelled.instructions[r["task_index"]] == true_task[r["source"]] for r in labelled.rows]  # type: ignore[index]
+        assert row["accuracy"] == pytest.approx(sum(hits) / len(hits))
+        assert all(r["task_confidence"] >= 0 for r in labelled.rows)
+    results = json.loads((out / "results.json").read_text())
+    assert results["per_seed"]["5"]["fedavg"]["annotation"] == record
+    assert results["per_seed"]["5"]["fedavg"]["server_epochs"] == 1
+    report = (out / "RESULTS.md").read_text()
+    assert "Annotation" in report and "client-01" in report
+    bad = tmp_path / "bad.toml"
+    bad.write_text(config.read_text().replace('labels = "classifier"', 'labels = "oracle"'))
+    code, _, err = run("experiment", bad, "--out", tmp_path / "x")
+    assert code == 2 and "labels = 'oracle': one of simulator, classifier" in err, err
