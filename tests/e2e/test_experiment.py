@@ -390,3 +390,16 @@ def test_classifier_labels_iid_partition_and_server_epochs(tmp_path: Path) -> No
     bad.write_text(config.read_text().replace('labels = "classifier"', 'labels = "oracle"'))
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "labels = 'oracle': one of simulator, classifier" in err, err
+
+
+def test_shipped_configs_load() -> None:
+    """Every experiment config the repository ships parses and checks (a grid left half-run resumes
+    only while its config stays valid)."""
+    from forgevla_cli.experiment.config import load_experiment
+
+    root = Path(__file__).resolve().parents[2] / "pipelines" / "experiments"
+    configs = sorted(root.glob("*.toml")) + sorted((root / "grids").glob("*.toml"))
+    assert len(configs) >= 10
+    for path in configs:
+        cfg = load_experiment(path)
+        assert cfg.grid(), path
