@@ -126,17 +126,20 @@ Handler = Any  # (header, arrays) -> (reply header, reply arrays)
 
 
 def serve(handlers: dict[str, Handler], ready: dict[str, Any] | None = None) -> None:
-    """The worker's loop: the protocol on a private copy of stdout, the process's own stdout (and so
-    every print of the simulator) sent to stderr; one reply per request; a handler's exception is an
-    error reply and the loop goes on; ``close`` or the end of stdin ends it."""
+    """The worker's loop: the protocol on private copies of stdin and stdout; the process's own stdout
+    (every print of the simulator) goes to stderr and its stdin is /dev/null. One reply per request; a
+    handler's exception is an error reply and the loop goes on; ``close`` or the end of stdin ends it."""
     import os
     import sys
 
     out = os.fdopen(os.dup(1), "wb")
+    stdin = os.fdopen(os.dup(0), "rb")
     os.dup2(2, 1)
     sys.stdout = sys.stderr
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)  # a library that prompts (input()) reads end-of-file, never the protocol's bytes
+    os.close(null)
     write_message(out, {"ok": True, "ready": True, **(ready or {})})
-    stdin = sys.stdin.buffer
     while True:
         try:
             header, arrays = read_message(stdin)

@@ -32,6 +32,14 @@ def crash(header: dict[str, Any], arrays: dict[str, Any]) -> tuple[dict[str, Any
     os._exit(3)
 
 
+def prompt(header: dict[str, Any], arrays: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    try:
+        answer = input("Do you want to specify a custom path for the dataset folder? (Y/N): ")
+    except EOFError:
+        answer = None
+    return {"answer": answer}, {}
+
+
 def fail(header: dict[str, Any], arrays: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     raise ValueError("no such task 99")
 
@@ -44,4 +52,7 @@ def child(header: dict[str, Any], arrays: dict[str, Any]) -> tuple[dict[str, Any
 
 
 if __name__ == "__main__":
-    serve({"echo": echo, "sleep": sleep, "crash": crash, "fail": fail, "child": child}, {"pid": os.getpid()})
+    serve(
+        {"echo": echo, "sleep": sleep, "crash": crash, "fail": fail, "prompt": prompt, "child": child},
+        {"pid": os.getpid()},
+    )

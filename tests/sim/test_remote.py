@@ -69,6 +69,8 @@ def test_worker_calls_refusals_timeouts_and_crashes() -> None:
         with pytest.raises(WorkerError, match="echo: fail: ValueError: no such task 99"):
             w.call("fail")
         assert w.call("echo", n=1)[0]["n"] == 2  # a refused request leaves the worker up
+        assert w.call("prompt")[0]["answer"] is None  # a library's prompt reads end-of-file, not our requests
+        assert w.call("echo", n=7)[0]["n"] == 8
         with pytest.raises(WorkerError, match="unknown op 'nope'"):
             w.call("nope")
         # a hang: killed by PID at the timeout, with its children (its own process group)
