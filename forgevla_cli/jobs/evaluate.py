@@ -51,6 +51,15 @@ def check_policy_source(source: str, suite_name: str) -> None:
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(suite_name)
+    if suite.backend == "libero":
+        from forgevla_cli.sim.libero.client import libero_python
+
+        if source != EXPERT:
+            raise UsageError(
+                f"{source}: checkpoint rollouts on {suite.name} are not built yet (its scripted experts are)"
+            )
+        libero_python()
+        return
     if source == EXPERT:
         from forgevla_cli.sim.experts import expert_for
 
@@ -102,6 +111,8 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
 
     suite = get_suite(options.suite)
     task = suite.task(task_index)
+    if suite.backend == "libero":
+        return _libero_rollout(options, task_index, j)
     seed = episode_seed(options, task_index, j)
     video = options.video_dir is not None and j == 0
     try:
@@ -130,6 +141,22 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
         _CACHE.pop("env_key", None)  # rebuild the simulator for the next episode
         line = traceback.format_exc(limit=-1).strip().splitlines()[-1]
         return RolloutOutcome(task_index, j, seed, False, 0, 0.0, error=f"{type(err).__name__}: {err} ({line})")
+
+
+def _libero_rollout(options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
+    """One LIBERO episode by LeRobot's protocol: episode j starts from init state j (mod the task's 50,
+    as LeRobot's evaluation does), its "seed"; a worker crash fails the episode and the next one starts
+    a new worker."""
+    from forgevla_cli.sim.libero.client import LiberoEnv, run_expert_episode
+
+    if "libero" not in _CACHE:
+        _CACHE["libero"] = LiberoEnv()
+    video = options.video_dir is not None and j == 0
+    ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)
+    outcome = RolloutOutcome(task_index, j, j, ep.success, ep.length, ep.wall_s, error=ep.error)
+    if video and options.video_dir is not None and ep.frames:
+        outcome.video = str(write_video(options.video_dir / f"task_{task_index:02d}.mp4", ep.frames, 20))
+    return outcome
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
@@ -209,12 +236,26 @@ def evaluate(
     suite = get_suite(options.suite)
     instructions = {t: suite.task(t).instruction for t in options.tasks}
     check_policy_source(source, suite.name)
+    if suite.backend == "libero":
+        from forgevla_cli.sim.libero.experts import EXPERTS
+
+        missing = [t for t in options.tasks if t not in EXPERTS]
+        if missing and source == EXPERT:
+            raise UsageError(
+                f"{suite.name}: no scripted expert for task(s) {', '.join(map(str, missing))} yet "
+                f"(there are for {', '.join(map(str, sorted(EXPERTS)))}: --tasks {','.join(map(str, sorted(EXPERTS)))})"
+            )
     started = time.perf_counter()
     outcomes = []
-    for outcome in _runs(source, options, workers):
-        outcomes.append(outcome)
-        if on_episode:
-            on_episode(outcome)
+    try:
+        for outcome in _runs(source, options, workers):
+            outcomes.append(outcome)
+            if on_episode:
+                on_episode(outcome)
+    finally:
+        lib = _CACHE.pop("libero", None)
+        if lib is not None:
+            lib.close()
     return summarize(options, outcomes, instructions, time.perf_counter() - started, source)
 
 

@@ -169,6 +169,8 @@ def simulate(
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(options.suite)
+    if suite.backend != "robosuite":
+        suite.make_env()  # the suite's own one-line refusal (LIBERO: not built yet)
     if options.fmt not in FORMATS:
         raise UsageError(f"unknown format {options.fmt!r} (choose from {', '.join(FORMATS)})")
     for t in options.tasks:

@@ -211,7 +211,7 @@ def test_evaluate_a_tiny_random_policy(tmp_path: Path) -> None:
 
 def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     code, _, err = run("simulate", "--suite", "nope", "--episodes", "1", "--out", tmp_path / "x")
-    known = "tabletop-goal, tabletop-goal-shuffled, tabletop-reach, tabletop-reach-shuffled"
+    known = "libero-goal, tabletop-goal, tabletop-goal-shuffled, tabletop-reach, tabletop-reach-shuffled"
     assert code == 2 and err.strip() == f"ERROR: unknown suite 'nope' (known: {known})"
     code, _, err = run("simulate", "--suite", SUITE, "--tasks", "3,12", "--episodes", "1", "--out", tmp_path / "x")
     assert code == 2 and err.strip() == "ERROR: suite tabletop-reach has no task 12 (tasks 0-9)"
