@@ -11,7 +11,13 @@ For the same seeded episodes (tabletop-reach, expert lengths), in one run:
 Each command run builds its simulator(s) as the CLI does, so -j1 and -j2 pay the same start-up.
 Per-worker ratios to the floors and the 2-worker speed-ups are printed. Not a test.
 
+With ``--suite libero-goal``: LIBERO's simulator in its worker (``make setup-libero``) against the bare
+loop in the LIBERO venv (pipelines/bench/libero_bare.py: the worker's own code stepped in-process), the
+same random actions with both cameras rendered every step (what a policy that sees every frame needs);
+then two workers driven at once (aggregate steps/s against one).
+
     python pipelines/bench/sim.py [--episodes 100] [--eval-episodes 300] [--repeats 2]
+    python pipelines/bench/sim.py --suite libero-goal [--steps 300] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -72,12 +78,69 @@ def run_evaluate(n_per_task: int, workers: int) -> tuple[float, int]:
     return time.perf_counter() - start, int(report["steps"])
 
 
+def libero_worker_run(task: int, steps: int, seed: int) -> tuple[float, int]:
+    """The same steps through one worker (built and reset before the clock starts)."""
+    from forgevla_cli.sim.libero.client import LiberoEnv
+
+    actions = np.random.default_rng(seed).uniform(-0.3, 0.3, size=(steps, 7)).astype(np.float32)
+    with LiberoEnv() as env:
+        env.reset(task, 0)
+        t0 = time.perf_counter()
+        for a in actions:
+            env.step(a, render=True)
+        return time.perf_counter() - t0, steps
+
+
+def libero_bench(steps: int, repeats: int) -> None:
+    import json
+    import subprocess
+    import threading
+
+    from forgevla_cli.sim.libero.client import libero_python, worker_env
+
+    task = 7
+    script = Path(__file__).with_name("libero_bare.py")
+    print(f"# libero-goal worker benchmark, {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores")
+    rates: dict[str, list[float]] = {"bare": [], "worker": [], "two": []}
+    for r in range(repeats):
+        out = subprocess.run([str(libero_python()), str(script), str(task), str(steps), str(r)], env=worker_env(),
+                             capture_output=True, text=True, check=True).stdout  # fmt: skip
+        got = json.loads(out.strip().splitlines()[-1])
+        rates["bare"].append(got["steps"] / got["seconds"])
+        t, n = libero_worker_run(task, steps, r)
+        rates["worker"].append(n / t)
+        results: list[tuple[float, int]] = []
+
+        def drive(seed: int, into: list[tuple[float, int]] = results) -> None:
+            into.append(libero_worker_run(task, steps, seed))
+
+        threads = [threading.Thread(target=drive, args=(s,)) for s in (r, r + 100)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        # both workers' steps over the longer one's span (each clock starts once its worker is reset)
+        rates["two"].append(sum(n for _, n in results) / max(t for t, _ in results))
+    m = {k: statistics.median(v) for k, v in rates.items()}
+    print(f"\n| what (task {task}, {steps} steps, 2 cameras rendered every step) | steps/s | ratio |")
+    print("|---|---|---|")
+    print(f"| bare loop in the LIBERO venv | {m['bare']:.1f} | |")
+    print(f"| one worker through the pipe | {m['worker']:.1f} | {m['worker'] / m['bare']:.2f} x bare |")
+    print(f"| two workers at once (aggregate) | {m['two']:.1f} | {m['two'] / m['worker']:.2f} x one |")
+    print(f"(medians of {repeats} repeats)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--eval-episodes", type=int, default=300, help="evaluate runs ~3x faster (no frames)")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--suite", default=SUITE, choices=[SUITE, "libero-goal"])
+    ap.add_argument("--steps", type=int, default=300, help="libero-goal: steps per run")
     args = ap.parse_args()
+    if args.suite == "libero-goal":
+        libero_bench(args.steps, args.repeats)
+        return
     suite = get_suite(SUITE)
     env = suite.make_env()  # the floor's simulator, built once (warms numba and the render context)
     print(f"# sim benchmark, {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores")
