@@ -133,16 +133,13 @@ def compare_command(
     Example:
       forgevla experiment compare results/drift-p1 results/drift-p2 results/drift-p3 --plot drift.png
     """
-    import sys
-
     from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare
     from forgevla_cli.experiment.report import load_summary
     from forgevla_cli.fsutil import atomic_write_bytes
 
     result = compare([(p.name if p.is_dir() else p.parent.name, load_summary(p)) for p in dirs])
-    text = compare_markdown(
-        result, "forgevla experiment compare " + " ".join(sys.argv[sys.argv.index("compare") + 1 :])
-    )
+    command = " ".join(["forgevla experiment compare", *map(str, dirs)] + (["--plot", str(plot)] if plot else []))
+    text = compare_markdown(result, command)
     if out is not None:
         atomic_write_bytes(out, text.encode())
     if plot is not None:

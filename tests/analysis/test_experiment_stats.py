@@ -252,3 +252,26 @@ def test_compare_runs_side_by_side(tmp_path: Path) -> None:
     assert {r["row"]: r["cells"] for r in lower["rows"]}["fedavg"][1]["vs_first"]["verdict"] == "lower"
     with pytest.raises(Exception, match="two runs or more"):
         compare(runs[:1])
+
+
+def test_compare_command_on_committed_grids(tmp_path: Path) -> None:
+    """`forgevla experiment compare` on the repository's own results (one seed each): the table file,
+    the plot and the JSON, every cell from the grids' results.json."""
+    import json
+
+    from tests.cli.test_cli import run
+
+    root = Path(__file__).resolve().parents[2] / "pipelines" / "experiments" / "results"
+    grids = [root / f"reach-recipe-p{p}" for p in (1, 3, 5)]
+    code, out, err = run("experiment", "compare", *grids, "--out", tmp_path / "c.md", "--plot", tmp_path / "d.png",
+                         "--rows", "fedavg,forgevla-seed2", "--json")  # fmt: skip
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["varying"] == ["local_epochs", "rounds"]
+    assert [r["setting"]["local_epochs"] for r in result["runs"]] == [1, 3, 5]
+    summary = load_summary(grids[1])
+    row = {r["row"]: r["cells"] for r in result["rows"]}["fedavg"]
+    assert row[1]["success"] == pytest.approx(summary["methods"]["fedavg"]["success_rate"])
+    assert "| fedavg |" in (tmp_path / "c.md").read_text() and (tmp_path / "d.png").stat().st_size > 1000
+    code, _, err = run("experiment", "compare", grids[0])
+    assert code == 2 and "compare needs two runs or more" in err
