@@ -236,15 +236,6 @@ def evaluate(
     suite = get_suite(options.suite)
     instructions = {t: suite.task(t).instruction for t in options.tasks}
     check_policy_source(source, suite.name)
-    if suite.backend == "libero":
-        from forgevla_cli.sim.libero.experts import EXPERTS
-
-        missing = [t for t in options.tasks if t not in EXPERTS]
-        if missing and source == EXPERT:
-            raise UsageError(
-                f"{suite.name}: no scripted expert for task(s) {', '.join(map(str, missing))} yet "
-                f"(there are for {', '.join(map(str, sorted(EXPERTS)))}: --tasks {','.join(map(str, sorted(EXPERTS)))})"
-            )
     started = time.perf_counter()
     outcomes = []
     try:

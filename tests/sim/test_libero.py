@@ -74,7 +74,7 @@ def test_evaluate_expert_json_and_refusals(tmp_path: Path) -> None:
     assert report["suite"] == "libero-goal" and report["success_rate"] == 1.0 and report["episodes"] == 1
     (task,) = report["per_task"]
     assert task["instruction"] == "turn on the stove" and task["successes"] == 1 and task["pass_at_k"] == {"1": 1.0}
-    code, _, err = run("evaluate", "expert", "--suite", "libero-goal", "--tasks", "0")
-    assert code == 2 and "no scripted expert for task(s) 0 yet" in err
+    code, _, err = run("evaluate", "expert", "--suite", "libero-goal", "--tasks", "10")
+    assert code == 2 and "suite libero-goal has no task 10 (tasks 0-9)" in err, err
     code, _, err = run("simulate", "--suite", "libero-goal", "--out", tmp_path / "logs", "--episodes", "1")
     assert code == 2 and "libero-goal: its simulator runs in the LIBERO worker" in err, err
