@@ -53,19 +53,24 @@ IMAGE_STRUCT = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 """How LeRobot (through Hugging Face ``datasets.Image``) stores an image feature."""
 STAT_KEYS = ("min", "max", "mean", "std", "count")
 
+FORGEVLA_EPISODE_FIELDS = [
+    ("source", pa.string()),
+    ("source_sha256", pa.string()),
+    ("segment", pa.string()),
+    ("start_ns", pa.int64()),
+    ("end_ns", pa.int64()),
+    ("task", pa.string()),
+    ("task_index", pa.int64()),
+    ("task_confidence", pa.float64()),
+]
+"""forgevla's own columns of the episodes table (either format): where each episode came from, its label."""
+
 LEGACY_EPISODES_SCHEMA = pa.schema(
     [
         ("episode_index", pa.int64()),
         ("length", pa.int64()),
         ("data_file", pa.string()),
-        ("source", pa.string()),
-        ("source_sha256", pa.string()),
-        ("segment", pa.string()),
-        ("start_ns", pa.int64()),
-        ("end_ns", pa.int64()),
-        ("task", pa.string()),
-        ("task_index", pa.int64()),
-        ("task_confidence", pa.float64()),
+        *FORGEVLA_EPISODE_FIELDS,
     ]
 )
 EPISODES_SCHEMA = pa.schema(
@@ -79,14 +84,7 @@ EPISODES_SCHEMA = pa.schema(
         ("dataset_to_index", pa.int64()),
         ("meta/episodes/chunk_index", pa.int64()),
         ("meta/episodes/file_index", pa.int64()),
-        ("source", pa.string()),
-        ("source_sha256", pa.string()),
-        ("segment", pa.string()),
-        ("start_ns", pa.int64()),
-        ("end_ns", pa.int64()),
-        ("task", pa.string()),
-        ("task_index", pa.int64()),
-        ("task_confidence", pa.float64()),
+        *FORGEVLA_EPISODE_FIELDS,
     ]
 )
 """The manifest's fixed columns; per-episode ``stats/<feature>/<stat>`` columns follow them."""

@@ -164,7 +164,7 @@ class Session:
         # part of the init state: seeded, so that init state k is the same episode every time
         self.env.seed(int(header.get("seed", k)))
         self.env.reset()
-        raw = self.env.set_init_state(self.init_states[k % len(self.init_states)])
+        self.env.set_init_state(self.init_states[k % len(self.init_states)])
         self._render(False)  # the settle steps' frames are never seen: not rendered
         try:
             for _ in range(settle):
