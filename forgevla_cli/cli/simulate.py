@@ -23,7 +23,13 @@ EXAMPLE = """\b
 Examples:
   forgevla simulate --suite tabletop-reach --tasks 0,3,5 --episodes 30 --out site-a/logs --format ros1
   forgevla simulate --suite tabletop-reach --episodes 40 --out seed/ --annotated
+  forgevla simulate --suite libero-goal --episodes 500 --out libero_goal/ --format hdf5 -j 2
 Logs hold no instruction; the true task of each episode is in OUT/labels.json.
+On libero-goal (LIBERO's own environments, in their venv: `make setup-libero`) episodes start from a
+placement drawn with the seed, never an evaluation init state; the ROS logs hold both cameras at 10 Hz;
+--format hdf5 writes LIBERO's own <task>_demo.hdf5 files (data/demo_N, frames upside down as LIBERO
+stores them; the file names its task, so it is a labelled archive: read it back with `forgevla ingest
+DIR --camera agentview_rgb --rotate-180`).
 Re-running resumes: episodes already written are kept.
 """
 
@@ -39,7 +45,7 @@ Re-running resumes: episodes already written are kept.
     type=click.Choice(FORMATS),
     default="ros2-mcap",
     show_default=True,
-    help="Log format, one log per episode.",
+    help="Log format, one log per episode (libero-goal's hdf5: one LIBERO demo file per task).",
 )
 @click.option("--annotated", is_flag=True, help="Write a ready dataset with tasks instead of logs (a seed set).")
 @click.option(

@@ -52,13 +52,22 @@ def check_policy_source(source: str, suite_name: str) -> None:
 
     suite = get_suite(suite_name)
     if suite.backend == "libero":
-        from forgevla_cli.sim.libero.client import libero_python
+        from forgevla_cli.sim.libero.client import CAMERAS, libero_python
 
-        if source != EXPERT:
-            raise UsageError(
-                f"{source}: checkpoint rollouts on {suite.name} are not built yet (its scripted experts are)"
-            )
         libero_python()
+        if source == EXPERT:
+            return
+        from forgevla_cli.federated.checkpoint import load_checkpoint
+        from forgevla_cli.sim.rollout import STATE_NAMES
+
+        path = Path(source)
+        cfg = load_checkpoint(path)["config"]
+        wants = (int(cfg.get("action_dim", -1)), int(cfg.get("state_dim", -1)), str(cfg.get("camera")))
+        if wants != (suite.action_dim, len(STATE_NAMES), CAMERAS[0]):
+            raise UsageError(
+                f"{path}: the checkpoint ({wants[0]}-D actions, {wants[1]}-D state, camera {wants[2]!r}) was not "
+                f"trained on {suite.name}'s logs ({suite.action_dim}-D, {len(STATE_NAMES)}-D, {CAMERAS[0]!r})"
+            )
         return
     if source == EXPERT:
         from forgevla_cli.sim.experts import expert_for
@@ -112,7 +121,7 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
     suite = get_suite(options.suite)
     task = suite.task(task_index)
     if suite.backend == "libero":
-        return _libero_rollout(options, task_index, j)
+        return _libero_rollout(source, options, task_index, j)
     seed = episode_seed(options, task_index, j)
     video = options.video_dir is not None and j == 0
     try:
@@ -143,16 +152,24 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
         return RolloutOutcome(task_index, j, seed, False, 0, 0.0, error=f"{type(err).__name__}: {err} ({line})")
 
 
-def _libero_rollout(options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
+def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
     """One LIBERO episode by LeRobot's protocol: episode j starts from init state j (mod the task's 50,
     as LeRobot's evaluation does), its "seed"; a worker crash fails the episode and the next one starts
     a new worker."""
-    from forgevla_cli.sim.libero.client import LiberoEnv, run_expert_episode
+    from forgevla_cli.sim.libero.client import CAMERAS, LiberoEnv, run_expert_episode, run_policy_episode
+    from forgevla_cli.sim.suites import get_suite
 
-    if "libero" not in _CACHE:
-        _CACHE["libero"] = LiberoEnv()
+    cameras = CAMERAS if source == EXPERT else CAMERAS[:1]  # a checkpoint sees agentview alone
+    if "libero" not in _CACHE or _CACHE["libero"].cameras != cameras:
+        if "libero" in _CACHE:
+            _CACHE.pop("libero").close()
+        _CACHE["libero"] = LiberoEnv(cameras=cameras)
     video = options.video_dir is not None and j == 0
-    ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)
+    if source == EXPERT:
+        ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)
+    else:
+        task = get_suite(options.suite).task(task_index)
+        ep = run_policy_episode(_CACHE["libero"], task, j, _policy(source, options.suite), keep_frames=video)
     outcome = RolloutOutcome(task_index, j, j, ep.success, ep.length, ep.wall_s, error=ep.error)
     if video and options.video_dir is not None and ep.frames:
         outcome.video = str(write_video(options.video_dir / f"task_{task_index:02d}.mp4", ep.frames, 20))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -100,6 +101,31 @@ def _env(suite_name: str, high_quality: bool = False) -> Any:
     return _ENV
 
 
+_LIBERO: Any = None
+
+
+def _libero_demo(options: SimulateOptions, index: int, task_index: int, seed: int, every: int, fmt: str) -> Any:
+    """A LIBERO expert episode from a placement drawn with ``seed``, through this process's worker (both
+    cameras for logs and LIBERO's files, the suite's camera alone for a dataset)."""
+    from forgevla_cli.sim.libero.client import CAMERAS, LiberoEnv, record_expert_episode
+
+    global _LIBERO
+    cameras = CAMERAS[:1] if options.annotated else CAMERAS
+    if _LIBERO is None or _LIBERO.cameras != cameras:
+        if _LIBERO is not None:
+            _LIBERO.close()
+        _LIBERO = LiberoEnv(cameras=cameras)
+    return record_expert_episode(
+        _LIBERO,
+        task_index,
+        seed,
+        record_every=every,
+        start_ns=BASE_NS + index * EPISODE_SPACING_NS,
+        sim_state=fmt == "hdf5",
+        noise=options.noise,
+    )
+
+
 def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, staging: Path | None) -> Any:
     """Roll out and write one episode (runs in a worker). Returns (outcome, staged episodes or None)."""
     from forgevla_cli.sim.experts import expert_for
@@ -113,19 +139,28 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
     name = log_name(index, fmt)
     outcome = EpisodeOutcome(index, task.index, task.instruction, seed, name, "ok")
     try:
-        env = _env(options.suite, options.render_quality == "high")
         every = 1 if fmt == "hdf5" else suite.control_hz // suite.camera_hz
-        result = run_episode(
-            env,
-            suite,
-            task,
-            seed,
-            expert_for(suite.name, options.noise),
-            record_every=every,
-            start_ns=BASE_NS + index * EPISODE_SPACING_NS,
-            object_state=options.object_state,
-        )
+        if suite.backend == "libero":
+            result = _libero_demo(options, index, task_index, seed, every, fmt)
+        else:
+            result = run_episode(
+                _env(options.suite, options.render_quality == "high"),
+                suite,
+                task,
+                seed,
+                expert_for(suite.name, options.noise),
+                record_every=every,
+                start_ns=BASE_NS + index * EPISODE_SPACING_NS,
+                object_state=options.object_state,
+            )
         outcome.success, outcome.length = result.success, result.length
+        if suite.backend == "libero" and fmt == "hdf5":
+            from forgevla_cli.sim.libero.demos import part_path, write_part
+
+            meta = {"index": index, "task": task.index, "seed": seed, "expert_success": result.success}
+            write_part(part_path(options.out, index), result, meta)
+            outcome.log = f"{task.name}_demo.hdf5"
+            return outcome, None
         if not options.annotated:
             write_episode(options.out / name, fmt, suite, result)
             return outcome, None
@@ -149,8 +184,11 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
     except ForgevlaError as err:
         outcome.status, outcome.error = "failed", str(err)
     except Exception as err:  # a simulator crash fails this episode, not the run
-        global _ENV
+        global _ENV, _LIBERO
         _ENV = None
+        if _LIBERO is not None:
+            _LIBERO.close()
+            _LIBERO = None
         outcome.status = "failed"
         outcome.error = f"{type(err).__name__}: {err} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})"
     return outcome, None
@@ -169,8 +207,12 @@ def simulate(
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(options.suite)
-    if suite.backend != "robosuite":
-        suite.make_env()  # the suite's own one-line refusal (LIBERO: not built yet)
+    if suite.backend == "libero":
+        from forgevla_cli.sim.libero.client import libero_python
+
+        libero_python()  # the one-line refusal without the LIBERO venv
+        if options.object_state:
+            raise UsageError(f"{suite.name}: --obs image+object-state is for the tabletop suites")
     if options.fmt not in FORMATS:
         raise UsageError(f"unknown format {options.fmt!r} (choose from {', '.join(FORMATS)})")
     for t in options.tasks:
@@ -209,6 +251,8 @@ def simulate(
         return report
     from forgevla_cli.sim.record import log_name
 
+    if suite.backend == "libero" and options.fmt == "hdf5":
+        return _simulate_libero_files(options, report, episodes, workers, on_episode)
     labels_path = options.out / "labels.json"
     labels = _read_labels(labels_path)
     todo = []
@@ -240,6 +284,73 @@ def simulate(
     return report
 
 
+def _simulate_libero_files(
+    options: SimulateOptions,
+    report: SimulateReport,
+    episodes: list[tuple[int, int, int]],
+    workers: int,
+    on_episode: Callable[[EpisodeOutcome], None] | None,
+) -> SimulateReport:
+    """LIBERO's own layout: ``<task>_demo.hdf5`` per task, demo_N the task's N-th episode of the plan;
+    finished episodes wait in ``.parts/`` and are folded into the task files at the end (also when
+    interrupted); labels.json lists every demo (LIBERO's files name their task themselves)."""
+    from forgevla_cli.sim.libero.demos import assemble, file_attrs, part_path, read_part_meta, task_file
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(options.suite)
+    labels_path = options.out / "labels.json"
+    labels = _read_labels(labels_path)  # keyed by "<file>/demo_N"
+    ordinal: dict[int, int] = {}
+    counts: dict[int, int] = {}
+    for k, t, _ in episodes:
+        ordinal[k] = counts.get(t, 0)
+        counts[t] = ordinal[k] + 1
+
+    def key(k: int, t: int) -> str:
+        return f"{suite.task(t).name}_demo.hdf5/demo_{ordinal[k]}"
+
+    todo = []
+    for k, t, s in episodes:
+        name = key(k, t)
+        assembled = name in labels and task_file(options.out, suite.task(t).name).exists()
+        if assembled or part_path(options.out, k).exists():
+            report.episodes.append(EpisodeOutcome(k, t, suite.task(t).instruction, s, name, "skipped"))
+        else:
+            todo.append((k, t, s))
+    try:
+        for outcome, _ in _run(options, todo, workers, None):
+            report.episodes.append(outcome)
+            if on_episode:
+                on_episode(outcome)
+    finally:
+        by_task: dict[int, list[tuple[str, Path]]] = {}
+        for k, t, _ in episodes:
+            part = part_path(options.out, k)
+            if part.exists():
+                meta = read_part_meta(part)
+                name = key(k, t)
+                labels[name] = {
+                    "log": name,
+                    "file": name.split("/")[0],
+                    "demo": name.split("/")[1],
+                    "task": t,
+                    "instruction": suite.task(t).instruction,
+                    "seed": int(meta["seed"]),
+                    "expert_success": bool(meta["expert_success"]),
+                    "length": int(meta["num_samples"]),
+                }
+                by_task.setdefault(t, []).append((name.split("/")[1], part))
+        for t, parts in sorted(by_task.items()):
+            task = suite.task(t)
+            assemble(task_file(options.out, task.name), parts, file_attrs(task.name, task.instruction))
+        with contextlib.suppress(OSError):
+            (options.out / ".parts").rmdir()  # only when empty
+        atomic_write_json(
+            labels_path, {"suite": suite.name, "format": "libero-hdf5", "episodes": [labels[k] for k in sorted(labels)]}
+        )
+    return report
+
+
 def _read_labels(path: Path) -> dict[str, dict[str, Any]]:
     if not path.exists():
         return {}
@@ -253,7 +364,11 @@ def _read_labels(path: Path) -> dict[str, dict[str, Any]]:
 def _run(
     options: SimulateOptions, todo: list[tuple[int, int, int]], workers: int, staging: Path | None
 ) -> Iterator[tuple[EpisodeOutcome, Any]]:
-    """Episodes in order, inline or in worker processes (each builds its environment once)."""
+    """Episodes in order, inline or in worker processes (each builds its environment once). A LIBERO
+    worker builds a new simulation for each task (~6 s): its episodes go task by task."""
+    from forgevla_cli.sim.suites import get_suite
     from forgevla_cli.sim.workers import run_ordered
 
+    if get_suite(options.suite).backend == "libero":
+        todo = sorted(todo, key=lambda e: (e[1], e[0]))
     return run_ordered(_episode, [(options, k, t, s, staging) for k, t, s in todo], workers)

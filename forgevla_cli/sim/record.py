@@ -66,6 +66,9 @@ def _write_log(path: Path, fmt: str, suite: Suite, result: EpisodeResult) -> Non
             t = s.t_ns
             if s.frame is not None:
                 w.write(cam, t, w.compressed_image(t, encode_jpeg(s.frame), frame_id=f"{suite.camera}_optical"))
+            for name, frame in s.more_frames.items():
+                topic = TOPICS["camera"].format(camera=name)
+                w.write(topic, t, w.compressed_image(t, encode_jpeg(frame), frame_id=f"{name}_optical"))
             w.write(TOPICS["joints"], t, w.joint_state(t, s.joint_pos, s.joint_vel, names=JOINT_NAMES))
             w.write(TOPICS["eef"], t, w.pose_stamped(t, s.eef_pos, s.eef_quat, frame_id="panda_link0"))
             w.write(TOPICS["action"], t, w.float_array(s.action))

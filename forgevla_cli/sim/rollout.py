@@ -57,7 +57,8 @@ class StepLog:
     eef_pos: FloatArray
     eef_quat: FloatArray  # x, y, z, w
     object_state: FloatArray | None
-    frame: npt.NDArray[np.uint8] | None = None
+    frame: npt.NDArray[np.uint8] | None = None  # the suite's camera
+    more_frames: dict[str, npt.NDArray[np.uint8]] = field(default_factory=dict)  # other cameras, by name
 
 
 @dataclass
@@ -70,6 +71,7 @@ class EpisodeResult:
     steps: list[StepLog] = field(default_factory=list)
     error: str | None = None
     frames: list[npt.NDArray[np.uint8]] = field(default_factory=list)  # for videos
+    sim_states: list[npt.NDArray[np.float64]] = field(default_factory=list)  # LIBERO's ``states`` per step
 
 
 def proprio(env: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:

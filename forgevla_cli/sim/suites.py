@@ -151,8 +151,8 @@ def _libero_goal_tasks() -> tuple[Task, ...]:
 
 def _in_worker(**kwargs: Any) -> Any:
     raise UsageError(
-        "libero-goal: its simulator runs in the LIBERO worker, which `forgevla evaluate expert --suite libero-goal` "
-        "drives; simulate, experiment and checkpoint rollouts on it are not built yet"
+        "libero-goal: its simulator runs in the LIBERO worker (forgevla_cli/sim/libero), never in this process; "
+        "`forgevla simulate`, `evaluate` and `experiment` drive it"
     )
 
 
@@ -165,7 +165,7 @@ register(
         _libero_goal_tasks(),
         _in_worker,
         camera="agentview",
-        camera_hz=20,
+        camera_hz=10,  # logged frames at 10 Hz, as LeRobot's LIBERO datasets; rollouts render when the policy looks
         backend="libero",
     )
 )

@@ -76,5 +76,125 @@ def test_evaluate_expert_json_and_refusals(tmp_path: Path) -> None:
     assert task["instruction"] == "turn on the stove" and task["successes"] == 1 and task["pass_at_k"] == {"1": 1.0}
     code, _, err = run("evaluate", "expert", "--suite", "libero-goal", "--tasks", "10")
     assert code == 2 and "suite libero-goal has no task 10 (tasks 0-9)" in err, err
-    code, _, err = run("simulate", "--suite", "libero-goal", "--out", tmp_path / "logs", "--episodes", "1")
-    assert code == 2 and "libero-goal: its simulator runs in the LIBERO worker" in err, err
+    code, _, err = run("simulate", "--suite", "libero-goal", "--out", tmp_path / "logs", "-n", "1", "--obs",
+                       "image+object-state")  # fmt: skip
+    assert code == 2 and "--obs image+object-state is for the tabletop suites" in err, err
+
+
+def test_simulate_logs_and_libero_demo_files(tmp_path: Path) -> None:
+    """ROS logs with both cameras and no instruction; LIBERO's own <task>_demo.hdf5 layout, read back by
+    forgevla's ingest as LIBERO's files are; a re-run resumes; demos from drawn placements, not init states."""
+    import h5py
+
+    code, _, err = run("-q", "simulate", "--suite", "libero-goal", "--tasks", str(STOVE), "-n", "1", "--format",
+                       "ros2-mcap", "--out", tmp_path / "ros", "-j", "1")  # fmt: skip
+    assert code == 0, err
+    code, out, err = run("inspect", tmp_path / "ros" / "episode_00000", "--json")
+    assert code == 0, err
+    topics = {t["name"]: t for t in json.loads(out)[0]["topics"]}
+    assert {"/camera/agentview/image_raw/compressed", "/camera/robot0_eye_in_hand/image_raw/compressed",
+            "/joint_states", "/eef_pose", "/action"} <= set(topics)  # fmt: skip
+    for f in (tmp_path / "ros" / "episode_00000").iterdir():  # the instruction is in labels.json alone
+        assert b"turn on the stove" not in f.read_bytes()
+    labels = json.loads((tmp_path / "ros" / "labels.json").read_text())["episodes"]
+    assert labels[0]["instruction"] == "turn on the stove" and labels[0]["expert_success"]
+
+    demos = tmp_path / "libero"
+    args = ("-q", "simulate", "--suite", "libero-goal", "--tasks", f"{STOVE},1", "-n", "3", "--format", "hdf5",
+            "--out", demos, "-j", "1", "--json")  # fmt: skip
+    code, out, err = run(*args)
+    assert code == 0, err
+    assert json.loads(out)["episodes_written"] == 3
+    stove = demos / "turn_on_the_stove_demo.hdf5"
+    assert sorted(p.name for p in demos.iterdir()) == [
+        "labels.json", "put_the_bowl_on_the_stove_demo.hdf5", stove.name]  # fmt: skip
+    with h5py.File(stove, "r") as f:
+        data = f["data"]
+        assert json.loads(data.attrs["problem_info"])["language_instruction"] == "turn on the stove"
+        assert sorted(data) == ["demo_0", "demo_1"] and data.attrs["num_demos"] == 2
+        demo = data["demo_0"]
+        n = int(demo.attrs["num_samples"])
+        assert demo["obs/agentview_rgb"].shape == (n, 128, 128, 3) and demo["obs/eye_in_hand_rgb"].shape[0] == n
+        shapes = {k: demo[k].shape for k in ("actions", "obs/joint_states", "obs/gripper_states", "obs/ee_states",
+                                              "robot_states", "dones")}  # fmt: skip
+        assert shapes == {"actions": (n, 7), "obs/joint_states": (n, 7), "obs/gripper_states": (n, 2),
+                          "obs/ee_states": (n, 6), "robot_states": (n, 9), "dones": (n,)}  # fmt: skip
+        assert demo["states"].shape[0] == n and demo["dones"][-1] == 1 and np.abs(demo["actions"][:]).max() <= 1
+        # stored as LIBERO stores frames: upside down (the table, bright, at the top)
+        first = demo["obs/agentview_rgb"][0]
+        assert first[:32].mean() > first[96:].mean()
+        assert np.array_equal(demo.attrs["init_state"], demo["states"][0])
+        lengths = [int(data[d].attrs["num_samples"]) for d in ("demo_0", "demo_1")]
+    assert lengths[0] != lengths[1] or not np.array_equal(  # two demos of one task differ
+        h5py.File(stove)["data/demo_0/actions"][:], h5py.File(stove)["data/demo_1/actions"][:]
+    )
+    code, out, err = run(*args)  # resumes: nothing left to do
+    assert code == 0 and json.loads(out)["episodes_skipped"] == 3, err
+    code, out, err = run("-q", "ingest", demos, "--out", tmp_path / "ds", "--camera", "agentview_rgb", "--state",
+                         "joint_states", "--rotate-180", "-j", "1", "--json")  # fmt: skip
+    assert code == 0, err
+    code, out, err = run("inspect", tmp_path / "ds", "--json")
+    assert code == 0, err
+    assert json.loads(out)[0]["tasks"] == {"turn on the stove": 2, "put the bowl on the stove": 1}
+
+
+def test_demo_files_fold_in_new_parts(tmp_path: Path) -> None:
+    """assemble() keeps the demos a task file holds and adds the new parts in demo order, atomically."""
+    import h5py
+
+    from forgevla_cli.sim.libero.demos import assemble, file_attrs, part_path, task_file, write_part
+    from forgevla_cli.sim.rollout import EpisodeResult, StepLog
+
+    def result(n: int, value: float) -> EpisodeResult:
+        img = np.full((128, 128, 3), 10, np.uint8)
+        steps = [StepLog(i, np.full(7, value, np.float32), np.zeros(9, np.float32), np.zeros(9, np.float32),
+                         np.zeros(3, np.float32), np.array([0, 0, 0, 1], np.float32), None, img,
+                         {"robot0_eye_in_hand": img}) for i in range(n)]  # fmt: skip
+        return EpisodeResult(0, 0, True, n, 0.0, steps, None, [], [np.zeros(5)] * n)
+
+    target = task_file(tmp_path, "open_the_middle_drawer_of_the_cabinet")
+    attrs = file_attrs("open_the_middle_drawer_of_the_cabinet", "open the middle drawer of the cabinet")
+    for k in (0, 2):
+        write_part(part_path(tmp_path, k), result(3 + k, k / 10), {"index": k})
+    assert assemble(target, [("demo_2", part_path(tmp_path, 2)), ("demo_0", part_path(tmp_path, 0))], attrs) == 2
+    write_part(part_path(tmp_path, 1), result(4, 0.1), {"index": 1})
+    assert assemble(target, [("demo_1", part_path(tmp_path, 1))], attrs) == 3
+    with h5py.File(target, "r") as f:
+        assert list(f["data"]) == ["demo_0", "demo_1", "demo_2"] and f["data"].attrs["total"] == 3 + 4 + 5
+        assert [float(f[f"data/demo_{i}/actions"][0, 0]) for i in range(3)] == pytest.approx([0.0, 0.1, 0.2])
+    assert not any(part_path(tmp_path, k).exists() for k in range(3))
+    with pytest.raises(ValueError, match="both cameras"):
+        bad = result(2, 0.0)
+        bad.steps[1].more_frames = {}
+        write_part(part_path(tmp_path, 5), bad, {})
+    assert not part_path(tmp_path, 5).exists()
+
+
+def test_checkpoint_rollout_on_libero_goal(tmp_path: Path) -> None:
+    """A checkpoint made from a simulated LIBERO seed set drives the benchmark's own environment through
+    the worker (frames only when its chunk runs out); one trained elsewhere is refused upfront."""
+    code, _, err = run("-q", "simulate", "--suite", "libero-goal", "--tasks", str(STOVE), "-n", "1", "--annotated",
+                       "--out", tmp_path / "seed", "-j", "1")  # fmt: skip
+    assert code == 0, err
+    (tmp_path / "tasks.txt").write_text("turn on the stove\nput the bowl on the stove\n")
+    ckpt = tmp_path / "global" / "global-0000.pt"
+    code, _, err = run("-q", "init", "--instructions", tmp_path / "tasks.txt", "--seed-set", tmp_path / "seed",
+                       "--out", ckpt, "-j", "1", "--pretrain-epochs", "1")  # fmt: skip
+    assert code == 0, err
+    code, out, err = run("evaluate", ckpt, "--suite", "libero-goal", "--tasks", str(STOVE), "--episodes-per-task",
+                         "1", "--json", "--out", tmp_path / "eval.json")  # fmt: skip
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["episodes"] == 1 and report["failed_episodes"] == 0, report
+    (task,) = report["per_task"]
+    assert 1 <= task["mean_length"] <= 300 and task["successes"] in (0, 1)
+    code, _, err = run("-q", "simulate", "--suite", "tabletop-reach", "--tasks", "0", "-n", "1", "--annotated",
+                       "--out", tmp_path / "reach", "-j", "1")  # fmt: skip
+    assert code == 0, err
+    (tmp_path / "reach.txt").write_text("touch the red cube\n")
+    other = tmp_path / "reach.pt"
+    code, _, err = run("-q", "init", "--instructions", tmp_path / "reach.txt", "--seed-set", tmp_path / "reach",
+                       "--out", other, "-j", "1", "--pretrain-epochs", "0")  # fmt: skip
+    assert code == 0, err
+    code, _, err = run("evaluate", other, "--suite", "libero-goal", "--episodes-per-task", "1")
+    assert code == 2 and "was not trained on libero-goal's logs" in err, err

@@ -17,6 +17,8 @@ from forgevla_cli.sim.remote import Worker, WorkerCrashed
 
 WORKER = Path(__file__).with_name("worker.py")
 REPO = Path(__file__).resolve().parents[3]
+CAMERAS = ("agentview", "robot0_eye_in_hand")
+"""The cameras LIBERO's demos hold (``agentview_rgb``, ``eye_in_hand_rgb``)."""
 HORIZON = 300
 """LIBERO-Goal's step limit in LeRobot's evaluation (after the 10 settle steps)."""
 CALL_TIMEOUT = 60.0
@@ -50,21 +52,56 @@ class Frame:
     images: dict[str, npt.NDArray[np.uint8]]
     state: npt.NDArray[np.float32]
     action: npt.NDArray[np.float32] | None = None
+    joint_pos: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(9, np.float32))
+    joint_vel: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(9, np.float32))
+    eef_pos: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(3, np.float32))
+    eef_quat: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(4, np.float32))
+    sim_state: npt.NDArray[np.float64] | None = None
+
+    @property
+    def proprio(self) -> npt.NDArray[np.float32]:
+        """The 16-D state forgevla's logs give after ingest (joints + fingers, eef position, quaternion
+        x y z w): what a checkpoint trained on ``forgevla simulate --suite libero-goal`` logs sees."""
+        return np.concatenate([self.joint_pos, self.eef_pos, self.eef_quat]).astype(np.float32)
+
+
+_SHAPES = {"state": (8,), "joint_pos": (9,), "joint_vel": (9,), "eef_pos": (3,), "eef_quat": (4,)}
 
 
 def _frame(header: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Frame:
     images = {k: v for k, v in arrays.items() if v.dtype == np.uint8 and v.ndim == 3}
-    state = arrays.get("state")
-    if state is None or state.shape != (8,):
-        raise WorkerCrashed(f"libero worker: a step without its 8-D state ({sorted(arrays)})")
-    return Frame(int(header["t"]), bool(header["success"]), images, state, arrays.get("action"))
+    for key, shape in _SHAPES.items():
+        value = arrays.get(key)
+        if value is None or value.shape != shape or not np.isfinite(value).all():
+            raise WorkerCrashed(f"libero worker: a step without a finite {key} of shape {shape} ({sorted(arrays)})")
+    sim_state = arrays.get("sim_state")
+    if sim_state is not None and (sim_state.ndim != 1 or not np.isfinite(sim_state).all()):
+        raise WorkerCrashed("libero worker: a sim_state that is not a finite vector")
+    action = arrays.get("action")
+    if action is not None and (action.shape != (7,) or not np.isfinite(action).all()):
+        raise WorkerCrashed("libero worker: an expert action that is not 7 finite numbers")
+    return Frame(
+        int(header["t"]),
+        bool(header["success"]),
+        images,
+        arrays["state"],
+        action,
+        arrays["joint_pos"],
+        arrays["joint_vel"],
+        arrays["eef_pos"],
+        arrays["eef_quat"],
+        sim_state,
+    )
 
 
 class LiberoEnv:
     """One worker; ``make`` switches the task (each make builds a new simulation, ~6 s)."""
 
-    def __init__(self, camera_size: int = 128, timeout: float = CALL_TIMEOUT) -> None:
+    def __init__(
+        self, camera_size: int = 128, timeout: float = CALL_TIMEOUT, cameras: tuple[str, ...] = CAMERAS
+    ) -> None:
         self.camera_size = camera_size
+        self.cameras = cameras
         self.worker = Worker(
             [str(libero_python()), str(WORKER)],
             env=worker_env(),
@@ -78,13 +115,26 @@ class LiberoEnv:
     def make(self, task: int) -> dict[str, Any]:
         if task != self.task or not self.worker.alive():
             self.task = None
-            self.info = self.worker.call("make", task=task, camera_size=self.camera_size)[0]
+            self.info = self.worker.call("make", task=task, camera_size=self.camera_size, cameras=list(self.cameras))[0]
             self.task = task
         return self.info
 
-    def reset(self, task: int, init_state: int, expert: bool = False) -> Frame:
+    def reset(
+        self,
+        task: int,
+        init_state: int | None,
+        expert: bool = False,
+        seed: int | None = None,
+        record: bool = False,
+        noise: float = 0.0,
+    ) -> Frame:
+        """Init state k of the task's file (the evaluation's), or with ``init_state=None`` a placement
+        drawn with ``seed`` (demonstrations); ``record`` adds the MuJoCo state to every step."""
         self.make(task)
-        return _frame(*self.worker.call("reset", init_state=init_state, expert=expert))
+        extra: dict[str, Any] = {} if seed is None else {"seed": seed}
+        return _frame(
+            *self.worker.call("reset", init_state=init_state, expert=expert, record=record, noise=noise, **extra)
+        )
 
     def step(self, action: npt.NDArray[np.float32], render: bool = True) -> Frame:
         a = np.asarray(action, dtype=np.float32).reshape(7)
@@ -133,3 +183,84 @@ def run_expert_episode(env: LiberoEnv, task: int, init_state: int, keep_frames: 
         env.task = None
         return LiberoEpisode(task, init_state, False, 0, time.perf_counter() - started, str(err))
     return LiberoEpisode(task, init_state, frame.success, length, time.perf_counter() - started, None, frames)
+
+
+def record_expert_episode(
+    env: LiberoEnv,
+    task: int,
+    seed: int,
+    *,
+    record_every: int = 1,
+    start_ns: int = 0,
+    sim_state: bool = False,
+    noise: float = 0.0,
+    control_hz: int = 20,
+) -> Any:
+    """One demonstration: the task's expert from a placement drawn with ``seed`` (not an evaluation init
+    state), every step logged as :class:`~forgevla_cli.sim.rollout.StepLog` (the frames of every
+    ``record_every``-th step, both cameras) until success or the horizon."""
+    from forgevla_cli.sim.rollout import EpisodeResult, StepLog
+
+    started = time.perf_counter()
+    period = 1_000_000_000 // control_hz
+    frame = env.reset(task, None, expert=True, seed=seed, record=sim_state, noise=noise)
+    steps: list[StepLog] = []
+    states: list[npt.NDArray[np.float64]] = []
+    step = 0
+    while not frame.success and step < HORIZON:
+        shown = step % record_every == 0
+        before = frame
+        # the frame the next step needs is rendered by this one
+        frame = env.expert_step(render=(step + 1) % record_every == 0)
+        assert frame.action is not None
+        images = before.images if shown else {}
+        steps.append(
+            StepLog(
+                start_ns + step * period,
+                frame.action,
+                before.joint_pos,
+                before.joint_vel,
+                before.eef_pos,
+                before.eef_quat,
+                None,
+                images.get(CAMERAS[0]),
+                {k: v for k, v in images.items() if k != CAMERAS[0]},
+            )
+        )
+        if sim_state and before.sim_state is not None:
+            states.append(before.sim_state)
+        step += 1
+    return EpisodeResult(task, seed, frame.success, step, time.perf_counter() - started, steps, None, [], states)
+
+
+def run_policy_episode(
+    env: LiberoEnv, task: Any, init_state: int, policy: Any, keep_frames: bool = False
+) -> LiberoEpisode:
+    """A checkpoint's episode by LeRobot's protocol: frames rendered only when the policy's chunk is used up
+    (or for a video), the 16-D state of forgevla's logs."""
+    from forgevla_cli.sim.rollout import Observation
+
+    started = time.perf_counter()
+    frames: list[npt.NDArray[np.uint8]] = []
+    try:
+        policy.reset(task, np.random.default_rng(init_state))
+        frame = env.reset(task.index, init_state)
+        queue: list[npt.NDArray[np.float32]] = []
+        length = 0
+        while not frame.success and length < HORIZON:
+            if keep_frames and CAMERAS[0] in frame.images:
+                frames.append(frame.images[CAMERAS[0]])
+            if not queue:
+                if not frame.images:
+                    raise WorkerCrashed("libero worker: no frame where the policy needed one")
+                chunk = np.asarray(policy.act(Observation(length, frame.images, frame.proprio)), dtype=np.float32)
+                if chunk.ndim != 2 or chunk.shape[1] != 7 or not np.isfinite(chunk).all():
+                    raise WorkerCrashed(f"the policy returned actions of shape {chunk.shape}, not k x 7 finite")
+                queue = list(chunk)
+            action = queue.pop(0)
+            frame = env.step(action, render=keep_frames or not queue)
+            length += 1
+    except WorkerCrashed as err:
+        env.task = None
+        return LiberoEpisode(task.index, init_state, False, 0, time.perf_counter() - started, str(err))
+    return LiberoEpisode(task.index, init_state, frame.success, length, time.perf_counter() - started, None, frames)

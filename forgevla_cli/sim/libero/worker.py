@@ -8,7 +8,12 @@ of ``[0, 0, 0, 0, 0, 0, -1]``), ``step`` (an ``action`` array, clipped to [-1, 1
 (the task's scripted expert acts on the simulator's privileged state). Observations: each camera's
 frame rotated 180 degrees (robosuite 1.4 renders upside down; LIBERO-trained models see it upright, as
 LeRobot's wrapper gives it), ``state`` = eef position, eef axis-angle, gripper qpos (8 floats, LeRobot's),
-``success`` = ``env.check_success()``."""
+``success`` = ``env.check_success()``; ``proprio`` = arm + finger joint positions (9), their velocities
+(9), eef position and quaternion (x, y, z, w) as ``forgevla simulate`` logs them; with ``record`` on the
+reset, ``sim_state`` (the flattened MuJoCo state, LIBERO's ``states``) at every step too.
+
+A reset without ``init_state`` draws the objects' placement from the BDDL's regions with ``seed`` (how
+LIBERO's init states were made): demonstrations for training, never the evaluation's init states."""
 
 from __future__ import annotations
 
@@ -79,6 +84,9 @@ class Session:
         self.cameras: tuple[str, ...] = CAMERAS
         self.expert: Any = None
         self.t = 0
+        self.record = False
+        self.noise = 0.0
+        self.rng: Any = None
 
     def _benchmark(self) -> Any:
         from libero.libero import benchmark
@@ -154,17 +162,32 @@ class Session:
         arrays["state"] = np.concatenate(
             [raw["robot0_eef_pos"], quat2axisangle(raw["robot0_eef_quat"]), raw["robot0_gripper_qpos"]]
         ).astype(np.float32)
+        arrays["joint_pos"] = np.concatenate([raw["robot0_joint_pos"], raw["robot0_gripper_qpos"]]).astype(np.float32)
+        arrays["joint_vel"] = np.concatenate([raw["robot0_joint_vel"], raw["robot0_gripper_qvel"]]).astype(np.float32)
+        arrays["eef_pos"] = np.asarray(raw["robot0_eef_pos"], dtype=np.float32)
+        arrays["eef_quat"] = np.asarray(raw["robot0_eef_quat"], dtype=np.float32)
+        if self.record:
+            arrays["sim_state"] = np.asarray(self.env.get_sim_state(), dtype=np.float64)
         return {"t": self.t, "success": bool(self.env.check_success()), **(extra or {})}, arrays
 
     def reset(self, header: dict[str, Any], arrays: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        import numpy as np
+
         self._need_env()
-        k = int(header.get("init_state", 0))
+        k = header.get("init_state", 0)
         settle = int(header.get("settle", 10))
+        seed = int(header.get("seed", 0 if k is None else k)) % 2**32
         # the fixtures' placement (about 1 cm) is drawn from numpy's global generator in reset() and is not
         # part of the init state: seeded, so that init state k is the same episode every time
-        self.env.seed(int(header.get("seed", k)))
+        self.env.seed(seed)
         self.env.reset()
-        self.env.set_init_state(self.init_states[k % len(self.init_states)])
+        if k is not None:
+            self.env.set_init_state(self.init_states[int(k) % len(self.init_states)])
+        self.record = bool(header.get("record", False))
+        self.noise = float(header.get("noise", 0.0))
+        if not 0.0 <= self.noise <= 1.0:
+            raise ValueError(f"noise {self.noise}: 0-1")
+        self.rng = np.random.default_rng(seed)
         self._render(False)  # the settle steps' frames are never seen: not rendered
         try:
             for _ in range(settle):
@@ -185,13 +208,16 @@ class Session:
         import numpy as np
 
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(7), -1.0, 1.0)
-        if not render:
-            self._render(False)
+        # the cameras stay off during the step and render once at its end when asked: robosuite samples an
+        # enabled camera at the first substep of each control period (a frame 1 substep old), and one
+        # switched back on skips a period, so a frame asked for after unrendered steps would be missing
+        self._render(False)
         try:
             raw, _, _, _ = self.env.step(a)
         finally:
-            if not render:
-                self._render(True)
+            self._render(True)
+        if render:
+            raw = self.env.env._get_observations(force_update=True)
         self.t += 1
         return raw
 
@@ -208,6 +234,9 @@ class Session:
         if self.expert is None:
             raise ValueError("no expert for this episode (reset with expert = true)")
         action = np.asarray(next(self.expert), dtype=np.float64)
+        if self.noise:  # demonstrations that differ: noise on the motion, never on the gripper command
+            action = action.copy()
+            action[:6] += self.rng.normal(0.0, self.noise, 6)
         reply, out = self._obs(self._step(action, bool(header.get("render", True))))
         out["action"] = np.clip(action, -1.0, 1.0).astype(np.float32)
         return reply, out
