@@ -140,8 +140,7 @@ register_scene(
 
 
 def _libero_goal_tasks() -> tuple[Task, ...]:
-    from forgevla_cli.sim.libero.client import HORIZON
-    from forgevla_cli.sim.libero.tasks import LIBERO_GOAL
+    from forgevla_cli.sim.libero.tasks import HORIZON, LIBERO_GOAL
 
     return tuple(
         Task(i, name, instruction, horizon=HORIZON, goal={"libero_task": i, "bddl_goal": goal})

@@ -13,14 +13,15 @@ import numpy as np
 import numpy.typing as npt
 
 from forgevla_cli.errors import UsageError
+from forgevla_cli.sim.libero.tasks import HORIZON
 from forgevla_cli.sim.remote import Worker, WorkerCrashed
+
+__all__ = ["HORIZON", "LiberoEnv", "libero_python", "record_expert_episode", "run_expert_episode"]
 
 WORKER = Path(__file__).with_name("worker.py")
 REPO = Path(__file__).resolve().parents[3]
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 """The cameras LIBERO's demos hold (``agentview_rgb``, ``eye_in_hand_rgb``)."""
-HORIZON = 300
-"""LIBERO-Goal's step limit in LeRobot's evaluation (after the 10 settle steps)."""
 CALL_TIMEOUT = 60.0
 START_TIMEOUT = 180.0
 

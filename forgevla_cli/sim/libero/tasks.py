@@ -4,6 +4,9 @@ own goal. Checked against the installed benchmark by tests/sim/test_libero.py.""
 
 from __future__ import annotations
 
+HORIZON = 300
+"""LIBERO-Goal's step limit in LeRobot's evaluation (after the 10 settle steps)."""
+
 LIBERO_GOAL: tuple[tuple[str, str, str], ...] = (
     (
         "open_the_middle_drawer_of_the_cabinet",
