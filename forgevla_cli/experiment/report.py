@@ -128,26 +128,40 @@ def _signed(d: dict[str, Any]) -> str:
     return text + f" [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
 
 
+PAPER_LIBERO_GOAL = {
+    "centralized": 75.8, "fedavg": 28.8, "forgevla": 55.2, "cp-only": 36.2, "ag-only": 49.0,
+    "fedprox-0.1": 11.2, "fedprox-0.2": 8.4, "fedprox-0.5": 4.2,
+}  # fmt: skip
+"""The paper's LIBERO-Goal success rates (%, Tables 2, 3 and 5: its full-size VLA, 50 human demos per task),
+shown beside a libero-goal run's own."""
+
+
 def _table_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: str) -> list[str]:
     ks = [str(k) for k in cfg.ks]
+    paper = cfg.suite == "libero-goal"
     lines = [
         f"{h} Methods (Table 2)",
         "",
         "| Method | # Params (M) | # Trainable (M) | Success (%) | "
+        + ("Paper (%) | " if paper else "")
         + " | ".join(f"Pass@{k} (%)" for k in ks)
         + " | Action error | Task distance | Margin | Train (min) |",
-        "|---" * (8 + len(ks)) + "|",
+        "|---" * (8 + len(ks) + paper) + "|",
     ]
     for name, r in methods.items():
         pk = r.get("pass_at_k") or {}
+        ref = PAPER_LIBERO_GOAL.get(name)
         lines.append(
             f"| {name} | {r['params'] / 1e6:.2f} | {r['trainable_params'] / 1e6:.2f} | "
             f"{_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
+            + ((f"{ref:.1f} | " if ref is not None else "- | ") if paper else "")
             + " | ".join(_pct(pk.get(k)) for k in ks)
             + f" | {_ci_num(r.get('action_error'), r.get('action_error_ci'))}"
             + f" | {_ci_num(r.get('mean_nearest_distance'), r.get('mean_nearest_distance_ci'))}"
             + f" | {_ci_num(r.get('margin'), r.get('margin_ci'), 2)} | {(r.get('train_s') or 0) / 60:.1f} |"
         )
+    if paper:
+        lines += ["", "Paper: the paper's LIBERO-Goal figures (its full-size VLA, LIBERO's 50 human demos per task)."]
     prox = [n for n in methods if n.startswith("fedprox")]
     if prox:
         lines += ["", f"{h} FedProx (Table 3)", "", "| Method | mu | Success (%) | Action error |", "|---|---|---|---|"]

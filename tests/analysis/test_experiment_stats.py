@@ -275,3 +275,22 @@ def test_compare_command_on_committed_grids(tmp_path: Path) -> None:
     assert "| fedavg |" in (tmp_path / "c.md").read_text() and (tmp_path / "d.png").stat().st_size > 1000
     code, _, err = run("experiment", "compare", grids[0])
     assert code == 2 and "compare needs two runs or more" in err
+
+
+def test_libero_goal_report_sets_the_papers_figures_beside() -> None:
+    """On libero-goal the methods table carries the paper's LIBERO-Goal success beside each row it has."""
+    from dataclasses import replace
+
+    from forgevla_cli.experiment.report import build_summary
+
+    data = per_seed()
+    text = markdown(build_summary(replace(CFG, suite="libero-goal"), data, None))
+    lines = text.splitlines()
+    start = lines.index("## Methods (Table 2)") + 2
+    table = lines[start : lines.index("", start)]
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in table}
+    assert "Paper (%)" in rows["Method"]
+    col = rows["Method"].index("Paper (%)")
+    assert rows["centralized"][col] == "75.8" and rows["fedavg"][col] == "28.8" and rows["forgevla"][col] == "55.2"
+    assert rows["fedavg-lr3"][col] == "-"
+    assert "Paper (%)" not in markdown(build_summary(CFG, data, None))
