@@ -255,13 +255,12 @@ def simulate(
         return _simulate_libero_files(options, report, episodes, workers, on_episode)
     labels_path = options.out / "labels.json"
     labels = _read_labels(labels_path)
-    todo = []
-    for k, t, s in episodes:
+
+    def written(k: int, t: int) -> str | None:
         name = log_name(k, options.fmt)
-        if (options.out / name).exists() and name in labels:
-            report.episodes.append(EpisodeOutcome(k, t, suite.task(t).instruction, s, name, "skipped"))
-        else:
-            todo.append((k, t, s))
+        return name if (options.out / name).exists() and name in labels else None
+
+    todo = _pending(report, episodes, written)
     try:
         for outcome, _ in _run(options, todo, workers, None):
             report.episodes.append(outcome)
@@ -282,6 +281,24 @@ def simulate(
             labels_path, {"suite": suite.name, "format": options.fmt, "episodes": [labels[k] for k in sorted(labels)]}
         )
     return report
+
+
+def _pending(
+    report: SimulateReport, episodes: list[tuple[int, int, int]], written: Callable[[int, int], str | None]
+) -> list[tuple[int, int, int]]:
+    """The episodes still to run; those already written (``written`` names them) go into the report as
+    skipped."""
+    from forgevla_cli.sim.suites import get_suite
+
+    suite = get_suite(report.suite)
+    todo = []
+    for k, t, s in episodes:
+        name = written(k, t)
+        if name is None:
+            todo.append((k, t, s))
+        else:
+            report.episodes.append(EpisodeOutcome(k, t, suite.task(t).instruction, s, name, "skipped"))
+    return todo
 
 
 def _simulate_libero_files(
@@ -309,14 +326,12 @@ def _simulate_libero_files(
     def key(k: int, t: int) -> str:
         return f"{suite.task(t).name}_demo.hdf5/demo_{ordinal[k]}"
 
-    todo = []
-    for k, t, s in episodes:
+    def written(k: int, t: int) -> str | None:
         name = key(k, t)
         assembled = name in labels and task_file(options.out, suite.task(t).name).exists()
-        if assembled or part_path(options.out, k).exists():
-            report.episodes.append(EpisodeOutcome(k, t, suite.task(t).instruction, s, name, "skipped"))
-        else:
-            todo.append((k, t, s))
+        return name if assembled or part_path(options.out, k).exists() else None
+
+    todo = _pending(report, episodes, written)
     try:
         for outcome, _ in _run(options, todo, workers, None):
             report.episodes.append(outcome)
