@@ -186,6 +186,24 @@ def _table_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: s
     return lines
 
 
+def _per_task_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: str) -> list[str]:
+    """Rollout successes per task, pooled over seeds (successes / rollouts)."""
+    from forgevla_cli.experiment.config import task_list
+    from forgevla_cli.sim.suites import get_suite
+
+    rows = {n: r["per_task_counts"] for n, r in methods.items() if r.get("per_task_counts")}
+    tasks = task_list(cfg)
+    if not rows or any(len(c) != len(tasks) for c in rows.values()):
+        return []
+    suite = get_suite(cfg.suite)
+    lines = ["", f"{h} Per task", "", "Rollout successes / rollouts per task, pooled over seeds.", ""]
+    lines += ["| Task | " + " | ".join(rows) + " |", "|---" * (1 + len(rows)) + "|"]
+    for i, t in enumerate(tasks):
+        cells = [f"{c[i][0]}/{c[i][1]}" for c in rows.values()]
+        lines.append(f"| {t}: {suite.task(t).instruction} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _per_seed_lines(summary: dict[str, Any], h: str) -> list[str]:
     """Each method's score on each seed (what the paired differences are taken over)."""
     seeds = [str(s) for s in summary["seeds"]]
@@ -288,6 +306,7 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
     ]
     methods = summary["methods"]
     lines += _table_lines(cfg, methods, h2)
+    lines += _per_task_lines(cfg, methods, h2)
     lines += _step_lines(step_sizes(methods), h2)
     lines += _annotation_lines(summary, h2)
     lines += _per_seed_lines(summary, h2)

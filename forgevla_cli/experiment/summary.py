@@ -70,6 +70,10 @@ def summarize_method(cfg: ExperimentConfig, by_seed: dict[int, dict[str, Any]]) 
         out["success_ci"] = stats.bootstrap_success(seeds)
         out["success_wilson"] = stats.wilson(sum(k for t in seeds for k, _ in t), sum(n for t in seeds for _, n in t))
         out["per_seed_success"] = {str(s): stats.success_rate(t) for s, t in zip(by_seed, seeds, strict=True)}
+        if len({len(t) for t in seeds}) == 1:  # per task, pooled over seeds: [successes, rollouts]
+            out["per_task_counts"] = [
+                [sum(t[i][0] for t in seeds), sum(t[i][1] for t in seeds)] for i in range(len(seeds[0]))
+            ]
         ks = set.intersection(*(set(r.get("pass_at_k") or {}) for r in by_seed.values()))
         out["pass_at_k"] = {k: _mean([float(r["pass_at_k"][k]) for r in by_seed.values()]) for k in sorted(ks)}
     out["rounds"] = _mean_rounds([r.get("rounds", []) for r in by_seed.values()])

@@ -284,7 +284,10 @@ def test_libero_goal_report_sets_the_papers_figures_beside() -> None:
     from forgevla_cli.experiment.report import build_summary
 
     data = per_seed()
-    text = markdown(build_summary(replace(CFG, suite="libero-goal"), data, None))
+    text = markdown(build_summary(replace(CFG, suite="libero-goal", tasks=(0, 7)), data, None))
+    # per task, pooled over the 3 seeds: centralized 10 of 10 each seed, cp-only 0 then 1 of 10
+    assert "| 0: open the middle drawer of the cabinet | 30/30 | 15/30 | 0/30 | 30/30 | 0/30 |" in text
+    assert "| 7: turn on the stove | 30/30 | 15/30 | 0/30 | 30/30 | 3/30 |" in text
     lines = text.splitlines()
     start = lines.index("## Methods (Table 2)") + 2
     table = lines[start : lines.index("", start)]
