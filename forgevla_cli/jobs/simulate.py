@@ -211,6 +211,8 @@ def simulate(
         from forgevla_cli.sim.libero.client import libero_python
 
         libero_python()  # the one-line refusal without the LIBERO venv
+        if options.noise > 1.0:
+            raise UsageError(f"--noise {options.noise:g}: at most 1 on {suite.name} (actions are in [-1, 1])")
         if options.object_state:
             raise UsageError(f"{suite.name}: --obs image+object-state is for the tabletop suites")
     if options.fmt not in FORMATS:
@@ -311,7 +313,7 @@ def _simulate_libero_files(
     """LIBERO's own layout: ``<task>_demo.hdf5`` per task, demo_N the task's N-th episode of the plan;
     finished episodes wait in ``.parts/`` and are folded into the task files at the end (also when
     interrupted); labels.json lists every demo (LIBERO's files name their task themselves)."""
-    from forgevla_cli.sim.libero.demos import assemble, file_attrs, part_path, read_part_meta, task_file
+    from forgevla_cli.sim.libero.demos import assemble, demo_names, file_attrs, part_path, read_part_meta, task_file
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(options.suite)
@@ -326,9 +328,11 @@ def _simulate_libero_files(
     def key(k: int, t: int) -> str:
         return f"{suite.task(t).name}_demo.hdf5/demo_{ordinal[k]}"
 
+    held = {t: demo_names(task_file(options.out, suite.task(t).name)) for t in options.tasks}
+
     def written(k: int, t: int) -> str | None:
         name = key(k, t)
-        assembled = name in labels and task_file(options.out, suite.task(t).name).exists()
+        assembled = name in labels and name.split("/")[1] in held[t]
         return name if assembled or part_path(options.out, k).exists() else None
 
     todo = _pending(report, episodes, written)

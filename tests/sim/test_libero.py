@@ -79,6 +79,15 @@ def test_evaluate_expert_json_and_refusals(tmp_path: Path) -> None:
     code, _, err = run("simulate", "--suite", "libero-goal", "--out", tmp_path / "logs", "-n", "1", "--obs",
                        "image+object-state")  # fmt: skip
     assert code == 2 and "--obs image+object-state is for the tabletop suites" in err, err
+    code, _, err = run("simulate", "--suite", "libero-goal", "--out", tmp_path / "logs", "-n", "1", "--noise", "2")
+    assert code == 2 and "--noise 2: at most 1 on libero-goal" in err, err
+    damaged = tmp_path / "demos" / "turn_on_the_stove_demo.hdf5"  # a task file cut short: refused, kept
+    damaged.parent.mkdir()
+    damaged.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(100))
+    code, _, err = run("simulate", "--suite", "libero-goal", "--tasks", str(STOVE), "--out", damaged.parent, "-n", "1",
+                       "--format", "hdf5")  # fmt: skip
+    assert code == 2 and f"{damaged}: cannot read this LIBERO demo file" in err and len(err.splitlines()) == 1, err
+    assert damaged.stat().st_size == 108 and not (damaged.parent / "labels.json").exists()
 
 
 def test_simulate_logs_and_libero_demo_files(tmp_path: Path) -> None:

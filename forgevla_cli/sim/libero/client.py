@@ -213,7 +213,8 @@ def record_expert_episode(
         before = frame
         # the frame the next step needs is rendered by this one
         frame = env.expert_step(render=(step + 1) % record_every == 0)
-        assert frame.action is not None
+        if frame.action is None:
+            raise WorkerCrashed("libero worker: an expert step without its action")
         images = before.images if shown else {}
         steps.append(
             StepLog(

@@ -1,8 +1,9 @@
 """LIBERO's own demonstration files: one ``<task>_demo.hdf5`` per task, as the benchmark's datasets ship
 (robomimic style: ``data/demo_N/{obs/agentview_rgb, obs/eye_in_hand_rgb, obs/joint_states,
 obs/gripper_states, obs/ee_states, obs/ee_pos, obs/ee_ori, actions, states, robot_states, rewards,
-dones}``, ``data.attrs["problem_info"]`` with the instruction), so LIBERO's and LeRobot's converters read
-them. Frames are stored as LIBERO stores them: upside down (robosuite 1.4's orientation).
+dones}``, ``data.attrs["problem_info"]`` with the instruction), the keys LIBERO's dataset script writes
+(read back here by forgevla's own HDF5 ingest; not yet checked with LIBERO's own loaders). Frames are
+stored as LIBERO stores them: upside down (robosuite 1.4's orientation).
 
 Each episode is first written whole to ``.parts/`` (temp file + ``os.replace``); :func:`assemble` folds
 the parts into the task files (a new file each time, replaced atomically), so a run killed at any point
@@ -16,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from forgevla_cli.errors import UsageError
 
 PARTS = ".parts"
 SUFFIX = "_demo.hdf5"
@@ -87,12 +90,36 @@ def write_part(path: Path, result: Any, meta: dict[str, Any]) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def _damaged(path: Path, err: Exception) -> UsageError:
+    return UsageError(
+        f"{path}: cannot read this LIBERO demo file ({' '.join(str(err).split())[:200]}); move it away and run "
+        "again to record its episodes afresh"
+    )
+
+
 def read_part_meta(path: Path) -> dict[str, Any]:
     import h5py
 
-    with h5py.File(path, "r") as f:
-        attrs = f["data/demo_0"].attrs
-        return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k != "init_state"}
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = f["data/demo_0"].attrs
+            return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k != "init_state"}
+    except (OSError, KeyError, ValueError) as err:
+        raise _damaged(path, err) from err
+
+
+def demo_names(path: Path) -> set[str]:
+    """The ``demo_N`` groups a task file holds (none when it does not exist); a damaged file is refused,
+    never folded into a new one."""
+    import h5py
+
+    if not path.exists():
+        return set()
+    try:
+        with h5py.File(path, "r") as f:
+            return {name for name in f["data"] if name.startswith("demo_")}
+    except (OSError, KeyError, ValueError, TypeError) as err:
+        raise _damaged(path, err) from err
 
 
 def assemble(target: Path, parts: list[tuple[str, Path]], file_attrs: dict[str, Any]) -> int:
