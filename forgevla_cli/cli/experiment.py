@@ -26,7 +26,10 @@ CONFIG.toml (every key but suite has a default):
   [data]        episodes_per_task = 20, seed_fraction = 0.1, held_out_per_task = 2
   [partition]   clients = 10, tasks_per_client = 3
   [federation]  rounds = 10, local_epochs = 3, batch_size = 32, lr_encoder = 1e-3, lr_decoder = 1e-3,
-                warmup_steps = 5, alpha_cp = 0.2, tau = 0.07, alpha_ag = 0.1, max_steps
+                warmup_steps = 5, alpha_cp = 0.2, tau = 0.07, alpha_ag = 0.1, max_steps,
+                lr_schedule = "constant", round_decay = 1.0, cooldown_rounds = 0 (the last K
+                rounds anneal both rates along one cosine to 0), pretrain_epochs = 0,
+                carry_optimizer = false, server_epochs = 0, server_opt, server_lr
   [methods]     run = ["centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only"],
                 fedprox_mu = [0.01, 0.1]
   [evaluate]    rollouts = true, episodes_per_task = 5, ks = [1, 3, 5], diagnose = true, tsne = true,

@@ -85,6 +85,9 @@ class ExperimentConfig:
     server_epochs: int = 0  # every federated method's server step trains the aggregate on the seed set
     lr_schedule: str = LOCAL.schedule
     round_decay: float = LOCAL.round_decay
+    # the last K rounds anneal both learning rates along one cosine to 0 (warmup-stable-decay): a run at a
+    # constant rate ends on a checkpoint that swings with its last batches
+    cooldown_rounds: int = 0
     # the defaults of `forgevla local-round` and `forgevla aggregate`
     batch_size: int = LOCAL.batch_size
     lr_encoder: float = LOCAL.lr_encoder
@@ -116,6 +119,15 @@ class ExperimentConfig:
     def seed_list(self) -> tuple[int, ...]:
         """The seeds to run, in order (``seed = N`` alone is ``seeds = [N]``)."""
         return self.seeds or (self.seed,)
+
+    def round_schedule(self, r: int) -> dict[str, Any]:
+        """Global round ``r``'s (0-based) learning-rate schedule: the config's, or in the cooldown's
+        rounds its part of the one cosine they share."""
+        j = r - (self.rounds - self.cooldown_rounds)
+        if self.cooldown_rounds == 0 or j < 0:
+            return {"schedule": self.lr_schedule}
+        k = self.cooldown_rounds
+        return {"schedule": "cosine", "cosine_start": j / k, "cosine_end": (j + 1) / k}
 
     def for_seed(self, seed: int) -> ExperimentConfig:
         """The config of one seed's run folder: its training seed and, under ``vary = "training"``, the
@@ -197,6 +209,7 @@ TABLES = {
         "server_epochs",
         "lr_schedule",
         "round_decay",
+        "cooldown_rounds",
         "batch_size",
         "lr_encoder",
         "lr_decoder",
@@ -401,6 +414,9 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     check_value(cfg.pretrain_lr, POSITIVE, label("pretrain_lr"))
     check_value(cfg.pretrain_epochs, NON_NEGATIVE_COUNT, label("pretrain_epochs"))
     check_value(cfg.server_epochs, NON_NEGATIVE_COUNT, label("server_epochs"))
+    check_value(cfg.cooldown_rounds, NON_NEGATIVE_COUNT, label("cooldown_rounds"))
+    if cfg.cooldown_rounds > cfg.rounds:
+        raise UsageError(f"{path}: cooldown_rounds ({cfg.cooldown_rounds}) must not exceed rounds ({cfg.rounds})")
     check_value(cfg.classifier_epochs, COUNT, label("classifier_epochs"))
     if cfg.labels not in LABELS:
         raise UsageError(f"{path}: labels = {cfg.labels!r}: one of {', '.join(LABELS)}")

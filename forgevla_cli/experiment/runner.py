@@ -321,7 +321,8 @@ class Experiment:
         train_s = time.perf_counter() - t0
         self.evaluate(method, folder, train_s)
 
-    def _options(self, method: Method, seed: int) -> Any:
+    def _options(self, method: Method, seed: int, r: int) -> Any:
+        """The local training options of global round ``r`` (0-based) for ``method``."""
         from forgevla_cli.training.options import round_options
 
         c = self.cfg
@@ -334,7 +335,7 @@ class Experiment:
                 "alpha_cp": method.alpha_cp,
                 "prox_mu": method.prox_mu,
                 "seed": seed,
-                "schedule": c.lr_schedule,
+                **c.round_schedule(r),
             }
         )
 
@@ -360,7 +361,7 @@ class Experiment:
                 continue
             seed = self.cfg.seed * 100_000 + 1000 * r + c
             carried = self.carried(folder, name, r)
-            options = self._options(method, seed)
+            options = self._options(method, seed, r)
             update, _ = local_round(ckpt, sha, self.data(name, ckpt), options, name, None, None, carried)
             if carried is not None:
                 save_carried(folder / "sites" / f"{name}.optimizer.pt", carried, r)
@@ -390,7 +391,7 @@ class Experiment:
         from forgevla_cli.jobs.aggregate import seed_set_refine
 
         state = folder / "sites" / "server.optimizer.pt" if self.cfg.carry_optimizer else None
-        options = self._options(method, self.cfg.seed * 100_000 + 1000 * r + 999)
+        options = self._options(method, self.cfg.seed * 100_000 + 1000 * r + 999, r)
         return seed_set_refine(self.base / "data" / "seed-set", method.server_epochs, state, r, options)
 
     def central_round(self, method: Method, folder: Path, r: int) -> None:
@@ -415,7 +416,7 @@ class Experiment:
         data = self._data["union"]
         t0 = time.perf_counter()
         model = policy_from_checkpoint(ckpt)
-        options = for_round(self._options(method, self.cfg.seed * 100_000 + 1000 * r), r)
+        options = for_round(self._options(method, self.cfg.seed * 100_000 + 1000 * r, r), r)
         carried = self.carried(folder, "all", r)  # the same recipe as the sites'
         metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options, None, carried)
         if carried is not None:

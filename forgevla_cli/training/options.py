@@ -35,6 +35,10 @@ class RoundOptions:
     seed: int = 0
     schedule: str = "constant"  # within the round, after the warmup: constant, or cosine down to 0
     round_decay: float = 1.0  # the round's learning rates are lr * round_decay ** round
+    # the part of the cosine (0 = its top, 1 = its end at 0) a cosine round runs through: all of it by
+    # default; a cooldown over K rounds gives round j of them [j / K, (j + 1) / K]
+    cosine_start: float = 0.0
+    cosine_end: float = 1.0
 
 
 DEFAULTS = RoundOptions()
@@ -51,6 +55,8 @@ BOUNDS: dict[str, Bound] = {
     "shift": NON_NEGATIVE_COUNT,
     "seed": Bound(integer=True),
     "round_decay": Bound(0, 1, low_open=True),
+    "cosine_start": Bound(0, 1),
+    "cosine_end": Bound(0, 1),
 }
 """The range of each option: the flags, the experiment config and the Flower run config check these."""
 
@@ -73,6 +79,11 @@ def round_options(
     if options.schedule not in SCHEDULES:
         raise UsageError(
             f"{label('schedule')}: unknown learning-rate schedule {options.schedule!r} (known: {', '.join(SCHEDULES)})"
+        )
+    if options.cosine_start >= options.cosine_end:
+        raise UsageError(
+            f"{label('cosine_start')}: {options.cosine_start:g} must be below "
+            f"{label('cosine_end')} ({options.cosine_end:g})"
         )
     if settings.get("lr_encoder") is None and checkpoint is not None:
         options = replace(options, lr_encoder=default_lr_encoder(checkpoint))

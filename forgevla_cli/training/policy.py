@@ -179,12 +179,14 @@ def _load_carried(opt: torch.optim.Optimizer, carried: CarriedOptimizer) -> bool
     return True
 
 
-def lr_factor(step: int, total: int, warmup: int, schedule: str) -> float:
+def lr_factor(step: int, total: int, warmup: int, schedule: str, span: tuple[float, float] = (0.0, 1.0)) -> float:
     """The learning-rate multiplier at ``step`` (0-based) of ``total``: a linear warmup over ``warmup``
-    steps, then 1 (constant) or a cosine from 1 towards 0 at the end of the round (cosine)."""
+    steps, then 1 (constant) or a cosine from 1 towards 0 at the end of the round (cosine); ``span``
+    is the part of the cosine the round runs through (a cooldown spread over several rounds)."""
     warm = min(1.0, (step + 1) / max(1, warmup))
     if schedule == "cosine":
-        return warm * 0.5 * (1 + math.cos(math.pi * step / total))
+        phase = span[0] + (span[1] - span[0]) * step / total
+        return warm * 0.5 * (1 + math.cos(math.pi * phase))
     return warm
 
 
@@ -246,7 +248,13 @@ def train_round(
             if options.prox_mu > 0:
                 prox = torch.stack([((p - s) ** 2).sum() for (_, p), s in zip(params, start, strict=True)]).sum() * 0.5
                 loss = loss + options.prox_mu * prox
-            factor = lr_factor(step, total, options.warmup_steps if not resumed else 0, options.schedule)
+            factor = lr_factor(
+                step,
+                total,
+                options.warmup_steps if not resumed else 0,
+                options.schedule,
+                (options.cosine_start, options.cosine_end),
+            )
             factors.append(factor)
             for group, lr in zip(opt.param_groups, base_lrs, strict=True):
                 group["lr"] = lr * factor

@@ -5,6 +5,7 @@ report is written again from results.json alone."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -209,6 +210,9 @@ def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
     bad.write_text('suite = "tabletop-reach"\n[federation]\nrounds = "ten"\n')
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "rounds = 'ten' should be an integer" in err
+    bad.write_text('suite = "tabletop-reach"\n[federation]\nrounds = 2\ncooldown_rounds = 3\n')
+    code, _, err = run("experiment", bad, "--out", tmp_path / "x")
+    assert code == 2 and "cooldown_rounds (3) must not exceed rounds (2)" in err
     bad.write_text('suite = "tabletop-reach"\n[methods]\nrun = ["fedsgd"]\n')
     code, _, err = run("experiment", bad, "--out", tmp_path / "x")
     assert code == 2 and "unknown method(s) fedsgd" in err
@@ -230,6 +234,7 @@ pretrain_epochs = 1
 carry_optimizer = true
 lr_schedule = "cosine"
 round_decay = 0.9
+cooldown_rounds = 2
 server_opt = "fedavgm"
 server_lr = 0.5"""
 LEVERS = (
@@ -269,6 +274,13 @@ def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_pa
         "optimizer"
     ] == ("fedavgm")
     assert (whole / "methods" / "forgevla" / "sites" / "client-00.optimizer.pt").is_file()
+    # the cooldown over rounds 2 and 3 (2 steps each, resumed: no warmup, the round decay 0.9 ** r): round
+    # 2 runs the cosine's first half from its top, round 3 its second half from its middle
+    for r, first, last in ((2, 0.9e-3, 0.9e-3 * 0.5 * (1 + math.cos(math.pi / 4))),
+                          (3, 0.81e-3 * 0.5, 0.81e-3 * 0.5 * (1 + math.cos(3 * math.pi / 4)))):  # fmt: skip
+        report = json.loads((whole / "methods" / "forgevla" / "global" / f"global-000{r}.json").read_text())
+        for c in report["clients"]:
+            assert c["metrics"]["lr_start"] == pytest.approx(first) and c["metrics"]["lr_end"] == pytest.approx(last)
     rounds = json.loads((whole / "results.json").read_text())["methods"]["forgevla"]["rounds"]
     assert all(r["norm_ratio"] > 0 and "mean_pairwise_cosine" in r and r["server_step_norm"] > 0 for r in rounds)
     assert (whole / "plots" / "norm-ratio.png").is_file()

@@ -8,12 +8,13 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from forgevla_cli.sim.libero.client import LiberoEnv, libero_python, run_expert_episode
+from forgevla_cli.sim.libero.client import LiberoEnv, libero_python, run_expert_episode, worker_env
 from forgevla_cli.sim.libero.tasks import LIBERO_GOAL
 from forgevla_cli.sim.remote import WorkerCrashed, wait_gone
 from tests.cli.test_cli import run
@@ -64,6 +65,13 @@ def test_scripted_episode_frames_and_a_killed_worker(env: LiberoEnv) -> None:
     env.task = None
     episode = run_expert_episode(env, STOVE, 1)
     assert episode.success and env.worker.pid != pid and env.worker.starts == 2
+
+
+def test_plate_expert_sweeps_the_cheese_then_pushes(env: LiberoEnv) -> None:
+    """Task 5 on init state 3, where the plate rode onto the cream cheese jammed against the stove
+    before the expert swept the cheese aside first."""
+    episode = run_expert_episode(env, 5, 3)
+    assert episode.success and episode.error is None and episode.length < 280, episode
 
 
 def test_evaluate_expert_json_and_refusals(tmp_path: Path) -> None:
@@ -137,6 +145,16 @@ def test_simulate_logs_and_libero_demo_files(tmp_path: Path) -> None:
     assert lengths[0] != lengths[1] or not np.array_equal(  # two demos of one task differ
         h5py.File(stove)["data/demo_0/actions"][:], h5py.File(stove)["data/demo_1/actions"][:]
     )
+    # LIBERO's own reader of its dataset files, in its venv: the demo list, lengths, instruction, env args
+    reader = (
+        "import sys; from libero.libero.utils.dataset_utils import get_dataset_info; "
+        "get_dataset_info(sys.argv[1], verbose=False)"
+    )
+    done = subprocess.run([str(libero_python()), "-c", reader, str(stove)], capture_output=True, text=True,
+                          env=worker_env(), timeout=120, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "total trajectories: 2" in done.stdout and "language instruction: turn on the stove" in done.stdout
+    assert f"total transitions: {sum(lengths)}" in done.stdout and "observation key agentview_rgb" in done.stdout
     code, out, err = run(*args)  # resumes: nothing left to do
     assert code == 0 and json.loads(out)["episodes_skipped"] == 3, err
     code, out, err = run("-q", "ingest", demos, "--out", tmp_path / "ds", "--camera", "agentview_rgb", "--state",

@@ -28,6 +28,31 @@ def test_lr_factor_closed_forms() -> None:
     assert lr_factor(1, 100, 4, "cosine") == pytest.approx(0.5 * 0.5 * (1 + math.cos(math.pi / 100)))
 
 
+def test_cosine_span_closed_forms() -> None:
+    """A cooldown over two rounds: the first runs the cosine's first half, the second its end."""
+    assert lr_factor(0, 100, 0, "cosine", (0.0, 0.5)) == 1.0
+    assert lr_factor(50, 100, 0, "cosine", (0.0, 0.5)) == pytest.approx(0.5 * (1 + math.cos(math.pi / 4)))
+    assert lr_factor(0, 100, 0, "cosine", (0.5, 1.0)) == pytest.approx(0.5)
+    assert lr_factor(99, 100, 0, "cosine", (0.5, 1.0)) == pytest.approx(0.5 * (1 + math.cos(math.pi * 0.995)))
+    assert lr_factor(10, 100, 0, "constant", (0.5, 1.0)) == 1.0  # the span only shapes a cosine
+
+
+def test_cooldown_rounds_share_one_cosine() -> None:
+    from forgevla_cli.experiment.config import ExperimentConfig
+
+    cfg = ExperimentConfig(suite="tabletop-reach", rounds=5, cooldown_rounds=2)
+    assert [cfg.round_schedule(r) for r in range(5)] == [
+        {"schedule": "constant"},
+        {"schedule": "constant"},
+        {"schedule": "constant"},
+        {"schedule": "cosine", "cosine_start": 0.0, "cosine_end": 0.5},
+        {"schedule": "cosine", "cosine_start": 0.5, "cosine_end": 1.0},
+    ]
+    assert ExperimentConfig(suite="tabletop-reach", lr_schedule="cosine").round_schedule(4) == {"schedule": "cosine"}
+    spans = [round_options(cfg.round_schedule(r)) for r in (3, 4)]
+    assert [(o.cosine_start, o.cosine_end) for o in spans] == [(0.0, 0.5), (0.5, 1.0)]
+
+
 def test_round_decay_scales_both_rates() -> None:
     base = RoundOptions(lr_encoder=1e-3, lr_decoder=2e-3, round_decay=0.5)
     third = for_round(base, 3)
@@ -45,6 +70,8 @@ def test_round_decay_scales_both_rates() -> None:
         {"lr_encoder": float("nan")},
         {"tau": float("inf")},
         {"alpha_cp": float("nan")},
+        {"cosine_start": 0.5, "cosine_end": 0.5},
+        {"cosine_end": 1.5},
     ],
 )
 def test_bad_round_options_are_refused(settings: dict[str, object]) -> None:

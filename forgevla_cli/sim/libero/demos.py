@@ -2,7 +2,7 @@
 (robomimic style: ``data/demo_N/{obs/agentview_rgb, obs/eye_in_hand_rgb, obs/joint_states,
 obs/gripper_states, obs/ee_states, obs/ee_pos, obs/ee_ori, actions, states, robot_states, rewards,
 dones}``, ``data.attrs["problem_info"]`` with the instruction), the keys LIBERO's dataset script writes
-(read back here by forgevla's own HDF5 ingest; not yet checked with LIBERO's own loaders). Frames are
+(read back in the tests by forgevla's HDF5 ingest and by LIBERO's own ``get_dataset_info``). Frames are
 stored as LIBERO stores them: upside down (robosuite 1.4's orientation).
 
 Each episode is first written whole to ``.parts/`` (temp file + ``os.replace``); :func:`assemble` folds

@@ -5,7 +5,8 @@ Actions are the benchmark's own: 7-D OSC deltas in [-1, 1] (1.0 = 5 cm or 0.5 ra
 gripper -1 open / +1 close; each expert is a generator of actions that the episode stops at success or
 the horizon. One per task (``EXPERTS``): pick-and-place by the object's measured pose (carried until its
 own origin is above the goal, lowered until it touches the support, released), drawers by a sideways
-grasp of the handle bar, the stove knob by a twist, the plate dragged by its dish's inner rim."""
+grasp of the handle bar, the stove knob by a twist, the plate dragged by its dish's inner rim once the
+cream cheese in its way is swept aside."""
 
 from __future__ import annotations
 
@@ -90,19 +91,52 @@ def turn_on_stove(env: Any) -> Iterator[Action]:
         yield c.action(grasp, -1, rot)
 
 
+CHEESE_CLEAR_Y = 0.31
+"""Where the cream cheese is swept to (world y, beyond the goal region) before the plate is pushed: the
+stove's burner blocks it at x ~ -0.16 on the other side."""
+
+
+def sweep(c: Controller, env: Any, obj: str, u: Any, to: float, rot: Any) -> Iterator[Action]:
+    """Push ``obj`` along the world xy direction ``u`` until its origin's coordinate along ``u`` reaches
+    ``to``, with the closed fingers at table height (down 4 cm behind its origin, clear of a box's short
+    side, then a push and up); it stops early when the object no longer moves (blocked)."""
+    u = np.asarray(u, dtype=float)
+    o = body(env, obj)
+    z = o[2] + 0.004
+    start = np.array([*(o[:2] - 0.04 * u), z])
+    yield from move(c, start + np.array([0, 0, 0.07]), 1, rot, tol=0.02, steps=80)
+    yield from move(c, start, 1, rot, tol=0.006, steps=50, kp=8)
+    best, stalled = float(o[:2] @ u), 0
+    for _ in range(120):
+        o = body(env, obj)
+        along = float(o[:2] @ u)
+        if along >= to or stalled > 15:
+            break
+        stalled = 0 if along > best + 0.001 else stalled + 1
+        best = max(best, along)
+        target = o[:2] + 0.05 * u
+        yield c.action(np.array([target[0], target[1], z]), 1, rot, vmax=0.8)
+    e = c.eef()
+    yield from move(c, np.array([e[0], e[1], z + 0.06]), 1, rot, tol=0.015, steps=30)
+
+
 def push_plate(env: Any) -> Iterator[Action]:
-    """'push the plate to the front of the stove': lower the closed fingers into the plate's dish and
-    drag it by pressing the goal-side rim from the inside (the far side of the plate is at the arm's
-    reach limit, beside the cabinet's handles); the hand yawed 45 degrees so that it clears both the
-    handles and the bowl. Success: the plate within 4 cm of ``main_table_stove_front_region``'s centre."""
+    """'push the plate to the front of the stove': first sweep the cream cheese (which lies between the
+    plate and the goal region: pushed along, it jams against the stove and the plate rides onto it) past
+    the goal region, then lower the
+    closed fingers into the plate's dish and drag it by pressing the goal-side rim from the inside (the
+    far side of the plate is at the arm's reach limit, beside the cabinet's handles); the hand yawed 45
+    degrees so that it clears both the handles and the bowl. Success: the plate's origin inside
+    ``main_table_stove_front_region`` (8 x 8 cm)."""
     c = Controller(env)
     goal = site(env, "main_table_stove_front_region")[:2] + np.array([0.01, 0.01])
     rot = yaw(np.pi / 4) @ c.r0
+    yield from sweep(c, env, "cream_cheese_1", (0.0, 1.0), CHEESE_CLEAR_Y, rot)
     p = body(env, "plate_1")
-    z_in = p[2] + 0.012
-    above = np.array([p[0], p[1], z_in + 0.09])
+    z_in = p[2] + 0.008
+    above = np.array([p[0], p[1], z_in + 0.07])
     for _ in range(80):
-        if np.linalg.norm(c.eef() - above) < 0.01:
+        if np.linalg.norm(c.eef() - above) < 0.02:
             break
         yield c.action(above, 1, rot)
     for _ in range(40):
@@ -110,12 +144,18 @@ def push_plate(env: Any) -> Iterator[Action]:
         if abs(c.eef()[2] - z_in) < 0.006:
             break
         yield c.action(np.array([p[0], p[1], z_in]), 1, rot, kp=8)
+    flat = p[2]
     for _ in range(400):
         p = body(env, "plate_1")
         err = goal - p[:2]
         if np.linalg.norm(err) < 0.012:
             break
         u = err / max(np.linalg.norm(err), 1e-6)
+        if p[2] > flat + 0.006:  # the plate tips up on its leading edge: ease off towards its centre
+            for _ in range(8):
+                back = body(env, "plate_1")[:2] + 0.02 * u
+                yield c.action(np.array([back[0], back[1], z_in + 0.01]), 1, rot, vmax=0.3)
+            continue
         target = p[:2] + u * (0.045 + min(float(np.linalg.norm(err)), 0.015))
         yield c.action(np.array([target[0], target[1], z_in]), 1, rot, vmax=0.6)
     while True:
