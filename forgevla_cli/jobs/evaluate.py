@@ -160,10 +160,12 @@ def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) 
     from forgevla_cli.sim.suites import get_suite
 
     cameras = CAMERAS if source == EXPERT else CAMERAS[:1]  # a checkpoint sees agentview alone
-    if "libero" not in _CACHE or _CACHE["libero"].cameras != cameras:
-        if "libero" in _CACHE:
+    fast = options.render_quality != "high"
+    held = _CACHE.get("libero")
+    if held is None or held.cameras != cameras or held.fast_render != fast:
+        if held is not None:
             _CACHE.pop("libero").close()
-        _CACHE["libero"] = LiberoEnv(cameras=cameras)
+        _CACHE["libero"] = LiberoEnv(cameras=cameras, fast_render=fast)
     video = options.video_dir is not None and j == 0
     if source == EXPERT:
         ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)

@@ -111,10 +111,11 @@ def _libero_demo(options: SimulateOptions, index: int, task_index: int, seed: in
 
     global _LIBERO
     cameras = CAMERAS[:1] if options.annotated else CAMERAS
-    if _LIBERO is None or _LIBERO.cameras != cameras:
+    fast = options.render_quality != "high"
+    if _LIBERO is None or _LIBERO.cameras != cameras or _LIBERO.fast_render != fast:
         if _LIBERO is not None:
             _LIBERO.close()
-        _LIBERO = LiberoEnv(cameras=cameras)
+        _LIBERO = LiberoEnv(cameras=cameras, fast_render=fast)
     return record_expert_episode(
         _LIBERO,
         task_index,

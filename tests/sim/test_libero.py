@@ -67,6 +67,18 @@ def test_scripted_episode_frames_and_a_killed_worker(env: LiberoEnv) -> None:
     assert episode.success and env.worker.pid != pid and env.worker.starts == 2
 
 
+def test_render_quality_high_is_robosuites_own(env: LiberoEnv) -> None:
+    """``--render-quality high`` on libero-goal: a worker of its own with robosuite's shadows and
+    multisampling (the fast worker's frame of the same init state differs); a fast worker refuses it."""
+    fast = env.reset(STOVE, 0).images["agentview"]
+    with LiberoEnv(cameras=("agentview",), fast_render=False) as high:
+        frame = high.reset(STOVE, 0).images["agentview"]
+    assert frame.shape == fast.shape and np.abs(frame.astype(int) - fast.astype(int)).mean() > 1.0
+    with pytest.raises(Exception, match="renders fast"):
+        env.worker.call("make", task=STOVE, camera_size=128, cameras=["agentview"], fast=False)
+    env.task = None  # the next reset makes its task afresh
+
+
 def test_plate_expert_sweeps_the_cheese_then_pushes(env: LiberoEnv) -> None:
     """Task 5 on init state 3, where the plate rode onto the cream cheese jammed against the stove
     before the expert swept the cheese aside first."""

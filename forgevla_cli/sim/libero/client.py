@@ -96,13 +96,20 @@ def _frame(header: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Frame
 
 
 class LiberoEnv:
-    """One worker; ``make`` switches the task (each make builds a new simulation, ~6 s)."""
+    """One worker; ``make`` switches the task (each make builds a new simulation, ~6 s). ``fast_render``
+    (shadows, reflections and multisampling off) holds for the worker's life: it patches robosuite's
+    render contexts in that process."""
 
     def __init__(
-        self, camera_size: int = 128, timeout: float = CALL_TIMEOUT, cameras: tuple[str, ...] = CAMERAS
+        self,
+        camera_size: int = 128,
+        timeout: float = CALL_TIMEOUT,
+        cameras: tuple[str, ...] = CAMERAS,
+        fast_render: bool = True,
     ) -> None:
         self.camera_size = camera_size
         self.cameras = cameras
+        self.fast_render = fast_render
         self.worker = Worker(
             [str(libero_python()), str(WORKER)],
             env=worker_env(),
@@ -116,7 +123,9 @@ class LiberoEnv:
     def make(self, task: int) -> dict[str, Any]:
         if task != self.task or not self.worker.alive():
             self.task = None
-            self.info = self.worker.call("make", task=task, camera_size=self.camera_size, cameras=list(self.cameras))[0]
+            self.info = self.worker.call(
+                "make", task=task, camera_size=self.camera_size, cameras=list(self.cameras), fast=self.fast_render
+            )[0]
             self.task = task
         return self.info
 

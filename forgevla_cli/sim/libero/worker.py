@@ -62,6 +62,12 @@ def patch_fast_rendering() -> None:
     binding_utils.MjRenderContext.__init__ = fast_init
 
 
+def fast_rendering_patched() -> bool:
+    from robosuite.utils import binding_utils
+
+    return bool(getattr(binding_utils.MjRenderContext.__init__, "_forgevla_fast", False))
+
+
 def quat2axisangle(quat: Any) -> Any:
     """xyzw quaternion -> axis-angle, as LeRobot's and OpenVLA's LIBERO evaluations compute the state."""
     import numpy as np
@@ -113,8 +119,11 @@ class Session:
         b = self._benchmark()
         if not 0 <= task < b.get_num_tasks():
             raise ValueError(f"no task {task} in {SUITE} (0-{b.get_num_tasks() - 1})")
-        if header.get("fast", True):
+        fast = bool(header.get("fast", True))
+        if fast:
             patch_fast_rendering()
+        elif fast_rendering_patched():
+            raise ValueError("this worker renders fast (patched at its first make): start a new one for high quality")
         if self.env is not None:
             self.env.close()
             self.env = None
