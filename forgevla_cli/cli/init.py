@@ -21,6 +21,7 @@ Examples:
   forgevla init --instructions tasks.txt --seed-set seed/ --out global/global-0000.pt
   forgevla init --seed-set seed/ --out global-0000.pt --classifier classifier.pt
   forgevla init --seed-set seed/ --out global-0000.pt --pretrain-epochs 20   # start from shared features
+  forgevla init --seed-set seed/ --out global-0000.pt --patch 8   # 8-pixel image tokens
   forgevla init --seed-set seed/ --out global-0000.pt --backbone hf:models/smolvlm --lora-rank 16
 """
 
@@ -45,6 +46,12 @@ Examples:
 @click.option("--chunk", type=click.IntRange(min=1), default=8, show_default=True, help="Actions predicted per step.")
 @click.option(
     "--execute", type=click.IntRange(min=1), default=4, show_default=True, help="Of which a rollout executes."
+)
+@click.option(
+    "--patch",
+    type=click.Choice(["8", "16"]),
+    help="Pixels per image token of the compact backbone [default: 16]; 8 gives 64 tokens at 64 x 64, finer "
+    "placement for about twice the training time.",
 )
 @click.option(
     "--classifier",
@@ -80,6 +87,7 @@ def init_command(
     camera: str | None,
     chunk: int,
     execute: int,
+    patch: str | None,
     classifier: Path | None,
     random_bank: bool,
     seed: int,
@@ -128,6 +136,7 @@ def init_command(
         else None,
         chunk=chunk,
         execute=execute,
+        **({"patch": int(patch)} if patch else {}),
     )
     if force:
         out.unlink(missing_ok=True)

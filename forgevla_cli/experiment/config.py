@@ -229,6 +229,17 @@ TABLES = {
 RENAMES = {("methods", "run"): "methods", ("evaluate", "episodes_per_task"): "eval_episodes_per_task"}
 
 
+def _policy(value: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The [policy] table, checked here so that a bad key names the config before any data is made."""
+    from forgevla_cli.models.policy import check_policy_overrides
+
+    try:
+        check_policy_overrides(value, {"kind": "compact"})
+    except UsageError as err:
+        raise UsageError(f"{path}: {err}") from err
+    return value
+
+
 def load_experiment(path: Path) -> ExperimentConfig:
     """Parse and check CONFIG.toml; unknown keys and impossible grids are one clear error."""
     try:
@@ -243,7 +254,7 @@ def load_experiment(path: Path) -> ExperimentConfig:
             if key not in TABLES:
                 raise UsageError(f"{path}: unknown table [{key}] (known: {', '.join(t for t in TABLES if t)})")
             if key == "policy":
-                values["policy"] = dict(value)
+                values["policy"] = _policy(dict(value), path)
                 continue
             for k, v in value.items():
                 name = RENAMES.get((key, k)) or str(k)

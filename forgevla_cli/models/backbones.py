@@ -67,7 +67,7 @@ class ConvPatches(nn.Module):
 
     A 4x4 patchify convolution, a strided 3x3 convolution and (for 16-pixel patches) a 2x2 average:
     cheap enough to train on two CPU cores, with a receptive field that sees an object and its
-    surroundings. The classifier uses 16-pixel patches; the policy, which must place the gripper, 8.
+    surroundings. Both models default to 16-pixel patches; ``forgevla init --patch 8`` gives the policy 8.
     """
 
     def __init__(self, dim: int, patch: int = 16) -> None:

@@ -19,13 +19,14 @@ from torch import nn
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.imaging import CAMERA_JPEG_QUALITY, encode_jpeg
-from forgevla_cli.models.backbones import COMPACT_DEFAULTS, Backbone, build_backbone
+from forgevla_cli.models.backbones import Backbone, build_backbone
 from forgevla_cli.models.classifier import AttentionPool
 from forgevla_cli.models.inputs import decode_frame
 
-# The compact policy sees 8-pixel patches (an 8 x 8 grid at 64 x 64): it has to place the gripper on an
-# object, which 16-pixel patches locate too coarsely.
-POLICY_BACKBONE = {**COMPACT_DEFAULTS, "patch": 8, "dropout": 0.0}
+# The policy's compact backbone is the classifier's (COMPACT_DEFAULTS: 16-pixel patches, 16 image tokens
+# at 64 x 64, dropout 0.1): every figure in pipelines/ was measured with it. ``patch = 8`` (64 tokens, about
+# twice the training time) and ``dropout`` are overrides of init and the experiment's [policy] table.
+BACKBONE_OVERRIDES = ("patch", "dropout")
 POLICY_DEFAULTS: dict[str, Any] = {
     "kind": "vla",
     "chunk": 8,  # actions predicted per step
@@ -74,11 +75,35 @@ class VLAPolicy(nn.Module):
 def policy_config(
     backbone: dict[str, Any], state_dim: int, action_dim: int, camera: str, **overrides: Any
 ) -> dict[str, Any]:
-    """A checkpoint's ``config``: plain values only."""
-    cfg = {**POLICY_DEFAULTS, **overrides, "state_dim": state_dim, "action_dim": action_dim, "camera": camera}
-    base = {**POLICY_BACKBONE, **backbone} if backbone.get("kind") == "compact" else dict(backbone)
+    """A checkpoint's ``config``: plain values only. ``overrides`` are policy keys (``chunk``, ``execute``,
+    ``decoder_hidden``) or the compact backbone's ``patch`` and ``dropout``; anything else, or a value out
+    of range, is a :class:`UsageError` (an experiment's [policy] table arrives here unchecked)."""
+    check_policy_overrides(overrides, backbone)
+    base = {**backbone, **{k: overrides[k] for k in BACKBONE_OVERRIDES if k in overrides}}
+    policy = {k: v for k, v in overrides.items() if k not in BACKBONE_OVERRIDES}
+    cfg = {**POLICY_DEFAULTS, **policy, "state_dim": state_dim, "action_dim": action_dim, "camera": camera}
     cfg["backbone"] = base
     return cfg
+
+
+def check_policy_overrides(overrides: dict[str, Any], backbone: dict[str, Any]) -> None:
+    """Refuse a policy override that is unknown, of the wrong kind or out of range."""
+    for key, value in overrides.items():
+        if key in ("chunk", "execute", "decoder_hidden"):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise UsageError(f"policy {key} = {value!r}: expected a positive integer")
+        elif key in BACKBONE_OVERRIDES:
+            if backbone.get("kind") != "compact":
+                raise UsageError(f"policy {key}: applies to the compact backbone only")
+            if key == "patch" and value not in (8, 16):
+                raise UsageError(f"policy patch = {value!r}: expected 8 or 16 (pixels per image token)")
+            if key == "dropout" and (
+                not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 <= value < 1
+            ):
+                raise UsageError(f"policy dropout = {value!r}: expected a number in [0, 1)")
+        else:
+            known = ", ".join(("chunk", "execute", "decoder_hidden", *BACKBONE_OVERRIDES))
+            raise UsageError(f"unknown policy key {key!r} (known: {known})")
 
 
 def build_policy(config: dict[str, Any]) -> VLAPolicy:

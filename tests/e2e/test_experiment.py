@@ -222,6 +222,10 @@ def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
         ("seeds = [1, 1]", "should be a list of distinct integers >= 0"),
         ("seeds = [1.5]", "seeds = (1.5,) should be a list, each an integer"),
         ('vary = "data"', "vary = 'data' should be one of 'all', 'training'"),
+        ("[policy]\npatch = 12", "policy patch = 12: expected 8 or 16"),
+        ("[policy]\ndropout = nan", "policy dropout = nan: expected a number in [0, 1)"),
+        ("[policy]\nchunkk = 4", "unknown policy key 'chunkk'"),
+        ("[policy]\nchunk = 0", "policy chunk = 0: expected a positive integer"),
     ):
         bad.write_text(f'suite = "tabletop-reach"\n{head}\n')
         code, _, err = run("experiment", bad, "--out", tmp_path / "x")

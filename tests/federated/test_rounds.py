@@ -204,6 +204,15 @@ def test_init_warm_start_trains_on_the_seed_set(fed: Path, tmp_path: Path) -> No
     assert not torch.equal(cold["bank"], warm["bank"])  # the bank comes from the trained model
     code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "x.pt", "--pretrain-lr", "nan")
     assert code == 2 and "pretrain-lr" in err and not (tmp_path / "x.pt").exists()
+    # --patch 8: 64 image tokens at 64 x 64 (the default checkpoint above has 16), and a site can train it
+    code, _, err = run("init", "--instructions", fed / "tasks.txt", "--seed-set", fed / "seed", "--out",
+                       tmp_path / "fine.pt", "-j", "1", "--patch", "8")  # fmt: skip
+    assert code == 0, err
+    fine = load_checkpoint(tmp_path / "fine.pt")
+    assert fine["config"]["backbone"]["patch"] == 8 and cold["config"]["backbone"]["patch"] == 16
+    assert policy_from_checkpoint(fine).backbone.patch_pos.shape[1] == 64
+    code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "y.pt", "--patch", "12")
+    assert code == 2 and "--patch" in err and not (tmp_path / "y.pt").exists()
 
 
 def test_local_round_keeps_the_sites_optimiser_state(fed: Path, tmp_path: Path) -> None:

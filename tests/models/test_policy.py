@@ -3,6 +3,7 @@ makes it follow the instruction."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,38 @@ def test_compact_policy_shapes_and_trainable_set() -> None:
     names = trainable_names(model)
     assert names == sorted(n for n, _ in model.named_parameters())  # compact: everything trains
     assert any(n.startswith(DECODER_PREFIX) for n in names) and any(n.startswith("backbone.") for n in names)
+
+
+def test_policy_backbone_defaults_and_overrides(tmp_path: Path) -> None:
+    """The policy's compact backbone is the classifier's (16-pixel patches, dropout 0.1) unless init
+    overrides ``patch`` or ``dropout``; a bad override is refused before a model is built."""
+    import pytest
+
+    from forgevla_cli.errors import UsageError
+    from forgevla_cli.models.backbones import COMPACT_DEFAULTS
+
+    default = policy_config(parse_backbone("compact"), 4, 3, "cam")
+    assert default["backbone"] == COMPACT_DEFAULTS and default["backbone"]["patch"] == 16
+    assert build_policy(default).backbone.patch_pos.shape[1] == 16  # 4 x 4 tokens at 64 x 64
+    fine = policy_config(parse_backbone("compact"), 4, 3, "cam", patch=8, dropout=0.0, chunk=3)
+    assert fine["backbone"]["patch"] == 8 and fine["backbone"]["dropout"] == 0.0 and fine["chunk"] == 3
+    assert "patch" not in fine and "dropout" not in fine  # backbone keys stay in the backbone
+    model = build_policy(fine)
+    assert model.backbone.patch_pos.shape[1] == 64
+    actions, _ = model(torch.rand(2, 1, 3, 64, 64), torch.randn(2, 4), ["a", "b"])
+    assert actions.shape == (2, 3, 3)
+    hf = parse_backbone(f"hf:{tmp_path}")
+    for backbone, overrides, message in (
+        (SMALL, {"patch": 4}, "expected 8 or 16"),
+        (SMALL, {"dropout": float("inf")}, "expected a number in [0, 1)"),
+        (SMALL, {"dropout": True}, "expected a number in [0, 1)"),
+        (SMALL, {"execute": 0}, "expected a positive integer"),
+        (SMALL, {"chunk": 2.5}, "expected a positive integer"),
+        (SMALL, {"heads": 8}, "unknown policy key 'heads'"),
+        (hf, {"patch": 8}, "applies to the compact backbone only"),
+    ):
+        with pytest.raises(UsageError, match=re.escape(message)):
+            policy_config(backbone, 4, 3, "cam", **overrides)
 
 
 def test_hf_policy_trains_lora_and_heads_only(tmp_path: Path) -> None:
