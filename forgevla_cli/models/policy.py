@@ -26,6 +26,7 @@ from forgevla_cli.models.inputs import decode_frame
 # The policy's compact backbone is the classifier's (COMPACT_DEFAULTS: 16-pixel patches, 16 image tokens
 # at 64 x 64, dropout 0.1): every figure in pipelines/ was measured with it. ``patch = 8`` (64 tokens, about
 # twice the training time) and ``dropout`` are overrides of init and the experiment's [policy] table.
+POLICY_KEYS = ("chunk", "execute", "decoder_hidden")
 BACKBONE_OVERRIDES = ("patch", "dropout")
 POLICY_DEFAULTS: dict[str, Any] = {
     "kind": "vla",
@@ -77,7 +78,7 @@ def policy_config(
 ) -> dict[str, Any]:
     """A checkpoint's ``config``: plain values only. ``overrides`` are policy keys (``chunk``, ``execute``,
     ``decoder_hidden``) or the compact backbone's ``patch`` and ``dropout``; anything else, or a value out
-    of range, is a :class:`UsageError` (an experiment's [policy] table arrives here unchecked)."""
+    of range, is a :class:`UsageError` (callers pass keyword overrides straight through)."""
     check_policy_overrides(overrides, backbone)
     base = {**backbone, **{k: overrides[k] for k in BACKBONE_OVERRIDES if k in overrides}}
     policy = {k: v for k, v in overrides.items() if k not in BACKBONE_OVERRIDES}
@@ -89,20 +90,20 @@ def policy_config(
 def check_policy_overrides(overrides: dict[str, Any], backbone: dict[str, Any]) -> None:
     """Refuse a policy override that is unknown, of the wrong kind or out of range."""
     for key, value in overrides.items():
-        if key in ("chunk", "execute", "decoder_hidden"):
+        if key in POLICY_KEYS:
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise UsageError(f"policy {key} = {value!r}: expected a positive integer")
         elif key in BACKBONE_OVERRIDES:
             if backbone.get("kind") != "compact":
                 raise UsageError(f"policy {key}: applies to the compact backbone only")
-            if key == "patch" and value not in (8, 16):
+            if key == "patch" and (not isinstance(value, int) or isinstance(value, bool) or value not in (8, 16)):
                 raise UsageError(f"policy patch = {value!r}: expected 8 or 16 (pixels per image token)")
             if key == "dropout" and (
                 not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 <= value < 1
             ):
                 raise UsageError(f"policy dropout = {value!r}: expected a number in [0, 1)")
         else:
-            known = ", ".join(("chunk", "execute", "decoder_hidden", *BACKBONE_OVERRIDES))
+            known = ", ".join((*POLICY_KEYS, *BACKBONE_OVERRIDES))
             raise UsageError(f"unknown policy key {key!r} (known: {known})")
 
 

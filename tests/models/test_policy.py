@@ -59,6 +59,7 @@ def test_policy_backbone_defaults_and_overrides(tmp_path: Path) -> None:
     hf = parse_backbone(f"hf:{tmp_path}")
     for backbone, overrides, message in (
         (SMALL, {"patch": 4}, "expected 8 or 16"),
+        (SMALL, {"patch": 8.0}, "expected 8 or 16"),
         (SMALL, {"dropout": float("inf")}, "expected a number in [0, 1)"),
         (SMALL, {"dropout": True}, "expected a number in [0, 1)"),
         (SMALL, {"execute": 0}, "expected a positive integer"),
