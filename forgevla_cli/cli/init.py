@@ -22,6 +22,7 @@ Examples:
   forgevla init --seed-set seed/ --out global-0000.pt --classifier classifier.pt
   forgevla init --seed-set seed/ --out global-0000.pt --pretrain-epochs 20   # start from shared features
   forgevla init --seed-set seed/ --out global-0000.pt --patch 8   # 8-pixel image tokens
+  forgevla init --seed-set seed/ --out global-0000.pt --camera agentview --camera robot0_eye_in_hand
   forgevla init --seed-set seed/ --out global-0000.pt --backbone hf:models/smolvlm --lora-rank 16
 """
 
@@ -42,7 +43,13 @@ Examples:
 @click.option("--backbone", default="compact", show_default=True, metavar="compact|hf:PATH", help="Policy backbone.")
 @click.option("--lora-rank", type=click.IntRange(min=1), help="LoRA rank of an hf backbone [default: 8].")
 @click.option("--lora-targets", metavar="all-linear|NAME,...", help="Modules LoRA wraps [default: all-linear].")
-@click.option("--camera", help="Camera the policy sees [default: the seed set's first].")
+@click.option(
+    "--camera",
+    "cameras",
+    multiple=True,
+    help="Camera the policy sees; repeat for more, in the order it sees them (a wrist camera after the "
+    "scene's) [default: the seed set's first].",
+)
 @click.option("--chunk", type=click.IntRange(min=1), default=8, show_default=True, help="Actions predicted per step.")
 @click.option(
     "--execute", type=click.IntRange(min=1), default=4, show_default=True, help="Of which a rollout executes."
@@ -84,7 +91,7 @@ def init_command(
     backbone: str,
     lora_rank: int | None,
     lora_targets: str | None,
-    camera: str | None,
+    cameras: tuple[str, ...],
     chunk: int,
     execute: int,
     patch: str | None,
@@ -125,7 +132,7 @@ def init_command(
         list(names),
         seed_set,
         parse_backbone(backbone, lora_rank, lora_targets),
-        camera,
+        list(cameras) or None,
         clf_sha,
         random_bank,
         seed,

@@ -231,10 +231,14 @@ RENAMES = {("methods", "run"): "methods", ("evaluate", "episodes_per_task"): "ev
 
 def _policy(value: dict[str, Any], path: Path) -> dict[str, Any]:
     """The [policy] table, checked here so that a bad key names the config before any data is made."""
-    from forgevla_cli.models.policy import check_policy_overrides
+    from forgevla_cli.models.policy import check_cameras, check_policy_overrides
 
     try:
-        check_policy_overrides(value, {"kind": "compact"})
+        check_policy_overrides({k: v for k, v in value.items() if k != "cameras"}, {"kind": "compact"})
+        if "cameras" in value:
+            if not isinstance(value["cameras"], list):
+                raise UsageError(f"policy cameras = {value['cameras']!r}: expected a list of camera names")
+            check_cameras(value["cameras"])
     except UsageError as err:
         raise UsageError(f"{path}: {err}") from err
     return value
@@ -410,6 +414,10 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
             suite.task(t)
     except Exception as err:
         raise UsageError(f"{path}: {err}") from err
+    logged = (suite.camera, *suite.extra_cameras)
+    for cam in cfg.policy.get("cameras", []):
+        if cam not in logged:
+            raise UsageError(f"{path}: policy camera {cam!r}: {suite.name} logs {', '.join(logged)}")
     m = len(task_list(cfg))
     from dataclasses import asdict
 

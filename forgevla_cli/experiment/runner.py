@@ -249,13 +249,15 @@ class Experiment:
         path = checkpoint_path(self.base / "init", 0)
         if not path.exists():
             instructions = [t.instruction for t in get_suite(self.cfg.suite).tasks]
+            overrides = {k: v for k, v in self.cfg.policy.items() if k != "cameras"}
             ckpt = init_checkpoint(
                 instructions,
                 self.base / "data" / "seed-set",
                 parse_backbone("compact"),
+                camera=self.cfg.policy.get("cameras"),
                 seed=data_seed(self.cfg),
                 pretrain=self._pretrain(),
-                **self.cfg.policy,
+                **overrides,
             )
             save_checkpoint(path, ckpt)
             self.log(f"init: {path}")

@@ -58,15 +58,18 @@ def check_policy_source(source: str, suite_name: str) -> None:
         if source == EXPERT:
             return
         from forgevla_cli.federated.checkpoint import load_checkpoint
+        from forgevla_cli.models.policy import policy_cameras
         from forgevla_cli.sim.rollout import STATE_NAMES
 
         path = Path(source)
         cfg = load_checkpoint(path)["config"]
-        wants = (int(cfg.get("action_dim", -1)), int(cfg.get("state_dim", -1)), str(cfg.get("camera")))
-        if wants != (suite.action_dim, len(STATE_NAMES), CAMERAS[0]):
+        wants = (int(cfg.get("action_dim", -1)), int(cfg.get("state_dim", -1)))
+        cams = policy_cameras(cfg)
+        if wants != (suite.action_dim, len(STATE_NAMES)) or not set(cams) <= set(CAMERAS):
             raise UsageError(
-                f"{path}: the checkpoint ({wants[0]}-D actions, {wants[1]}-D state, camera {wants[2]!r}) was not "
-                f"trained on {suite.name}'s logs ({suite.action_dim}-D, {len(STATE_NAMES)}-D, {CAMERAS[0]!r})"
+                f"{path}: the checkpoint ({wants[0]}-D actions, {wants[1]}-D state, cameras {', '.join(cams)}) was "
+                f"not trained on {suite.name}'s logs ({suite.action_dim}-D, {len(STATE_NAMES)}-D, cameras of "
+                f"{', '.join(CAMERAS)})"
             )
         return
     if source == EXPERT:
@@ -159,7 +162,8 @@ def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) 
     from forgevla_cli.sim.libero.client import CAMERAS, LiberoEnv, run_expert_episode, run_policy_episode
     from forgevla_cli.sim.suites import get_suite
 
-    cameras = CAMERAS if source == EXPERT else CAMERAS[:1]  # a checkpoint sees agentview alone
+    # the expert renders both cameras (for a video, as LIBERO's demos hold them); a checkpoint its own
+    cameras = CAMERAS if source == EXPERT else tuple(c for c in CAMERAS if c in _policy(source, options.suite).cameras)
     fast = options.render_quality != "high"
     held = _CACHE.get("libero")
     if held is None or held.cameras != cameras or held.fast_render != fast:
@@ -278,8 +282,9 @@ def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:
 
     policy = CheckpointPolicy(load_checkpoint(checkpoint))
     ds = open_dataset(triplets)
-    if policy.camera not in ds.cameras:
-        raise UsageError(f"{triplets}: has no camera {policy.camera!r}, which the policy sees")
+    missing = [c for c in policy.cameras if c not in ds.cameras]
+    if missing:
+        raise UsageError(f"{triplets}: has no camera {missing[0]!r}, which the policy sees")
     sq: list[np.ndarray] = []
     ab: list[np.ndarray] = []
     skipped = 0
@@ -288,9 +293,10 @@ def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:
             skipped += 1
             continue
         policy.instruction = ep.task
-        frames = ep.encoded_images[policy.camera]
+        frames = [ep.encoded_images[c] for c in policy.cameras]
         for t in range(len(ep)):
-            chunk = policy.predict(decode_frame(frames[t], policy.size), ep.states[t])
+            images = np.stack([decode_frame(f[t], policy.size) for f in frames])
+            chunk = policy.predict(images, ep.states[t])
             target = ep.actions[t : t + len(chunk)]
             err = chunk[: len(target)] - target
             sq.append(err**2)

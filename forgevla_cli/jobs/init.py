@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,7 @@ def init_checkpoint(
     instructions: list[str],
     seed_set: Path,
     backbone: dict[str, Any],
-    camera: str | None = None,
+    camera: str | Sequence[str] | None = None,
     classifier_sha256: str = "",
     random_bank_rows: bool = False,
     seed: int = 0,
@@ -37,7 +38,8 @@ def init_checkpoint(
     **policy_overrides: Any,
 ) -> dict[str, Any]:
     """Round 0: fresh weights (seeded), normalisation statistics and the bank U^0 from the seed set (each
-    task's mean normalised latent under the initial model, unless ``random_bank_rows``).
+    task's mean normalised latent under the initial model, unless ``random_bank_rows``). ``camera``: the
+    camera(s) the policy sees, in order (the seed set's first by default).
 
     With ``pretrain``, the server first trains the policy on the seed set (task loss only): the seed set is
     public and already on the server, and a federation that starts from shared features drifts less (the
@@ -46,13 +48,14 @@ def init_checkpoint(
     ds = open_dataset(seed_set)
     if len(ds) == 0:
         raise DatasetError(f"{seed_set}: no episodes")
-    cam = camera or ds.cameras[0]
-    if cam not in ds.cameras:
-        raise DatasetError(f"{seed_set}: has no camera {cam!r} (it has {', '.join(ds.cameras)})")
+    cams = [camera] if isinstance(camera, str) else list(camera or ds.cameras[:1])
+    for cam in cams:
+        if cam not in ds.cameras:
+            raise DatasetError(f"{seed_set}: has no camera {cam!r} (it has {', '.join(ds.cameras)})")
     state_dim, action_dim = int(ds.info.get("state_dim") or 0), int(ds.info["action_dim"])
     if state_dim <= 0:
         raise DatasetError(f"{seed_set}: has no robot state; the policy needs proprioception")
-    config = policy_config(backbone, state_dim, action_dim, cam, **policy_overrides)
+    config = policy_config(backbone, state_dim, action_dim, cams, **policy_overrides)
     norm = norm_stats([seed_set])
     ckpt = fresh_checkpoint(instructions, config, norm, seed, classifier_sha256=classifier_sha256)
     if random_bank_rows and pretrain is None:

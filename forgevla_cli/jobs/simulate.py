@@ -75,8 +75,9 @@ def sim_ingest_options(suite_name: str) -> ExtractOptions:
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(suite_name)
+    extra = tuple(f"{TOPICS['camera'].format(camera=c)}:{c}" for c in suite.extra_cameras)
     return ExtractOptions(
-        cameras=(f"{camera_topic(suite)}:{suite.camera}",),
+        cameras=(f"{camera_topic(suite)}:{suite.camera}", *extra),
         actions=(TOPICS["action"],),
         states=(f"{TOPICS['joints']}:position", TOPICS["eef"]),
         rate=float(suite.control_hz),
@@ -106,11 +107,11 @@ _LIBERO: Any = None
 
 def _libero_demo(options: SimulateOptions, index: int, task_index: int, seed: int, every: int, fmt: str) -> Any:
     """A LIBERO expert episode from a placement drawn with ``seed``, through this process's worker (both
-    cameras for logs and LIBERO's files, the suite's camera alone for a dataset)."""
+    cameras, for logs, LIBERO's files and datasets alike)."""
     from forgevla_cli.sim.libero.client import CAMERAS, LiberoEnv, record_expert_episode
 
     global _LIBERO
-    cameras = CAMERAS[:1] if options.annotated else CAMERAS
+    cameras = CAMERAS
     fast = options.render_quality != "high"
     if _LIBERO is None or _LIBERO.cameras != cameras or _LIBERO.fast_render != fast:
         if _LIBERO is not None:

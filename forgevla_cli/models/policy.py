@@ -1,6 +1,7 @@
 """The vision-language-action policy stored in global checkpoints.
 
-encoder: a backbone over the current camera frame(s), the instruction text and the robot state (one
+encoder: a backbone over the current frame of each of its cameras (``cameras``, in order: one image
+window each), the instruction text and the robot state (one
 projected token) -> attention pooling -> the latent z (what the contrastive planning loss and the
 prototypes use); decoder: an MLP over [z, state] -> a chunk of future actions, normalised with the
 checkpoint's statistics. Both backbones of the classifier work (``compact`` and ``hf:PATH``).
@@ -10,6 +11,7 @@ checkpoint's statistics. Both backbones of the classifier work (``compact`` and 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -33,7 +35,8 @@ POLICY_DEFAULTS: dict[str, Any] = {
     "chunk": 8,  # actions predicted per step
     "execute": 4,  # of which a rollout executes the first ones before it looks again
     "decoder_hidden": 256,
-    "camera": "",
+    "camera": "",  # the first of ``cameras`` (what readers of one camera take)
+    "cameras": [],
     "state_dim": 0,
     "action_dim": 0,
 }
@@ -73,18 +76,39 @@ class VLAPolicy(nn.Module):
         return self.backbone.hidden_size
 
 
+MAX_CAMERAS = 4
+
+
 def policy_config(
-    backbone: dict[str, Any], state_dim: int, action_dim: int, camera: str, **overrides: Any
+    backbone: dict[str, Any], state_dim: int, action_dim: int, cameras: str | Sequence[str], **overrides: Any
 ) -> dict[str, Any]:
-    """A checkpoint's ``config``: plain values only. ``overrides`` are policy keys (``chunk``, ``execute``,
-    ``decoder_hidden``) or the compact backbone's ``patch`` and ``dropout``; anything else, or a value out
-    of range, is a :class:`UsageError` (callers pass keyword overrides straight through)."""
+    """A checkpoint's ``config``: plain values only. ``cameras``: the one camera, or the cameras in the
+    order the model sees them. ``overrides`` are policy keys (``chunk``, ``execute``, ``decoder_hidden``)
+    or the compact backbone's ``patch`` and ``dropout``; anything else, or a value out of range, is a
+    :class:`UsageError` (callers pass keyword overrides straight through)."""
     check_policy_overrides(overrides, backbone)
+    names = check_cameras([cameras] if isinstance(cameras, str) else list(cameras))
     base = {**backbone, **{k: overrides[k] for k in BACKBONE_OVERRIDES if k in overrides}}
     policy = {k: v for k, v in overrides.items() if k not in BACKBONE_OVERRIDES}
-    cfg = {**POLICY_DEFAULTS, **policy, "state_dim": state_dim, "action_dim": action_dim, "camera": camera}
-    cfg["backbone"] = base
+    cfg = {**POLICY_DEFAULTS, **policy, "state_dim": state_dim, "action_dim": action_dim}
+    cfg.update(camera=names[0], cameras=names, backbone=base)
     return cfg
+
+
+def check_cameras(names: list[Any]) -> list[str]:
+    """One to MAX_CAMERAS distinct, non-empty camera names (a dataset's feature names, never paths)."""
+    if not 1 <= len(names) <= MAX_CAMERAS:
+        raise UsageError(f"the policy sees 1 to {MAX_CAMERAS} cameras, not {len(names)}")
+    if any(not isinstance(n, str) or not n or n != n.strip() for n in names):
+        raise UsageError(f"camera names must be non-empty strings: {names!r}")
+    if len(set(names)) != len(names):
+        raise UsageError(f"a camera is named twice: {names!r}")
+    return [str(n) for n in names]
+
+
+def policy_cameras(config: dict[str, Any]) -> list[str]:
+    """The cameras a checkpoint's policy sees, in order (checkpoints before ``cameras`` name one)."""
+    return check_cameras(list(config.get("cameras") or [config.get("camera", "")]))
 
 
 def check_policy_overrides(overrides: dict[str, Any], backbone: dict[str, Any]) -> None:
@@ -166,8 +190,8 @@ def frames_tensor(frames: npt.NDArray[np.uint8]) -> torch.Tensor:
 
 
 class CheckpointPolicy:
-    """Rolls out the policy of a global checkpoint: the frame goes through the same JPEG encoding and
-    reduced decode as logged frames do, actions are de-normalised with the checkpoint's statistics."""
+    """Rolls out the policy of a global checkpoint: each camera's frame goes through the same JPEG encoding
+    and reduced decode as logged frames do, actions are de-normalised with the checkpoint's statistics."""
 
     needs_object_state = False
     needs_images = True
@@ -183,7 +207,8 @@ class CheckpointPolicy:
         self.state_std = np.asarray(norm["state_std"], dtype=np.float32)
         self.action_mean = np.asarray(norm["action_mean"], dtype=np.float32)
         self.action_std = np.asarray(norm["action_std"], dtype=np.float32)
-        self.camera = str(self.config["camera"])
+        self.cameras = policy_cameras(self.config)
+        self.camera = self.cameras[0]
         self.execute = max(1, min(int(self.config["execute"]), int(self.config["chunk"])))
         self.size = self.model.backbone.image_size
         self.instruction = ""
@@ -194,17 +219,23 @@ class CheckpointPolicy:
         self.instruction = task.instruction
 
     def act(self, obs: Any) -> npt.NDArray[np.float32]:
-        frame = obs.images.get(self.camera)
-        if frame is None:
-            frame = next(iter(obs.images.values()))
-        image = decode_frame(encode_jpeg(frame, CAMERA_JPEG_QUALITY), self.size)
-        return self.predict(image, obs.state)[: self.execute]
+        if len(self.cameras) == 1:  # a one-camera policy takes the suite's frame under any name
+            frame = obs.images.get(self.camera)
+            frames = [frame if frame is not None else next(iter(obs.images.values()))]
+        else:
+            missing = [c for c in self.cameras if c not in obs.images]
+            if missing:
+                raise UsageError(f"the policy sees cameras {self.cameras}; the simulator gave no {missing[0]!r}")
+            frames = [obs.images[c] for c in self.cameras]
+        images = np.stack([decode_frame(encode_jpeg(f, CAMERA_JPEG_QUALITY), self.size) for f in frames])
+        return self.predict(images, obs.state)[: self.execute]
 
-    def predict(self, image: npt.NDArray[np.uint8], state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        """The whole predicted chunk (de-normalised) for a frame already at the model's size."""
+    def predict(self, images: npt.NDArray[np.uint8], state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        """The whole predicted chunk (de-normalised) for frames already at the model's size: one
+        H x W x 3 frame, or F x H x W x 3 (one per camera, in ``cameras`` order)."""
+        if images.ndim == 3:
+            images = images[None]
         norm_state = (np.asarray(state, dtype=np.float32) - self.state_mean) / self.state_std
         with torch.inference_mode():
-            chunk, _ = self.model(
-                frames_tensor(image[None, None]), torch.from_numpy(norm_state[None]), [self.instruction]
-            )
+            chunk, _ = self.model(frames_tensor(images[None]), torch.from_numpy(norm_state[None]), [self.instruction])
         return np.asarray(chunk[0].numpy() * self.action_std + self.action_mean, dtype=np.float32)

@@ -29,6 +29,7 @@ class Suite:
     tasks: tuple[Task, ...]
     make_env: Callable[..., Any]
     camera: str
+    extra_cameras: tuple[str, ...] = ()  # more cameras its logs and datasets hold (a wrist camera)
     control_hz: int = 20
     camera_hz: int = 10
     image_size: int = 128
@@ -164,6 +165,7 @@ register(
         _libero_goal_tasks(),
         _in_worker,
         camera="agentview",
+        extra_cameras=("robot0_eye_in_hand",),
         camera_hz=10,  # logged frames at 10 Hz, as LeRobot's LIBERO datasets; rollouts render when the policy looks
         backend="libero",
     )

@@ -23,7 +23,7 @@ from forgevla_cli.dataset.reader import open_dataset
 from forgevla_cli.errors import DatasetError, UsageError
 from forgevla_cli.imaging import strictly
 from forgevla_cli.models.inputs import decode_frame, random_shift
-from forgevla_cli.models.policy import DECODER_PREFIX, VLAPolicy, frames_tensor
+from forgevla_cli.models.policy import DECODER_PREFIX, VLAPolicy, frames_tensor, policy_cameras
 from forgevla_cli.training.losses import contrastive_planning_loss
 from forgevla_cli.training.options import RoundOptions
 
@@ -34,7 +34,7 @@ STD_FLOOR = 1e-2  # dimensions that barely move (a fixed wrist angle) are not bl
 class PolicyData:
     """Every sample of a set of triplets, decoded to the backbone's size and normalised."""
 
-    frames: npt.NDArray[np.uint8]  # N x H x W x 3, the sample's camera frame
+    frames: npt.NDArray[np.uint8]  # N x F x H x W x 3, the sample's frame of each of the policy's cameras
     states: npt.NDArray[np.float32]  # N x S
     actions: npt.NDArray[np.float32]  # N x chunk x A: the actions from this sample on
     mask: npt.NDArray[np.bool_]  # N x chunk: False past the episode's end
@@ -70,9 +70,10 @@ def load_policy_data(
 ) -> PolicyData:
     """Read triplets (episodes with a task from ``instructions``) into memory for training."""
     ds = open_dataset(root)
-    camera = str(config["camera"])
-    if camera not in ds.cameras:
-        raise DatasetError(f"{root}: has no camera {camera!r} (it has {', '.join(ds.cameras)})")
+    cameras = policy_cameras(config)
+    for camera in cameras:
+        if camera not in ds.cameras:
+            raise DatasetError(f"{root}: has no camera {camera!r} (it has {', '.join(ds.cameras)})")
     chunk, a_dim, s_dim = int(config["chunk"]), int(config["action_dim"]), int(config["state_dim"])
     s_mean, s_std = np.asarray(norm["state_mean"], np.float32), np.asarray(norm["state_std"], np.float32)
     a_mean, a_std = np.asarray(norm["action_mean"], np.float32), np.asarray(norm["action_std"], np.float32)
@@ -88,8 +89,8 @@ def load_policy_data(
             raise DatasetError(f"{root}: episode {ep.index} has {got}; the policy expects {s_dim}-D / {a_dim}-D")
         n = len(ep)
         try:  # libjpeg's warnings captured: a damaged frame is this one error, not chatter on stderr
-            encoded = ep.encoded_images[camera]
-            frames.append(strictly(lambda: np.stack([decode_frame(b, size) for b in encoded])))  # noqa: B023
+            views = [ep.encoded_images[c] for c in cameras]
+            frames.append(strictly(lambda: np.stack([[decode_frame(b, size) for b in v] for v in views], 1)))  # noqa: B023
         except Exception as err:
             raise DatasetError(f"{ep.path}: episode {ep.index}: {err}") from err
         states.append((ep.states - s_mean) / s_std)
@@ -139,7 +140,7 @@ def steps_for(data_len: int, options: RoundOptions) -> int:
 def batch(
     data: PolicyData, idx: npt.NDArray[np.int64], instructions: list[str]
 ) -> tuple[torch.Tensor, torch.Tensor, list[str]]:
-    images = frames_tensor(data.frames[idx][:, None])
+    images = frames_tensor(data.frames[idx])
     return images, torch.from_numpy(data.states[idx]), [instructions[t] for t in data.tasks[idx]]
 
 

@@ -226,6 +226,9 @@ def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
         ("[policy]\ndropout = nan", "policy dropout = nan: expected a number in [0, 1)"),
         ("[policy]\nchunkk = 4", "unknown policy key 'chunkk'"),
         ("[policy]\nchunk = 0", "policy chunk = 0: expected a positive integer"),
+        ('[policy]\ncameras = "taskview"', "policy cameras = 'taskview': expected a list of camera names"),
+        ('[policy]\ncameras = ["taskview", "taskview"]', "a camera is named twice"),
+        ('[policy]\ncameras = ["taskview", "wrist"]', "policy camera 'wrist': tabletop-reach logs taskview"),
     ):
         bad.write_text(f'suite = "tabletop-reach"\n{head}\n')
         code, _, err = run("experiment", bad, "--out", tmp_path / "x")

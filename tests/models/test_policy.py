@@ -17,6 +17,7 @@ from forgevla_cli.models.policy import (
     CheckpointPolicy,
     build_policy,
     load_params,
+    policy_cameras,
     policy_config,
     policy_from_checkpoint,
     stored_params,
@@ -114,7 +115,7 @@ def _two_task_data(n: int = 64) -> PolicyData:
     tasks = np.arange(n) % 2
     actions = np.where(tasks[:, None, None] == 0, 1.0, -1.0) * np.ones((n, 4, 3)) + rng.normal(0, 0.05, (n, 4, 3))
     return PolicyData(
-        frames=rng.integers(0, 255, (n, 64, 64, 3), dtype=np.uint8),
+        frames=rng.integers(0, 255, (n, 1, 64, 64, 3), dtype=np.uint8),
         states=rng.normal(size=(n, 4)).astype(np.float32),
         actions=actions.astype(np.float32),
         mask=np.ones((n, 4), bool),
@@ -139,3 +140,50 @@ def test_training_makes_the_policy_follow_the_instruction() -> None:
     assert counts.tolist() == [32, 32] and protos.shape == (2, 32)
     # the two tasks' latents have moved apart (the CP loss pulls each towards its own bank row)
     assert float(torch.nn.functional.cosine_similarity(protos[0], protos[1], dim=0)) < 0.9
+
+
+def test_a_second_camera_is_seen() -> None:
+    """Two cameras: one window each, in the config's order. The data's first camera is noise and only
+    the second tells the way to move, so training brings the error down only if the second is seen;
+    rollouts feed each camera's frame by name, and a camera the simulator lacks is one clear error."""
+    import pytest
+
+    from forgevla_cli.errors import UsageError
+    from forgevla_cli.sim.rollout import Observation
+
+    config = policy_config(SMALL, 4, 3, ["scene", "wrist"], chunk=4)
+    assert config["cameras"] == ["scene", "wrist"] and config["camera"] == "scene"
+    assert policy_cameras({"camera": "cam"}) == ["cam"]  # a checkpoint from before ``cameras``
+    for bad, message in (([], "1 to 4 cameras"), (["a", "a"], "named twice"), (["a", ""], "non-empty")):
+        with pytest.raises(UsageError, match=message):
+            policy_config(SMALL, 4, 3, bad)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    n = 64
+    way = np.arange(n) % 2
+    frames = rng.integers(0, 255, (n, 2, 64, 64, 3), dtype=np.uint8)
+    frames[:, 1] = np.where(way[:, None, None, None] == 0, 20, 235).astype(np.uint8)
+    actions = np.where(way[:, None, None] == 0, 1.0, -1.0) * np.ones((n, 4, 3))
+    data = PolicyData(frames, rng.normal(size=(n, 4)).astype(np.float32), actions.astype(np.float32),
+                      np.ones((n, 4), bool), np.zeros(n, np.int64), n)  # fmt: skip
+    instructions = ["move"]
+    ckpt = fresh_checkpoint(instructions, config, NORM)
+    model = policy_from_checkpoint(ckpt)
+    before = action_error(model, data, instructions)
+    train_round(model, data, instructions, random_bank(1, 32, 0),
+                RoundOptions(epochs=30, batch_size=16, lr_encoder=1e-3, lr_decoder=1e-3))  # fmt: skip
+    after = action_error(model, data, instructions)
+    assert before > 0.5 and after < 0.2, (before, after)
+    policy = CheckpointPolicy(dict(ckpt, params=stored_params(model)))
+
+    class Task:
+        instruction = "move"
+
+    policy.reset(Task(), np.random.default_rng(0))
+    noise = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    state = np.zeros(4, np.float32)
+    dark = policy.act(Observation(0, {"scene": noise, "wrist": np.full((64, 64, 3), 20, np.uint8)}, state))
+    bright = policy.act(Observation(0, {"wrist": np.full((64, 64, 3), 235, np.uint8), "scene": noise}, state))
+    assert dark.mean() > 0.5 and bright.mean() < -0.5, (dark, bright)
+    with pytest.raises(UsageError, match="gave no 'wrist'"):
+        policy.act(Observation(0, {"scene": noise}, state))

@@ -210,16 +210,25 @@ def test_demo_files_fold_in_new_parts(tmp_path: Path) -> None:
 
 
 def test_checkpoint_rollout_on_libero_goal(tmp_path: Path) -> None:
-    """A checkpoint made from a simulated LIBERO seed set drives the benchmark's own environment through
-    the worker (frames only when its chunk runs out); one trained elsewhere is refused upfront."""
+    """A checkpoint made from a simulated LIBERO seed set (both cameras, the policy seeing the two) drives
+    the benchmark's own environment through the worker (frames only when its chunk runs out); one trained
+    elsewhere is refused upfront."""
     code, _, err = run("-q", "simulate", "--suite", "libero-goal", "--tasks", str(STOVE), "-n", "1", "--annotated",
                        "--out", tmp_path / "seed", "-j", "1")  # fmt: skip
     assert code == 0, err
+    code, out, err = run("inspect", tmp_path / "seed", "--json")
+    assert code == 0 and set(json.loads(out)[0]["cameras"]) == {"agentview", "robot0_eye_in_hand"}, (out, err)
     (tmp_path / "tasks.txt").write_text("turn on the stove\nput the bowl on the stove\n")
     ckpt = tmp_path / "global" / "global-0000.pt"
-    code, _, err = run("-q", "init", "--instructions", tmp_path / "tasks.txt", "--seed-set", tmp_path / "seed",
-                       "--out", ckpt, "-j", "1", "--pretrain-epochs", "1")  # fmt: skip
+    init = ("-q", "init", "--instructions", tmp_path / "tasks.txt", "--seed-set", tmp_path / "seed", "--out", ckpt,
+            "-j", "1", "--pretrain-epochs", "1", "--camera", "agentview", "--camera")  # fmt: skip
+    code, _, err = run(*init, "agentview")
+    assert code == 2 and "a camera is named twice" in err and not ckpt.exists(), err
+    code, _, err = run(*init, "robot0_eye_in_hand")  # the scene and the wrist
     assert code == 0, err
+    from forgevla_cli.federated.checkpoint import load_checkpoint
+
+    assert load_checkpoint(ckpt)["config"]["cameras"] == ["agentview", "robot0_eye_in_hand"]
     code, out, err = run("evaluate", ckpt, "--suite", "libero-goal", "--tasks", str(STOVE), "--episodes-per-task",
                          "1", "--json", "--out", tmp_path / "eval.json")  # fmt: skip
     assert code == 0, err
