@@ -86,6 +86,11 @@ def check_policy_source(source: str, suite_name: str) -> None:
         raise UsageError(
             f"{path}: the checkpoint's action space ({dim}-D) is not suite {suite.name}'s ({suite.action_dim}-D)"
         )
+    from forgevla_cli.models.policy import policy_cameras
+
+    cams = policy_cameras(ckpt["config"])
+    if len(cams) > 1:  # one camera is the suite's under any name; several are looked up by name
+        raise UsageError(f"{path}: the checkpoint sees cameras {', '.join(cams)}; suite {suite.name} renders one")
 
 
 _CACHE: dict[str, Any] = {}

@@ -164,10 +164,10 @@ def test_goal_suite_expert_and_logs(tmp_path: Path) -> None:
     eval_job._CACHE.clear()
 
 
-def _random_checkpoint(path: Path, action_dim: int = 7) -> Path:
+def _random_checkpoint(path: Path, action_dim: int = 7, cameras: tuple[str, ...] = ("taskview",)) -> Path:
     suite = get_suite(SUITE)
     backbone = {**parse_backbone("compact"), "dim": 32, "layers": 1, "heads": 2}
-    config = policy_config(backbone, 16, action_dim, "taskview", chunk=4, decoder_hidden=16)
+    config = policy_config(backbone, 16, action_dim, cameras, chunk=4, decoder_hidden=16)
     norm = {
         "state_mean": [0.0] * 16,
         "state_std": [1.0] * 16,
@@ -229,6 +229,9 @@ def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     wrong = _random_checkpoint(tmp_path / "wrong.pt", action_dim=6)
     code, _, err = run("evaluate", wrong, "--suite", SUITE)
     assert code == 2 and "action space (6-D) is not suite tabletop-reach's (7-D)" in err
+    two = _random_checkpoint(tmp_path / "two.pt", cameras=("taskview", "wrist"))
+    code, _, err = run("evaluate", two, "--suite", SUITE)
+    assert code == 2 and "sees cameras taskview, wrist; suite tabletop-reach renders one" in err, err
 
 
 def test_suites_lists_tasks() -> None:
