@@ -3,6 +3,7 @@ timestamps, and the machine a grid ran on (what the report states beside its fig
 
 from __future__ import annotations
 
+import re
 from datetime import datetime
 from typing import Any
 
@@ -31,6 +32,21 @@ def wall_time(log: str) -> dict[str, Any]:
         "started": spans[0][0].strftime("%Y-%m-%d %H:%M"),
         "finished": spans[-1][-1].strftime("%Y-%m-%d %H:%M"),
     }
+
+
+def round_seconds(log: str, method: str, rounds: int) -> float | None:
+    """A method's training time: the sum of its rounds' times as the log records them ("<method> round
+    r/E: ... (N s)"; a round logged twice counts its last line), so that a run resumed between rounds
+    reports all of its rounds, not the last invocation's. None when a round is missing from the log."""
+    pattern = re.compile(rf"^.{{19}} {re.escape(method)} round (\d+)/{rounds}: .*\((\d+) s\)$")
+    seen: dict[int, float] = {}
+    for line in log.splitlines():
+        m = pattern.match(line)
+        if m:
+            seen[int(m.group(1))] = float(m.group(2))
+    if any(r not in seen for r in range(1, rounds + 1)):
+        return None
+    return sum(seen[r] for r in range(1, rounds + 1))
 
 
 def machine() -> dict[str, Any]:

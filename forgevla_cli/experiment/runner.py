@@ -18,7 +18,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig, Method, seed_episodes, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
-from forgevla_cli.experiment.runlog import STARTED
+from forgevla_cli.experiment.runlog import STARTED, round_seconds
 from forgevla_cli.federated.checkpoint import checkpoint_path
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
@@ -321,7 +321,8 @@ class Experiment:
             else:
                 self.federated_round(method, folder, r)
         train_s = time.perf_counter() - t0
-        self.evaluate(method, folder, train_s)
+        logged = round_seconds((self.out / "experiment.log").read_text(), method.name, self.cfg.rounds)
+        self.evaluate(method, folder, train_s if logged is None else logged)
 
     def _options(self, method: Method, seed: int, r: int) -> Any:
         """The local training options of global round ``r`` (0-based) for ``method``."""

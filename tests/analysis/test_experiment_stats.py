@@ -14,7 +14,7 @@ import pytest
 from forgevla_cli.experiment import stats
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
 from forgevla_cli.experiment.report import load_summary, markdown
-from forgevla_cli.experiment.runlog import wall_time
+from forgevla_cli.experiment.runlog import round_seconds, wall_time
 from forgevla_cli.experiment.summary import claims, difference, headline, summarize
 
 
@@ -194,6 +194,24 @@ def test_wall_time_skips_the_gap_between_invocations() -> None:
         "finished": "2026-01-03 10:05",
     }
     assert wall_time("")["wall_s"] is None
+
+
+def test_round_seconds_adds_up_every_invocation() -> None:
+    """A run resumed between rounds reports all its rounds' training time, not the last invocation's."""
+    log = (
+        "2026-01-01 10:00:00 run started: seed 0\n"
+        "2026-01-01 10:10:00 centralized round 1/3: task loss 0.2561 (600 s)\n"
+        "2026-01-01 10:20:00 fedavg round 1/3: task loss 0.3 (50 s)\n"
+        "2026-01-01 10:30:00 centralized round 2/3: task loss 0.2401 (700 s)\n"
+        "2026-01-02 09:00:00 run started: seed 0\n"
+        "2026-01-02 09:30:00 centralized round 2/3: task loss 0.2401 (710 s)\n"
+        "2026-01-02 09:50:00 centralized round 3/3: task loss 0.2341 (1200 s)\n"
+        "2026-01-02 09:51:00 centralized: rollouts, 10 per task\n"
+    )
+    assert round_seconds(log, "centralized", 3) == 600 + 710 + 1200
+    assert round_seconds(log, "fedavg", 3) is None  # rounds 2 and 3 never logged
+    assert round_seconds(log, "centralized", 5) is None  # another grid's E
+    assert round_seconds(log, "central", 3) is None
 
 
 def test_server_step_over_seeds() -> None:
