@@ -48,6 +48,8 @@ def episode_seed(options: EvalOptions, task: int, j: int) -> int:
 
 def check_policy_source(source: str, suite_name: str) -> None:
     """Fail before any rollout when the checkpoint cannot drive this suite."""
+    from forgevla_cli.federated.checkpoint import load_checkpoint
+    from forgevla_cli.models.policy import policy_cameras
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(suite_name)
@@ -57,8 +59,6 @@ def check_policy_source(source: str, suite_name: str) -> None:
         libero_python()
         if source == EXPERT:
             return
-        from forgevla_cli.federated.checkpoint import load_checkpoint
-        from forgevla_cli.models.policy import policy_cameras
         from forgevla_cli.sim.rollout import STATE_NAMES
 
         path = Path(source)
@@ -77,8 +77,6 @@ def check_policy_source(source: str, suite_name: str) -> None:
 
         expert_for(suite.name)
         return
-    from forgevla_cli.federated.checkpoint import load_checkpoint
-
     path = Path(source)
     ckpt = load_checkpoint(path)
     dim = int(ckpt["config"].get("action_dim", -1))
@@ -86,8 +84,6 @@ def check_policy_source(source: str, suite_name: str) -> None:
         raise UsageError(
             f"{path}: the checkpoint's action space ({dim}-D) is not suite {suite.name}'s ({suite.action_dim}-D)"
         )
-    from forgevla_cli.models.policy import policy_cameras
-
     cams = policy_cameras(ckpt["config"])
     if len(cams) > 1:  # one camera is the suite's under any name; several are looked up by name
         raise UsageError(f"{path}: the checkpoint sees cameras {', '.join(cams)}; suite {suite.name} renders one")
