@@ -34,7 +34,8 @@ CONFIG.toml (every key but suite has a default):
                 fedprox_mu = [0.01, 0.1]
   [evaluate]    rollouts = true, episodes_per_task = 5, ks = [1, 3, 5], diagnose = true, tsne = true,
                 workers = 2
-  [policy]      chunk, execute, decoder_hidden, patch (8 or 16), dropout (the policy's config)
+  [policy]      chunk, execute, decoder_hidden, state_delta, patch (8 or 16), dropout, cameras
+                (the policy's config)
 
 \b
 Intervals (95%): success by a bootstrap over seeds and, within each seed, each task's rollouts;

@@ -22,6 +22,7 @@ Examples:
   forgevla init --seed-set seed/ --out global-0000.pt --classifier classifier.pt
   forgevla init --seed-set seed/ --out global-0000.pt --pretrain-epochs 20   # start from shared features
   forgevla init --seed-set seed/ --out global-0000.pt --patch 8   # 8-pixel image tokens
+  forgevla init --seed-set seed/ --out global-0000.pt --state-delta   # sees the state's motion too
   forgevla init --seed-set seed/ --out global-0000.pt --camera agentview --camera robot0_eye_in_hand
   forgevla init --seed-set seed/ --out global-0000.pt --backbone hf:models/smolvlm --lora-rank 16
 """
@@ -61,6 +62,12 @@ Examples:
     "placement for about twice the training time.",
 )
 @click.option(
+    "--state-delta",
+    is_flag=True,
+    help="The policy also sees how the state moved since its previous look (--execute steps back): an arm "
+    "blocked, or an object pressed onto its support, shows as no motion.",
+)
+@click.option(
     "--classifier",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Classifier the sites annotate with (its sha256 goes in) [default: [annotate] classifier].",
@@ -95,6 +102,7 @@ def init_command(
     chunk: int,
     execute: int,
     patch: str | None,
+    state_delta: bool,
     classifier: Path | None,
     random_bank: bool,
     seed: int,
@@ -144,6 +152,7 @@ def init_command(
         chunk=chunk,
         execute=execute,
         **({"patch": int(patch)} if patch else {}),
+        **({"state_delta": True} if state_delta else {}),
     )
     if force:
         out.unlink(missing_ok=True)

@@ -297,7 +297,7 @@ def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:
         frames = [ep.encoded_images[c] for c in policy.cameras]
         for t in range(len(ep)):
             images = np.stack([decode_frame(f[t], policy.size) for f in frames])
-            chunk = policy.predict(images, ep.states[t])
+            chunk = policy.predict(images, ep.states[t], ep.states[max(t - policy.execute, 0)])
             target = ep.actions[t : t + len(chunk)]
             err = chunk[: len(target)] - target
             sq.append(err**2)

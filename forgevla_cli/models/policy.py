@@ -29,12 +29,16 @@ from forgevla_cli.models.inputs import decode_frame
 # at 64 x 64, dropout 0.1): every figure in pipelines/ was measured with it. ``patch = 8`` (64 tokens, about
 # twice the training time) and ``dropout`` are overrides of init and the experiment's [policy] table.
 POLICY_KEYS = ("chunk", "execute", "decoder_hidden")
+POLICY_FLAGS = ("state_delta",)
 BACKBONE_OVERRIDES = ("patch", "dropout")
 POLICY_DEFAULTS: dict[str, Any] = {
     "kind": "vla",
     "chunk": 8,  # actions predicted per step
     "execute": 4,  # of which a rollout executes the first ones before it looks again
     "decoder_hidden": 256,
+    # the policy also sees how the state moved since its previous look (``execute`` steps back): a held
+    # object pressed onto its support, or an arm blocked, is still in the frame but not in motion
+    "state_delta": False,
     "camera": "",  # the first of ``cameras`` (what readers of one camera take)
     "cameras": [],
     "state_dim": 0,
@@ -114,7 +118,10 @@ def policy_cameras(config: dict[str, Any]) -> list[str]:
 def check_policy_overrides(overrides: dict[str, Any], backbone: dict[str, Any]) -> None:
     """Refuse a policy override that is unknown, of the wrong kind or out of range."""
     for key, value in overrides.items():
-        if key in POLICY_KEYS:
+        if key in POLICY_FLAGS:
+            if not isinstance(value, bool):
+                raise UsageError(f"policy {key} = {value!r}: expected true or false")
+        elif key in POLICY_KEYS:
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise UsageError(f"policy {key} = {value!r}: expected a positive integer")
         elif key in BACKBONE_OVERRIDES:
@@ -127,7 +134,7 @@ def check_policy_overrides(overrides: dict[str, Any], backbone: dict[str, Any]) 
             ):
                 raise UsageError(f"policy dropout = {value!r}: expected a number in [0, 1)")
         else:
-            known = ", ".join((*POLICY_KEYS, *BACKBONE_OVERRIDES))
+            known = ", ".join((*POLICY_KEYS, *POLICY_FLAGS, *BACKBONE_OVERRIDES))
             raise UsageError(f"unknown policy key {key!r} (known: {known})")
 
 
@@ -137,11 +144,29 @@ def build_policy(config: dict[str, Any]) -> VLAPolicy:
     backbone = build_backbone(dict(config["backbone"]))
     return VLAPolicy(
         backbone,
-        int(config["state_dim"]),
+        model_state_dim(config),
         int(config["action_dim"]),
         int(config["chunk"]),
         int(config["decoder_hidden"]),
     )
+
+
+def model_state_dim(config: dict[str, Any]) -> int:
+    """The width of the model's state input: the logged state, and with ``state_delta`` its change too."""
+    return int(config["state_dim"]) * (2 if config.get("state_delta") else 1)
+
+
+def state_history(config: dict[str, Any]) -> int:
+    """How many steps back ``state_delta`` looks (the policy's previous look: ``execute``); 0 without it."""
+    return max(1, min(int(config["execute"]), int(config["chunk"]))) if config.get("state_delta") else 0
+
+
+def with_state_delta(states: npt.NDArray[np.float32], k: int) -> npt.NDArray[np.float32]:
+    """One episode's normalised states (T x S) as the model's input with ``state_delta``: each row
+    [s_t, s_t - s_max(t-k, 0)] (T x 2S), as a rollout sees them when it looks every k steps (its first
+    look has no earlier state: a zero change)."""
+    earlier = states[np.maximum(np.arange(len(states)) - k, 0)]
+    return np.concatenate([states, states - earlier], axis=1).astype(np.float32)
 
 
 def trainable_names(model: VLAPolicy) -> list[str]:
@@ -210,13 +235,16 @@ class CheckpointPolicy:
         self.cameras = policy_cameras(self.config)
         self.camera = self.cameras[0]
         self.execute = max(1, min(int(self.config["execute"]), int(self.config["chunk"])))
+        self.state_delta = bool(self.config.get("state_delta"))
         self.size = self.model.backbone.image_size
         self.instruction = ""
+        self._previous: npt.NDArray[np.float32] | None = None
 
     def reset(self, task: Any, rng: np.random.Generator) -> None:
         if task.instruction not in self.instructions:
             raise UsageError(f"the checkpoint does not know the instruction {task.instruction!r}")
         self.instruction = task.instruction
+        self._previous = None
 
     def act(self, obs: Any) -> npt.NDArray[np.float32]:
         if len(self.cameras) == 1:  # a one-camera policy takes the suite's frame under any name
@@ -228,14 +256,28 @@ class CheckpointPolicy:
                 raise UsageError(f"the policy sees cameras {self.cameras}; the simulator gave no {missing[0]!r}")
             frames = [obs.images[c] for c in self.cameras]
         images = np.stack([decode_frame(encode_jpeg(f, CAMERA_JPEG_QUALITY), self.size) for f in frames])
-        return self.predict(images, obs.state)[: self.execute]
+        previous, self._previous = self._previous, np.asarray(obs.state, dtype=np.float32)
+        return self.predict(images, obs.state, previous)[: self.execute]
 
-    def predict(self, images: npt.NDArray[np.uint8], state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    def predict(
+        self,
+        images: npt.NDArray[np.uint8],
+        state: npt.NDArray[np.float32],
+        previous: npt.NDArray[np.float32] | None = None,
+    ) -> npt.NDArray[np.float32]:
         """The whole predicted chunk (de-normalised) for frames already at the model's size: one
-        H x W x 3 frame, or F x H x W x 3 (one per camera, in ``cameras`` order)."""
+        H x W x 3 frame, or F x H x W x 3 (one per camera, in ``cameras`` order). ``previous``: the
+        state at the policy's previous look, for a ``state_delta`` policy (None: no change yet)."""
         if images.ndim == 3:
             images = images[None]
         norm_state = (np.asarray(state, dtype=np.float32) - self.state_mean) / self.state_std
+        if self.state_delta:
+            before = (
+                norm_state
+                if previous is None
+                else (np.asarray(previous, np.float32) - self.state_mean) / self.state_std
+            )
+            norm_state = np.concatenate([norm_state, norm_state - before]).astype(np.float32)
         with torch.inference_mode():
             chunk, _ = self.model(frames_tensor(images[None]), torch.from_numpy(norm_state[None]), [self.instruction])
         return np.asarray(chunk[0].numpy() * self.action_std + self.action_mean, dtype=np.float32)

@@ -23,7 +23,14 @@ from forgevla_cli.dataset.reader import open_dataset
 from forgevla_cli.errors import DatasetError, UsageError
 from forgevla_cli.imaging import strictly
 from forgevla_cli.models.inputs import decode_frame, random_shift
-from forgevla_cli.models.policy import DECODER_PREFIX, VLAPolicy, frames_tensor, policy_cameras
+from forgevla_cli.models.policy import (
+    DECODER_PREFIX,
+    VLAPolicy,
+    frames_tensor,
+    policy_cameras,
+    state_history,
+    with_state_delta,
+)
 from forgevla_cli.training.losses import contrastive_planning_loss
 from forgevla_cli.training.options import RoundOptions
 
@@ -75,6 +82,7 @@ def load_policy_data(
         if camera not in ds.cameras:
             raise DatasetError(f"{root}: has no camera {camera!r} (it has {', '.join(ds.cameras)})")
     chunk, a_dim, s_dim = int(config["chunk"]), int(config["action_dim"]), int(config["state_dim"])
+    history = state_history(config)
     s_mean, s_std = np.asarray(norm["state_mean"], np.float32), np.asarray(norm["state_std"], np.float32)
     a_mean, a_std = np.asarray(norm["action_mean"], np.float32), np.asarray(norm["action_std"], np.float32)
     frames, states, actions, masks, tasks = [], [], [], [], []
@@ -93,7 +101,8 @@ def load_policy_data(
             frames.append(strictly(lambda: np.stack([[decode_frame(b, size) for b in v] for v in views], 1)))  # noqa: B023
         except Exception as err:
             raise DatasetError(f"{ep.path}: episode {ep.index}: {err}") from err
-        states.append((ep.states - s_mean) / s_std)
+        norm_s = ((ep.states - s_mean) / s_std).astype(np.float32)
+        states.append(with_state_delta(norm_s, history) if history else norm_s)
         norm_a = (ep.actions - a_mean) / a_std
         idx = np.arange(n)[:, None] + np.arange(chunk)[None, :]
         masks.append(idx < n)

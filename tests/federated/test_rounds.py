@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 
@@ -213,6 +214,33 @@ def test_init_warm_start_trains_on_the_seed_set(fed: Path, tmp_path: Path) -> No
     assert policy_from_checkpoint(fine).backbone.patch_pos.shape[1] == 64
     code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "y.pt", "--patch", "12")
     assert code == 2 and "--patch" in err and not (tmp_path / "y.pt").exists()
+
+
+def test_a_state_delta_policy_through_the_commands(fed: Path, tmp_path: Path) -> None:
+    """`init --state-delta` through a site's round (its data read by the dataset reader, each row with
+    the state's change since execute steps back) and `evaluate --offline`, the same input as a rollout."""
+    glob = tmp_path / "global"
+    code, _, err = run("init", "--instructions", fed / "tasks.txt", "--seed-set", fed / "seed", "--out",
+                       glob / "global-0000.pt", "-j", "1", "--state-delta", "--pretrain-epochs", "0")  # fmt: skip
+    assert code == 0, err
+    ckpt = load_checkpoint(glob / "global-0000.pt")
+    assert ckpt["config"]["state_delta"] is True
+    from forgevla_cli.models.policy import model_state_dim, policy_from_checkpoint
+    from forgevla_cli.training.policy import site_data
+
+    model = policy_from_checkpoint(ckpt)
+    dim = int(ckpt["config"]["state_dim"])
+    assert model_state_dim(ckpt["config"]) == 2 * dim and model.state_proj.in_features == 2 * dim
+    data = site_data(ckpt, fed / "site-a", model)
+    assert data.states.shape[1] == 2 * dim
+    assert np.abs(data.states[0, dim:]).max() == 0  # the first look: no change yet
+    assert np.abs(data.states[:, dim:]).max() > 0.01  # then the arm moves
+    code, _, err = run("local-round", fed / "site-a", "--global", glob, "--out", tmp_path / "u.pt", "--client", "a",
+                       *QUICK)  # fmt: skip
+    assert code == 0, err
+    code, out, err = run("-q", "evaluate", glob / "global-0000.pt", "--offline", fed / "site-a", "--out",
+                         tmp_path / "e.json", "--json")  # fmt: skip
+    assert code == 0 and json.loads(out)["predictions"] > 0, err
 
 
 def test_local_round_keeps_the_sites_optimiser_state(fed: Path, tmp_path: Path) -> None:

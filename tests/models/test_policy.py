@@ -187,3 +187,71 @@ def test_a_second_camera_is_seen() -> None:
     assert dark.mean() > 0.5 and bright.mean() < -0.5, (dark, bright)
     with pytest.raises(UsageError, match="gave no 'wrist'"):
         policy.act(Observation(0, {"scene": noise}, state))
+
+
+def test_state_delta_closed_form() -> None:
+    """Each row is [s_t, s_t - s_(t-k)], the first k rows against s_0 (a rollout's first look: no change)."""
+    from forgevla_cli.models.policy import model_state_dim, state_history, with_state_delta
+
+    s = np.arange(10, dtype=np.float32).reshape(5, 2) ** 2
+    out = with_state_delta(s, 2)
+    assert out.shape == (5, 4) and np.array_equal(out[:, :2], s)
+    assert np.array_equal(out[:, 2:], s - s[[0, 0, 0, 1, 2]])
+    config = policy_config(SMALL, 4, 3, "cam", execute=3, state_delta=True)
+    assert model_state_dim(config) == 8 and state_history(config) == 3
+    plain = policy_config(SMALL, 4, 3, "cam")
+    assert model_state_dim(plain) == 4 and state_history(plain) == 0
+    import pytest
+
+    from forgevla_cli.errors import UsageError
+
+    with pytest.raises(UsageError, match="expected true or false"):
+        policy_config(SMALL, 4, 3, "cam", state_delta=1)
+
+
+def test_the_state_delta_shows_motion() -> None:
+    """Pairs of episodes over the same states, one going up and one coming back down, where the action
+    is "keep going the way you were": the state alone cannot tell the way (every state comes with both
+    actions), its change since the last look can. Only the state-delta policy learns it, and in rollouts
+    it remembers its previous look (reset forgets it)."""
+    from forgevla_cli.models.policy import state_history, with_state_delta
+    from forgevla_cli.sim.rollout import Observation
+
+    rng = np.random.default_rng(3)
+    length, pairs = 16, 6
+    path = np.arange(length)[:, None] * 0.3 * np.array([1.0, 0.5, 0.0, 0.0])
+    runs, ways = [], []
+    for start in rng.uniform(-2, 2, (pairs, 4)):
+        runs += [start + path, start + path[::-1]]
+        ways += [np.ones(length), -np.ones(length)]
+    n, episodes = 2 * pairs * length, 2 * pairs
+    actions = (np.concatenate(ways)[:, None, None] * np.ones((n, 4, 3))).astype(np.float32)
+    frames = np.full((n, 1, 64, 64, 3), 128, np.uint8)
+    errors = {}
+    for delta in (False, True):
+        config = policy_config(SMALL, 4, 3, "cam", chunk=4, execute=2, state_delta=delta)
+        k = state_history(config)
+        states = np.concatenate([with_state_delta(r.astype(np.float32), k) if k else r for r in runs])
+        data = PolicyData(frames, states.astype(np.float32), actions, np.ones((n, 4), bool), np.zeros(n, np.int64),
+                          episodes)  # fmt: skip
+        torch.manual_seed(0)
+        ckpt = fresh_checkpoint(["go on"], config, NORM)
+        model = policy_from_checkpoint(ckpt)
+        train_round(model, data, ["go on"], random_bank(1, 32, 0),
+                    RoundOptions(epochs=15, batch_size=16, lr_encoder=2e-3, lr_decoder=2e-3))  # fmt: skip
+        errors[delta] = action_error(model, data, ["go on"])
+    # each episode's first look (1 row in 16) has no motion yet: an error of ~1 there at best
+    assert errors[True] < 0.3 and errors[False] > 0.7, errors
+    policy = CheckpointPolicy(dict(ckpt, params=stored_params(model)))
+
+    class Task:
+        instruction = "go on"
+
+    frame = {"cam": np.full((64, 64, 3), 128, np.uint8)}
+    start = np.array([0.5, -1.0, 0.2, 0.0], np.float32)
+    for sign in (1.0, -1.0):
+        policy.reset(Task(), np.random.default_rng(0))
+        policy.act(Observation(0, frame, start))
+        moved = start + sign * 0.6 * np.array([1.0, 0.5, 0.0, 0.0], np.float32)
+        chunk = policy.act(Observation(2, frame, moved))
+        assert np.sign(chunk.mean()) == sign, (sign, chunk)
