@@ -156,17 +156,27 @@ def model_state_dim(config: dict[str, Any]) -> int:
     return int(config["state_dim"]) * (2 if config.get("state_delta") else 1)
 
 
+def executed_steps(config: dict[str, Any]) -> int:
+    """How many actions of a predicted chunk a rollout executes before it looks again (1..chunk)."""
+    return max(1, min(int(config["execute"]), int(config["chunk"])))
+
+
 def state_history(config: dict[str, Any]) -> int:
     """How many steps back ``state_delta`` looks (the policy's previous look: ``execute``); 0 without it."""
-    return max(1, min(int(config["execute"]), int(config["chunk"]))) if config.get("state_delta") else 0
+    return executed_steps(config) if config.get("state_delta") else 0
+
+
+def state_input(states: npt.NDArray[np.float32], earlier: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """The ``state_delta`` input [s, s - s_earlier] (last axis doubled), the one definition that training
+    rows and rollouts share."""
+    return np.concatenate([states, states - earlier], axis=-1).astype(np.float32)
 
 
 def with_state_delta(states: npt.NDArray[np.float32], k: int) -> npt.NDArray[np.float32]:
     """One episode's normalised states (T x S) as the model's input with ``state_delta``: each row
     [s_t, s_t - s_max(t-k, 0)] (T x 2S), as a rollout sees them when it looks every k steps (its first
     look has no earlier state: a zero change)."""
-    earlier = states[np.maximum(np.arange(len(states)) - k, 0)]
-    return np.concatenate([states, states - earlier], axis=1).astype(np.float32)
+    return state_input(states, states[np.maximum(np.arange(len(states)) - k, 0)])
 
 
 def trainable_names(model: VLAPolicy) -> list[str]:
@@ -234,7 +244,7 @@ class CheckpointPolicy:
         self.action_std = np.asarray(norm["action_std"], dtype=np.float32)
         self.cameras = policy_cameras(self.config)
         self.camera = self.cameras[0]
-        self.execute = max(1, min(int(self.config["execute"]), int(self.config["chunk"])))
+        self.execute = executed_steps(self.config)
         self.state_delta = bool(self.config.get("state_delta"))
         self.size = self.model.backbone.image_size
         self.instruction = ""
@@ -277,7 +287,7 @@ class CheckpointPolicy:
                 if previous is None
                 else (np.asarray(previous, np.float32) - self.state_mean) / self.state_std
             )
-            norm_state = np.concatenate([norm_state, norm_state - before]).astype(np.float32)
+            norm_state = state_input(norm_state, before)
         with torch.inference_mode():
             chunk, _ = self.model(frames_tensor(images[None]), torch.from_numpy(norm_state[None]), [self.instruction])
         return np.asarray(chunk[0].numpy() * self.action_std + self.action_mean, dtype=np.float32)

@@ -191,14 +191,22 @@ def test_a_second_camera_is_seen() -> None:
 
 def test_state_delta_closed_form() -> None:
     """Each row is [s_t, s_t - s_(t-k)], the first k rows against s_0 (a rollout's first look: no change)."""
-    from forgevla_cli.models.policy import model_state_dim, state_history, with_state_delta
+    from forgevla_cli.models.policy import (
+        executed_steps,
+        model_state_dim,
+        state_history,
+        state_input,
+        with_state_delta,
+    )
 
     s = np.arange(10, dtype=np.float32).reshape(5, 2) ** 2
     out = with_state_delta(s, 2)
     assert out.shape == (5, 4) and np.array_equal(out[:, :2], s)
     assert np.array_equal(out[:, 2:], s - s[[0, 0, 0, 1, 2]])
+    assert np.array_equal(state_input(s[4], s[2]), out[4])  # one rollout look, as a training row
     config = policy_config(SMALL, 4, 3, "cam", execute=3, state_delta=True)
     assert model_state_dim(config) == 8 and state_history(config) == 3
+    assert executed_steps({"execute": 9, "chunk": 4}) == 4 and executed_steps({"execute": 0, "chunk": 4}) == 1
     plain = policy_config(SMALL, 4, 3, "cam")
     assert model_state_dim(plain) == 4 and state_history(plain) == 0
     import pytest
