@@ -72,6 +72,16 @@ def check_folder_config(out: Path, cfg: ExperimentConfig) -> None:
         raise UsageError(f"{out}: holds an experiment with another config ({', '.join(diff)}); use another --out")
 
 
+def simulate_failure(folder: Path, report: dict[str, Any]) -> str:
+    """One line for a data folder whose simulation lost episodes: how many, and the first one's error
+    (a worker timeout and a broken expert call for different fixes)."""
+    first = next(e for e in report["episodes"] if e["status"] == "failed")
+    return (
+        f"{folder}: {report['episodes_failed']} simulated episode(s) failed, the first "
+        f"(episode {first['index']}, task {first['task']}): {first['error']}; the same command resumes"
+    )
+
+
 class Experiment:
     """One seed's grid in ``out``; ``shared`` is the folder whose data and round-0 model it uses (the
     first seed's under ``vary = "training"``; default: its own)."""
@@ -165,7 +175,7 @@ class Experiment:
                 SimulateOptions(cfg.suite, seq, len(seq), folder, seed=seeds[name], annotated=True), cfg.workers
             ).to_dict()
             if report["episodes_failed"]:
-                raise UsageError(f"{folder}: {report['episodes_failed']} simulated episode(s) failed")
+                raise UsageError(simulate_failure(folder, report))
 
     def client_folder(self, name: str) -> Path:
         """A client's triplets: the simulator's labels, or under ``labels = "classifier"`` what

@@ -315,3 +315,18 @@ def test_libero_goal_report_sets_the_papers_figures_beside() -> None:
     assert rows["centralized"][col] == "75.8" and rows["fedavg"][col] == "28.8" and rows["forgevla"][col] == "55.2"
     assert rows["fedavg-lr3"][col] == "-"
     assert "Paper (%)" not in markdown(build_summary(CFG, data, None))
+
+
+def test_a_lost_simulated_episode_is_named_with_its_error(tmp_path: Path) -> None:
+    """The experiment stops on a data folder with failed episodes; its line says which and why."""
+    from forgevla_cli.experiment.runner import simulate_failure
+
+    episodes = [
+        {"index": 0, "task": 3, "status": "ok", "error": None},
+        {"index": 1, "task": 4, "status": "failed", "error": "libero worker: no answer to step in 60 s"},
+        {"index": 2, "task": 5, "status": "failed", "error": "later"},
+    ]
+    line = simulate_failure(tmp_path / "client-00", {"episodes_failed": 2, "episodes": episodes})
+    assert "\n" not in line and str(tmp_path / "client-00") in line
+    assert "2 simulated episode(s) failed" in line and "episode 1, task 4" in line
+    assert "no answer to step in 60 s" in line and "later" not in line
