@@ -118,9 +118,6 @@ class Experiment:
     def _run(self, only: tuple[str, ...]) -> dict[str, Any]:
         check_folder_config(self.out, self.cfg)
         self.log(f"{STARTED}: seed {self.cfg.seed}, data and round 0 from seed {data_seed(self.cfg)}")
-        self.make_data()
-        self.make_labels()
-        init = self.make_init()
         known = {m.name for m in self.cfg.grid()} | set(self.cfg.methods)
         unknown = sorted(set(only) - known)
         if unknown:
@@ -130,8 +127,17 @@ class Experiment:
             for m in self.cfg.grid()
             if not only or m.name in only or (m.name.startswith("fedprox-") and "fedprox" in only)
         ]
-        for method in grid:
-            self.run_method(method, init)
+        if all((self.method_dir(m) / "result.json").exists() for m in grid):
+            # a finished seed needs neither its data nor its round-0 model (both gitignored: a fresh
+            # checkout of committed results would otherwise simulate and train them again for nothing)
+            for method in grid:
+                self.log(f"{method.name}: done earlier")
+        else:
+            self.make_data()
+            self.make_labels()
+            init = self.make_init()
+            for method in grid:
+                self.run_method(method, init)
         from forgevla_cli.experiment.report import write_report
 
         results = {

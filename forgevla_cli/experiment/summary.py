@@ -45,7 +45,8 @@ def _mean_rounds(rows: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """Round by round, the mean over seeds of each figure the rounds report."""
     out = []
     for r, group in enumerate(zip(*rows, strict=False), start=1):
-        keys = {k for row in group for k, v in row.items() if isinstance(v, int | float) and k != "round"}
+        # first-seen order, not a set's: the same results give the same bytes in every process
+        keys = dict.fromkeys(k for row in group for k, v in row.items() if isinstance(v, int | float) and k != "round")
         out.append({"round": r, **{k: _mean([float(x[k]) for x in group if x.get(k) is not None]) for k in keys}})
     return out
 

@@ -330,3 +330,15 @@ def test_a_lost_simulated_episode_is_named_with_its_error(tmp_path: Path) -> Non
     assert "\n" not in line and str(tmp_path / "client-00") in line
     assert "2 simulated episode(s) failed" in line and "episode 1, task 4" in line
     assert "no answer to step in 60 s" in line and "later" not in line
+
+
+def test_rounds_mean_over_seeds_keeps_the_rounds_order() -> None:
+    """Round figures are averaged over seeds per key, in the order the rounds report them (so a report
+    written twice from the same results is the same bytes)."""
+    from forgevla_cli.experiment.summary import _mean_rounds
+
+    keys = [f"figure_{c}" for c in "zyxwvutsrq"]
+    seeds = [[{"round": 1, **{k: float(i + s) for i, k in enumerate(keys)}}] for s in (0, 2)]
+    (row,) = _mean_rounds(seeds)
+    assert list(row) == ["round", *keys]
+    assert [row[k] for k in keys] == [float(i + 1) for i in range(len(keys))]

@@ -198,6 +198,28 @@ def test_single_seed_folder_of_an_older_version(uninterrupted: Path, tmp_path: P
     assert code == 2 and f"move what it holds into {old / 'seed-3'}/" in err
 
 
+def test_finished_run_without_its_data(uninterrupted: Path, tmp_path: Path) -> None:
+    """A finished grid whose gitignored data and round-0 model are gone (a fresh checkout of the committed
+    results) re-reports without simulating or training anything again."""
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY.format(rollouts="true"))
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted / "run", out)
+    for gone in ("data", "init"):
+        shutil.rmtree(out / "seed-3" / gone)
+    before = checkpoints(out)
+    code, _, err = run("experiment", config, "--out", out)
+    assert code == 0, err
+    assert not (out / "seed-3" / "data").exists() and not (out / "seed-3" / "init").exists()
+    assert checkpoints(out) == before
+    ours = json.loads((out / "results.json").read_text())
+    theirs = json.loads((uninterrupted / "run" / "results.json").read_text())
+    assert ours["methods"] == theirs["methods"] and ours["claims"] == theirs["claims"]
+    # --only still refuses a method the grid does not have, before anything runs
+    code, _, err = run("experiment", config, "--out", out, "--only", "nosuch")
+    assert code == 2 and "--only nosuch: not in this experiment" in err
+
+
 def test_config_errors(uninterrupted: Path, tmp_path: Path) -> None:
     other = tmp_path / "other.toml"
     other.write_text(TINY.format(rollouts="true").replace("rounds = 3", "rounds = 4"))
