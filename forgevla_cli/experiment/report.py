@@ -265,8 +265,21 @@ def _run_line(run: dict[str, Any] | None) -> str:
     if m:
         text += f"; machine: {m.get('platform')}, {m.get('cores')} cores ({m.get('usable_cores')} usable)"
         text += f", Python {m.get('python')}" + (f", torch {m['torch']}" if m.get("torch") else "")
-        text += f", {m['torch_threads']} torch thread(s)" if m.get("torch_threads") else ""
+    text += _threads_text(run.get("torch_threads") or [], m.get("torch_threads"))
     return text + "."
+
+
+def _threads_text(per_invocation: list[int | None], last: int | None) -> str:
+    """The torch threads the grid trained on, as its log records them per invocation (a log from before
+    they were recorded: the last invocation's, said as such)."""
+    known = sorted({t for t in per_invocation if t is not None})
+    unknown = sum(t is None for t in per_invocation)
+    if not known:
+        return f", the last invocation on {last} torch thread(s)" if last else ""
+    if len(known) == 1 and not unknown:
+        return f", {known[0]} torch thread(s)"
+    text = f", torch threads {' / '.join(map(str, known))} over its invocations"
+    return text + (f" ({unknown} not recorded)" if unknown else "")
 
 
 STATISTICS = (

@@ -10,27 +10,42 @@ from typing import Any
 STARTED = "run started"
 """The first line of each invocation in experiment.log."""
 
+_THREADS = re.compile(r", (\d+) torch thread\(s\)$")
+
+
+def started(what: str) -> str:
+    """The line that opens an invocation, with the torch threads it trains on (a grid resumed on
+    another thread count reports each, not only the last invocation's)."""
+    import torch
+
+    return f"{STARTED}: {what}, {torch.get_num_threads()} torch thread(s)"
+
 
 def wall_time(log: str) -> dict[str, Any]:
     """The time spent running, from a log's timestamps: the sum over invocations (each begins with a
     "run started" line; an older log is one) of first to last line, so the hours a killed run sat
     stopped do not count."""
     spans: list[list[datetime]] = []
+    threads: list[int | None] = []
     for line in log.splitlines():
         try:
             stamp = datetime.strptime(line[:19], "%Y-%m-%d %H:%M:%S")
         except ValueError:
             continue
-        if not spans or line[20:].startswith(STARTED):
+        opens = line[20:].startswith(STARTED)
+        if not spans or opens:
             spans.append([])
+            m = _THREADS.search(line) if opens else None
+            threads.append(int(m.group(1)) if m else None)
         spans[-1].append(stamp)
     if not spans:
-        return {"wall_s": None, "invocations": 0, "started": None, "finished": None}
+        return {"wall_s": None, "invocations": 0, "started": None, "finished": None, "torch_threads": []}
     return {
         "wall_s": sum((s[-1] - s[0]).total_seconds() for s in spans),
         "invocations": len(spans),
         "started": spans[0][0].strftime("%Y-%m-%d %H:%M"),
         "finished": spans[-1][-1].strftime("%Y-%m-%d %H:%M"),
+        "torch_threads": threads,
     }
 
 

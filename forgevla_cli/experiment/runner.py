@@ -18,7 +18,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig, Method, seed_episodes, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
-from forgevla_cli.experiment.runlog import STARTED, round_seconds
+from forgevla_cli.experiment.runlog import round_seconds, started
 from forgevla_cli.federated.checkpoint import checkpoint_path
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
@@ -117,7 +117,7 @@ class Experiment:
 
     def _run(self, only: tuple[str, ...]) -> dict[str, Any]:
         check_folder_config(self.out, self.cfg)
-        self.log(f"{STARTED}: seed {self.cfg.seed}, data and round 0 from seed {data_seed(self.cfg)}")
+        self.log(started(f"seed {self.cfg.seed}, data and round 0 from seed {data_seed(self.cfg)}"))
         known = {m.name for m in self.cfg.grid()} | set(self.cfg.methods)
         unknown = sorted(set(only) - known)
         if unknown:

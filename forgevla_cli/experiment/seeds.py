@@ -15,7 +15,7 @@ from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig
-from forgevla_cli.experiment.runlog import STARTED
+from forgevla_cli.experiment.runlog import started
 from forgevla_cli.experiment.runner import Experiment, check_folder_config, run_info, run_locked
 
 
@@ -71,7 +71,7 @@ class SeedGrid:
 
         check_folder_config(self.out, self.cfg)
         seeds = self.cfg.seed_list
-        self.log(f"{STARTED}: seeds {', '.join(map(str, seeds))} (vary = {self.cfg.vary})")
+        self.log(started(f"seeds {', '.join(map(str, seeds))} (vary = {self.cfg.vary})"))
         shared = seed_folder(self.out, seeds[0]) if self.cfg.vary == "training" else None
         per_seed: dict[int, dict[str, Any]] = {}
         for seed in seeds:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from forgevla_cli.experiment import stats
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
@@ -192,8 +193,37 @@ def test_wall_time_skips_the_gap_between_invocations() -> None:
         "invocations": 2,
         "started": "2026-01-01 10:00",
         "finished": "2026-01-03 10:05",
+        "torch_threads": [None, None],
     }
     assert wall_time("")["wall_s"] is None
+
+
+def test_torch_threads_of_each_invocation() -> None:
+    """A grid resumed on another thread count says so; a log from before the count was recorded says
+    the figure is the last invocation's."""
+    from forgevla_cli.experiment.report import _run_line
+    from forgevla_cli.experiment.runlog import started
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        line = started("seed 0")
+    finally:
+        torch.set_num_threads(before)
+    assert line == "run started: seed 0, 1 torch thread(s)"
+    old = "2026-01-01 10:00:00 run started: seed 0\n2026-01-01 10:10:00 x\n"
+    one = f"2026-01-02 10:00:00 {line}\n2026-01-02 10:05:00 x\n"
+    two = one.replace(", 1 torch", ", 2 torch").replace("01-02", "01-03")
+    machine = {"platform": "p", "cores": 2, "usable_cores": 2, "python": "3", "torch": "t", "torch_threads": 2}
+    assert wall_time(one + two)["torch_threads"] == [1, 2]
+    cases = {
+        one: ", 1 torch thread(s).",
+        one + two: ", torch threads 1 / 2 over its invocations.",
+        old + two: ", torch threads 2 over its invocations (1 not recorded).",
+        old: ", the last invocation on 2 torch thread(s).",
+    }
+    for log, tail in cases.items():
+        assert _run_line({**wall_time(log), "machine": machine}).endswith(tail), log
 
 
 def test_round_seconds_adds_up_every_invocation() -> None:
