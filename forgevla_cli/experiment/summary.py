@@ -198,15 +198,21 @@ def _best(methods: dict[str, Any], keep: Callable[[str, dict[str, Any]], bool], 
 
 def headline(cfg: ExperimentConfig, per_seed: PerSeed, methods: dict[str, Any]) -> dict[str, Any] | None:
     """forgevla's best row minus the best tuned baseline (FedAvg, FedProx, the server optimisers, any of
-    their server-lr rows), each picked by its mean over these same seeds: the selection is not corrected
-    for, so with many rows the interval is somewhat optimistic for the baseline picked."""
+    their server-lr rows), each picked by its mean over its seeds; a baseline run on only some of
+    forgevla's seeds competes only when none ran on all of them (a one-seed mean is not set against a
+    three-seed one). The selection is not corrected for, so with many rows the interval is somewhat
+    optimistic for the baseline picked."""
 
     def baseline(n: str, r: dict[str, Any]) -> bool:
         return not r.get("centralized") and r.get("base", n) not in ABLATION_FAMILY
 
     measure = score_measure(cfg, per_seed, list(methods))
     ours = _best(methods, lambda n, r: r.get("base", n) == "forgevla", measure)
-    theirs = _best(methods, baseline, measure)
+    if ours is None:
+        return None
+    covered = set(methods[ours].get("seeds") or [])
+    theirs = _best(methods, lambda n, r: baseline(n, r) and covered <= set(r.get("seeds") or []), measure)
+    theirs = theirs or _best(methods, baseline, measure)
     if ours is None or theirs is None:
         return None
     d = difference(cfg, per_seed, ours, theirs, measure, True)

@@ -152,6 +152,15 @@ def test_claims_from_paired_differences() -> None:
     top = headline(CFG, data, methods)
     assert top is not None and (top["a"], top["b"]) == ("forgevla", "fedavg-lr3")  # the best tuned baseline
     assert top["mean"] == pytest.approx(0.4) and top["verdict"] == "holds"
+    # a baseline that ran on one seed only, with a better mean there, is not set against three seeds
+    data[0]["fedavgm-lr1"] = result([9, 9], 0.2, base="fedavgm", server_opt="fedavgm", server_lr=1.0)
+    methods = summarize(CFG, data)
+    assert methods["fedavgm-lr1"]["seeds"] == [0] and methods["fedavgm-lr1"]["success_rate"] == 0.9
+    top = headline(CFG, data, methods)
+    assert top is not None and top["b"] == "fedavg-lr3"
+    only_one = {s: {n: r for n, r in rows.items() if n in ("forgevla", "fedavgm-lr1")} for s, rows in data.items()}
+    top = headline(CFG, only_one, summarize(CFG, only_one))
+    assert top is not None and top["b"] == "fedavgm-lr1" and top["seeds"] == 1  # the only baseline there is
 
 
 def test_a_difference_on_one_seed_has_no_seed_interval() -> None:
