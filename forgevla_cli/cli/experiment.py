@@ -14,6 +14,8 @@ EXAMPLE = """\b
 Examples:
   forgevla experiment pipelines/experiments/tabletop-reach.toml --out build/exp/reach
   forgevla experiment pipelines/experiments/tabletop-goal.toml --out build/exp/goal --only fedavg,forgevla
+  forgevla experiment grid.toml --out build/exp/g --seed 0 &   (one seed per process, one per core;
+  forgevla experiment grid.toml --out build/exp/g --seed 1      then without --seed: the report)
   forgevla experiment report build/exp/reach build/exp/goal --out RESULTS.md
 
 \b
@@ -75,8 +77,14 @@ def experiment_command() -> None:
     show_default=True,
     help="Torch threads for training (one per core is fastest only on an otherwise idle machine).",
 )
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    help="Run only this one of the config's seeds, in OUT/seed-N/ (one process per seed side by side; "
+    "then the command without --seed writes the grid's report).",
+)
 @json_option
-def run_command(config: Path, out: Path, only: str | None, threads: int, as_json: bool) -> None:
+def run_command(config: Path, out: Path, only: str | None, threads: int, seed: int | None, as_json: bool) -> None:
     """Run the paper's protocol from CONFIG: simulated data, a public seed set, a task-level non-i.i.d.
     split over N clients, E rounds x P local epochs per method, and the evaluation of each final model;
     once per seed, each in OUT/seed-N/.
@@ -93,17 +101,19 @@ def run_command(config: Path, out: Path, only: str | None, threads: int, as_json
 
     from forgevla_cli.experiment.config import load_experiment
     from forgevla_cli.experiment.runner import stderr_log
-    from forgevla_cli.experiment.seeds import SeedGrid
+    from forgevla_cli.experiment.seeds import SeedGrid, seed_folder
 
     cfg = load_experiment(config)
     torch.set_num_threads(threads)
     methods = tuple(m.strip() for m in only.split(",")) if only else ()
     log = None if state().quiet else stderr_log
-    summary = SeedGrid(cfg, out, log).run(methods)
+    grid = SeedGrid(cfg, out, log)
+    summary = grid.run(methods) if seed is None else grid.run_seed(seed, methods)
+    folder = out if seed is None else seed_folder(out, seed)
     if as_json:
         echo_json(summary)
     else:
-        click.echo((out / "RESULTS.md").read_text())
+        click.echo((folder / "RESULTS.md").read_text())
 
 
 @experiment_command.command("report")

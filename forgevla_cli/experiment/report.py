@@ -261,6 +261,10 @@ def _run_line(run: dict[str, Any] | None) -> str:
     if wall is not None:
         text = f"Wall time: {wall / 60:.1f} min over {run['invocations']} invocation(s)"
         text += f" ({run['started']} to {run['finished']})"
+    seeds = run.get("seeds_wall_s")
+    if seeds is not None and (wall is None or round(seeds) != round(wall)):
+        text += f"; {seeds / 60:.1f} min summed over its seeds' own logs (processes run one seed each included"
+        text += ", those run side by side counted each)"
     m = run.get("machine") or {}
     if m:
         text += f"; machine: {m.get('platform')}, {m.get('cores')} cores ({m.get('usable_cores')} usable)"

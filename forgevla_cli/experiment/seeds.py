@@ -2,9 +2,11 @@
 summary over seeds in ``OUT/results.json`` and ``OUT/RESULTS.md``.
 
 Seeds run in the config's order and each one's folder is complete before the next starts, so a killed
-run resumes in the seed it stopped in. Under ``vary = "training"`` the later seeds read the first seed's
-``data/`` and ``init/`` where they lie (nothing is copied); their ``config.json`` names the seed the data
-comes from, so a changed first seed is refused rather than mixed in."""
+run resumes in the seed it stopped in. ``run_seed`` runs one of them alone (``--seed N``: one process per
+core, each taking only its seed folder's lock); the grid's command then writes the report. Under
+``vary = "training"`` the later seeds read the first seed's ``data/`` and ``init/`` where they lie
+(nothing is copied); their ``config.json`` names the seed the data comes from, so a changed first seed
+is refused rather than mixed in."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig
-from forgevla_cli.experiment.runlog import started
+from forgevla_cli.experiment.runlog import started, wall_time
 from forgevla_cli.experiment.runner import Experiment, check_folder_config, run_info, run_locked
 
 
@@ -56,6 +58,20 @@ class SeedGrid:
             return self._run_single_seed_folder(only)
         return run_locked(self.out, lambda: self._run(only))
 
+    def run_seed(self, seed: int, only: tuple[str, ...] = ()) -> dict[str, Any]:
+        """One of the config's seeds alone, in OUT/seed-N/, beside other processes running the others
+        (the grid's lock is not taken; each seed's folder takes its own). It records the grid's config in
+        OUT but leaves the grid's report alone: that needs every seed, from the grid's command."""
+        seeds = self.cfg.seed_list
+        if seed not in seeds:
+            raise UsageError(f"--seed {seed}: not among the config's seeds ({', '.join(map(str, seeds))})")
+        if is_single_seed_folder(self.out):
+            raise UsageError(f"{self.out}: holds a single-seed run of an older forgevla; --seed needs seed-N/ folders")
+        self.out.mkdir(parents=True, exist_ok=True)
+        check_folder_config(self.out, self.cfg)
+        shared = seed_folder(self.out, seeds[0]) if self.cfg.vary == "training" else None
+        return Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._log, shared).run(only)
+
     def _run_single_seed_folder(self, only: tuple[str, ...]) -> dict[str, Any]:
         """An older folder resumes as it was, for its one seed; more seeds need the new layout."""
         seeds = self.cfg.seed_list
@@ -78,4 +94,17 @@ class SeedGrid:
             exp = Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._seed_log(seed), shared)
             per_seed[seed] = exp.run(only)["per_seed"][str(seed)]
         self.log(f"done: {self.out / 'results.json'}, {self.out / 'RESULTS.md'}")
-        return write_report(self.cfg, self.out, per_seed, run_info(self.out))
+        run = run_info(self.out) | {"seeds_wall_s": seeds_wall_s(self.out, seeds)}
+        return write_report(self.cfg, self.out, per_seed, run)
+
+
+def seeds_wall_s(out: Path, seeds: tuple[int, ...]) -> float | None:
+    """The seeds' own wall times summed (each seed folder's log holds every invocation that ran it, the
+    per-seed processes' too, which the grid's log does not see); None when no seed logged a time."""
+    times = []
+    for seed in seeds:
+        log = seed_folder(out, seed) / "experiment.log"
+        wall = wall_time(log.read_text())["wall_s"] if log.exists() else None
+        if wall is not None:
+            times.append(wall)
+    return sum(times) if times else None

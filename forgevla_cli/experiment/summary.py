@@ -213,7 +213,7 @@ def headline(cfg: ExperimentConfig, per_seed: PerSeed, methods: dict[str, Any]) 
     covered = set(methods[ours].get("seeds") or [])
     theirs = _best(methods, lambda n, r: baseline(n, r) and covered <= set(r.get("seeds") or []), measure)
     theirs = theirs or _best(methods, baseline, measure)
-    if ours is None or theirs is None:
+    if theirs is None:
         return None
     d = difference(cfg, per_seed, ours, theirs, measure, True)
     return d | {"verdict": stats.verdict([d["side"]]), "label": MEASURES[measure][0]}

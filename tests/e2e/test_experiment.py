@@ -141,6 +141,31 @@ def test_report_from_results_alone(uninterrupted: Path, tmp_path: Path) -> None:
     assert code == 1 and "not an experiment's results.json" in err
 
 
+def test_one_seed_per_process(uninterrupted: Path, tmp_path: Path) -> None:
+    """--seed N runs that seed alone in OUT/seed-N/ (as a process beside the others would), leaves the
+    grid's report alone, and gives what the grid's own run gives; the grid's command then reports, its
+    wall time including that process's."""
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY.format(rollouts="true"))
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted / "run", out)
+    shutil.rmtree(out / "seed-4" / "methods" / "fedavg")
+    report = (out / "results.json").read_bytes()
+    code, text, err = run("experiment", config, "--out", out, "--seed", "4", "--only", "fedavg")
+    assert code == 0, err
+    assert "Seeds: 4 (1)" in text and (out / "results.json").read_bytes() == report
+    assert checkpoints(out) == checkpoints(uninterrupted / "run")
+    code, _, err = run("experiment", config, "--out", out)
+    assert code == 0, err
+    ours = json.loads((out / "results.json").read_text())
+    theirs = json.loads((uninterrupted / "run" / "results.json").read_text())
+    assert ours["methods"] == theirs["methods"] and ours["claims"] == theirs["claims"]
+    assert ours["run"]["seeds_wall_s"] > theirs["run"]["seeds_wall_s"] > 0
+    assert "summed over its seeds' own logs" in (out / "RESULTS.md").read_text()
+    code, _, err = run("experiment", config, "--out", out, "--seed", "5")
+    assert code == 2 and "--seed 5: not among the config's seeds (3, 4)" in err
+
+
 def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
     """Killed in its second seed, a re-run continues there (the first seed's folder is reused as it is)."""
     config = tmp_path / "tiny.toml"
