@@ -159,7 +159,11 @@ def test_one_seed_per_process(uninterrupted: Path, tmp_path: Path) -> None:
     assert code == 0, err
     ours = json.loads((out / "results.json").read_text())
     theirs = json.loads((uninterrupted / "run" / "results.json").read_text())
-    assert ours["methods"] == theirs["methods"] and ours["claims"] == theirs["claims"]
+
+    def timeless(methods: dict[str, dict[str, object]]) -> dict[str, dict[str, object]]:
+        return {name: {k: v for k, v in r.items() if k != "train_s"} for name, r in methods.items()}
+
+    assert timeless(ours["methods"]) == timeless(theirs["methods"]) and ours["claims"] == theirs["claims"]
     assert ours["run"]["seeds_wall_s"] > theirs["run"]["seeds_wall_s"] > 0
     assert "summed over its seeds' own logs" in (out / "RESULTS.md").read_text()
     code, _, err = run("experiment", config, "--out", out, "--seed", "5")
