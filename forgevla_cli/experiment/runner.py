@@ -92,10 +92,12 @@ class Experiment:
         out: Path,
         log: Callable[[str], None] | None = None,
         shared: Path | None = None,
+        alone: bool = False,
     ) -> None:
         self.cfg = cfg
         self.out = out
         self.base = shared or out
+        self.alone = alone  # beside the process that writes ``shared``: wait for it, never write it too
         self._log = log
         self._t0 = time.perf_counter()
         self._data: dict[str, Any] = {}
@@ -133,6 +135,11 @@ class Experiment:
             for method in grid:
                 self.log(f"{method.name}: done earlier")
         else:
+            if self.alone and self.base != self.out and not checkpoint_path(self.base / "init", 0).exists():
+                raise UsageError(
+                    f'{self.out}: reads {self.base.name}\'s data and round-0 model (vary = "training"), not '
+                    f"written yet: run that seed first, until {self.base / 'init'} holds its round-0 model"
+                )
             self.make_data()
             self.make_labels()
             init = self.make_init()

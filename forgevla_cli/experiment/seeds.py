@@ -70,7 +70,7 @@ class SeedGrid:
         self.out.mkdir(parents=True, exist_ok=True)
         check_folder_config(self.out, self.cfg)
         shared = seed_folder(self.out, seeds[0]) if self.cfg.vary == "training" else None
-        return Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._log, shared).run(only)
+        return Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._log, shared, True).run(only)
 
     def _run_single_seed_folder(self, only: tuple[str, ...]) -> dict[str, Any]:
         """An older folder resumes as it was, for its one seed; more seeds need the new layout."""

@@ -168,6 +168,10 @@ def test_one_seed_per_process(uninterrupted: Path, tmp_path: Path) -> None:
     assert "summed over its seeds' own logs" in (out / "RESULTS.md").read_text()
     code, _, err = run("experiment", config, "--out", out, "--seed", "5")
     assert code == 2 and "--seed 5: not among the config's seeds (3, 4)" in err
+    # vary = "training": the second seed alone waits for the first's data, never writes it beside it
+    code, _, err = run("experiment", config, "--out", tmp_path / "fresh", "--seed", "4")
+    assert code == 2 and "reads seed-3's data and round-0 model" in err
+    assert not (tmp_path / "fresh" / "seed-3").exists()
 
 
 def test_killed_run_continues(uninterrupted: Path, tmp_path: Path) -> None:
