@@ -134,7 +134,7 @@ def report_command(dirs: tuple[Path, ...], out: Path | None) -> None:
 @click.argument("dirs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--out", "-o", type=click.Path(dir_okay=False, path_type=Path), help="Write the markdown table here.")
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="PNG: success against the setting.")
-@click.option("--rows", help="Comma-separated rows for the plot [default: every row in two runs or more].")
+@click.option("--rows", help="Comma-separated rows for the table and the plot [default: every row].")
 @json_option
 def compare_command(
     dirs: tuple[Path, ...], out: Path | None, plot: Path | None, rows: str | None, as_json: bool
@@ -142,22 +142,37 @@ def compare_command(
     """Runs side by side (e.g. the same grid at P = 1, 2, 3, 5): each method's success per run with its
     95% interval and its paired difference from the first run on the same seeds; BASE* rows are BASE's
     best server learning rate in each run. --plot draws success against the numeric setting that varies.
+    The table's first line is the command that wrote it.
 
     \b
     Example:
-      forgevla experiment compare results/drift-p1 results/drift-p2 results/drift-p3 --plot drift.png
+      forgevla experiment compare results/drift-p1 results/drift-p2 results/drift-p3 \\
+          --rows 'fedavg,forgevla,fedavgm*' --plot drift.png --out drift.md
     """
+    from forgevla_cli.errors import UsageError
     from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare
     from forgevla_cli.experiment.report import load_summary
     from forgevla_cli.fsutil import atomic_write_bytes
 
     result = compare([(p.name if p.is_dir() else p.parent.name, load_summary(p)) for p in dirs])
-    command = " ".join(["forgevla experiment compare", *map(str, dirs)] + (["--plot", str(plot)] if plot else []))
+    chosen = [r.strip() for r in rows.split(",") if r.strip()] if rows else None
+    if chosen:
+        known = [r["row"] for r in result["rows"]]
+        unknown = [r for r in chosen if r not in known]
+        if unknown:
+            raise UsageError(f"--rows: no row {', '.join(unknown)} in these runs (rows: {', '.join(known)})")
+        result["rows"] = [r for r in result["rows"] if r["row"] in chosen]
+    command = " ".join(
+        ["forgevla experiment compare", *map(str, dirs)]
+        + (["--rows", ",".join(chosen)] if chosen else [])
+        + (["--plot", str(plot)] if plot else [])
+        + (["--out", str(out)] if out else [])
+    )
     text = compare_markdown(result, command)
     if out is not None:
         atomic_write_bytes(out, text.encode())
     if plot is not None:
-        plot_compare(result, plot, [r.strip() for r in rows.split(",")] if rows else None)
+        plot_compare(result, plot)
     if as_json:
         echo_json(result)
     else:

@@ -69,8 +69,13 @@ class SeedGrid:
             raise UsageError(f"{self.out}: holds a single-seed run of an older forgevla; --seed needs seed-N/ folders")
         self.out.mkdir(parents=True, exist_ok=True)
         check_folder_config(self.out, self.cfg)
-        shared = seed_folder(self.out, seeds[0]) if self.cfg.vary == "training" else None
-        return Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._log, shared, True).run(only)
+        exp = Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._log, self._shared(), True)
+        return exp.run(only)
+
+    def _shared(self) -> Path | None:
+        """The folder whose data and round-0 model every seed reads (the first seed's, under
+        vary = "training"), or None when each seed makes its own."""
+        return seed_folder(self.out, self.cfg.seed_list[0]) if self.cfg.vary == "training" else None
 
     def _run_single_seed_folder(self, only: tuple[str, ...]) -> dict[str, Any]:
         """An older folder resumes as it was, for its one seed; more seeds need the new layout."""
@@ -88,7 +93,7 @@ class SeedGrid:
         check_folder_config(self.out, self.cfg)
         seeds = self.cfg.seed_list
         self.log(started(f"seeds {', '.join(map(str, seeds))} (vary = {self.cfg.vary})"))
-        shared = seed_folder(self.out, seeds[0]) if self.cfg.vary == "training" else None
+        shared = self._shared()
         per_seed: dict[int, dict[str, Any]] = {}
         for seed in seeds:
             exp = Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._seed_log(seed), shared)

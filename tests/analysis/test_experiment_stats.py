@@ -329,7 +329,12 @@ def test_compare_command_on_committed_grids(tmp_path: Path) -> None:
     summary = load_summary(grids[1])
     row = {r["row"]: r["cells"] for r in result["rows"]}["fedavg"]
     assert row[1]["success"] == pytest.approx(summary["methods"]["fedavg"]["success_rate"])
-    assert "| fedavg |" in (tmp_path / "c.md").read_text() and (tmp_path / "d.png").stat().st_size > 1000
+    table = (tmp_path / "c.md").read_text()
+    assert "| fedavg |" in table and (tmp_path / "d.png").stat().st_size > 1000
+    assert [r["row"] for r in result["rows"]] == ["fedavg", "forgevla-seed2"] and "| centralized |" not in table
+    assert f"--rows fedavg,forgevla-seed2 --plot {tmp_path / 'd.png'} --out {tmp_path / 'c.md'}`" in table
+    code, _, err = run("experiment", "compare", *grids[:2], "--rows", "fedavg,fedsgd")
+    assert code == 2 and "--rows: no row fedsgd in these runs" in err
     code, _, err = run("experiment", "compare", grids[0])
     assert code == 2 and "compare needs two runs or more" in err
 
