@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 import click
@@ -149,25 +150,17 @@ def compare_command(
       forgevla experiment compare results/drift-p1 results/drift-p2 results/drift-p3 \\
           --rows 'fedavg,forgevla,fedavgm*' --plot drift.png --out drift.md
     """
-    from forgevla_cli.errors import UsageError
-    from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare
+    from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare, select_rows
     from forgevla_cli.experiment.report import load_summary
     from forgevla_cli.fsutil import atomic_write_bytes
 
     result = compare([(p.name if p.is_dir() else p.parent.name, load_summary(p)) for p in dirs])
     chosen = [r.strip() for r in rows.split(",") if r.strip()] if rows else None
     if chosen:
-        known = [r["row"] for r in result["rows"]]
-        unknown = [r for r in chosen if r not in known]
-        if unknown:
-            raise UsageError(f"--rows: no row {', '.join(unknown)} in these runs (rows: {', '.join(known)})")
-        result["rows"] = [r for r in result["rows"] if r["row"] in chosen]
-    command = " ".join(
-        ["forgevla experiment compare", *map(str, dirs)]
-        + (["--rows", ",".join(chosen)] if chosen else [])
-        + (["--plot", str(plot)] if plot else [])
-        + (["--out", str(out)] if out else [])
-    )
+        result = select_rows(result, chosen)
+    args = [*map(str, dirs)] + (["--rows", ",".join(chosen)] if chosen else [])
+    args += (["--plot", str(plot)] if plot else []) + (["--out", str(out)] if out else [])
+    command = " ".join(["forgevla experiment compare", *map(shlex.quote, args)])
     text = compare_markdown(result, command)
     if out is not None:
         atomic_write_bytes(out, text.encode())

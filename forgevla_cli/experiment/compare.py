@@ -145,7 +145,17 @@ def compare_markdown(result: dict[str, Any], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_compare(result: dict[str, Any], path: Path, rows: list[str] | None = None) -> None:
+def select_rows(result: dict[str, Any], rows: list[str]) -> dict[str, Any]:
+    """``result`` with only the named rows, in its own order; a name that is no row is refused with the
+    rows there are (a typo would otherwise give an empty table)."""
+    known = [r["row"] for r in result["rows"]]
+    unknown = [r for r in rows if r not in known]
+    if unknown:
+        raise UsageError(f"--rows: no row {', '.join(unknown)} in these runs (rows: {', '.join(known)})")
+    return {**result, "rows": [r for r in result["rows"] if r["row"] in rows]}
+
+
+def plot_compare(result: dict[str, Any], path: Path) -> None:
     """Success against the one numeric setting the runs differ in (e.g. local_epochs), a line per
     method with its 95% intervals as error bars."""
     from forgevla_cli.plots import plot_intervals
@@ -156,8 +166,6 @@ def plot_compare(result: dict[str, Any], path: Path, rows: list[str] | None = No
     key = "local_epochs" if "local_epochs" in numeric else numeric[0]
     series: dict[str, list[tuple[float, float, float, float]]] = {}
     for row in result["rows"]:
-        if rows and row["row"] not in rows:
-            continue
         points = []
         for run, cell in zip(result["runs"], row["cells"], strict=True):
             if cell and cell["success"] is not None and cell["ci"]:

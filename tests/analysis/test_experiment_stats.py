@@ -277,7 +277,7 @@ def test_compare_runs_side_by_side(tmp_path: Path) -> None:
     each run's best server lr; the varying setting labels the columns and is the plot's x."""
     from dataclasses import replace
 
-    from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare
+    from forgevla_cli.experiment.compare import compare, compare_markdown, plot_compare, select_rows
     from forgevla_cli.experiment.report import build_summary
 
     first = per_seed()
@@ -303,7 +303,11 @@ def test_compare_runs_side_by_side(tmp_path: Path) -> None:
     text = compare_markdown(out, "forgevla experiment compare p1 p3")
     assert "| fedavg | 50.0 [" in text and "+40.0 [+" in text and "higher" in text
     assert "`p3` (local_epochs = 5, rounds = 6)" in text and "(2)" in text
-    plot_compare(out, tmp_path / "drift.png", ["fedavg", "fedavg*"])
+    picked = select_rows(out, ["fedavg*", "fedavg"])
+    assert [r["row"] for r in picked["rows"]] == ["fedavg", "fedavg*"] and len(out["rows"]) > 2  # its own order
+    with pytest.raises(Exception, match=r"--rows: no row fedvag in these runs \(rows: .*fedavg"):
+        select_rows(out, ["fedvag"])
+    plot_compare(picked, tmp_path / "drift.png")
     assert (tmp_path / "drift.png").stat().st_size > 1000
     lower = compare(runs[::-1])
     assert {r["row"]: r["cells"] for r in lower["rows"]}["fedavg"][1]["vs_first"]["verdict"] == "lower"
@@ -333,6 +337,9 @@ def test_compare_command_on_committed_grids(tmp_path: Path) -> None:
     assert "| fedavg |" in table and (tmp_path / "d.png").stat().st_size > 1000
     assert [r["row"] for r in result["rows"]] == ["fedavg", "forgevla-seed2"] and "| centralized |" not in table
     assert f"--rows fedavg,forgevla-seed2 --plot {tmp_path / 'd.png'} --out {tmp_path / 'c.md'}`" in table
+    code, _, err = run("experiment", "compare", *grids[:2], "--rows", "fedavgm*", "--out", tmp_path / "m.md")
+    assert code == 0, err  # a pattern row is quoted, so the written command pastes into a shell as it is
+    assert "--rows 'fedavgm*' --out" in (tmp_path / "m.md").read_text()
     code, _, err = run("experiment", "compare", *grids[:2], "--rows", "fedavg,fedsgd")
     assert code == 2 and "--rows: no row fedsgd in these runs" in err
     code, _, err = run("experiment", "compare", grids[0])
