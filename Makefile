@@ -23,7 +23,7 @@ export MUJOCO_GL ?= egl
 export FORGEVLA_LEROBOT_VENV := $(abspath $(LEROBOT_VENV))
 export FORGEVLA_LIBERO_VENV := $(abspath $(LIBERO_VENV))
 
-.PHONY: setup setup-lerobot setup-libero test lint demo bench clean
+.PHONY: setup setup-lerobot setup-libero test lint demo bench reports clean
 
 setup: $(STAMP)
 
@@ -79,6 +79,13 @@ demo: setup
 bench: setup
 	$(PY) pipelines/bench/ingest.py
 	$(PY) pipelines/bench/sim.py
+
+# The error-bar study's reports written again from the committed results.json files alone (no training):
+# each grid's RESULTS.md, and all of them in one file beside them.
+STUDY := reach-headline reach-drift-p1 reach-drift-p2 reach-drift-p5 reach-iid-p3 reach-classifier goal-headline goal-drift-p1
+STUDY_DIRS := $(foreach g,$(STUDY),$(if $(wildcard pipelines/experiments/results/$(g)/results.json),pipelines/experiments/results/$(g)))
+reports: setup
+	$(PY) -m forgevla_cli -q experiment report $(STUDY_DIRS) --out pipelines/experiments/results/RESULTS.md
 
 clean:
 	rm -rf build .pytest_cache .mypy_cache .ruff_cache

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -342,13 +343,16 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
     return "\n".join(lines)
 
 
-def combined(sections: list[tuple[str, dict[str, Any]]]) -> str:
-    """One markdown of several grids (e.g. for pipelines/experiments/RESULTS.md), each a section."""
+def combined(sections: list[tuple[str, dict[str, Any]]], sources: list[str] | None = None) -> str:
+    """One markdown of several grids (e.g. for pipelines/experiments/results/RESULTS.md), each a section;
+    ``sources`` are the folders as the command was given them, so its line pastes back."""
+    args = sources if sources is not None else [name for name, _ in sections]
     head = [
         "# Experiments",
         "",
-        "Written by `forgevla experiment report " + " ".join(name for name, _ in sections) + "` from each "
+        "Written by `forgevla experiment report " + " ".join(shlex.quote(a) for a in args) + "` from each "
         "folder's results.json.",
+        "",
         "",
     ]
     parts = [markdown(s, 2, f"`{name}`: `{s['config']['suite']}`") for name, s in sections]
@@ -472,9 +476,10 @@ def regenerate(paths: list[Path], out: Path | None) -> str:
         folder = path if path.is_dir() else path.parent
         atomic_write_bytes(folder / "RESULTS.md", markdown(summary).encode())
         sections.append((folder.name, summary))
-    text = markdown(sections[0][1]) if len(sections) == 1 else combined(sections)
+    sources = [str(p) for p in paths]
+    text = markdown(sections[0][1]) if len(sections) == 1 else combined(sections, sources)
     if out is not None:
-        text = combined(sections)
+        text = combined(sections, sources)
         atomic_write_bytes(out, text.encode())
     return text
 

@@ -134,6 +134,8 @@ def test_report_from_results_alone(uninterrupted: Path, tmp_path: Path) -> None:
     combined = (tmp_path / "all.md").read_text()
     assert "## `run`: `tabletop-reach`" in combined and "## `seed-3`: `tabletop-reach`" in combined
     assert "### Claims" in combined and "Seeds: 3 (1)" in combined
+    # the line names the folders as given, so it pastes back; a blank line before the first section
+    assert f"report {tmp_path / 'run'} {tmp_path / 'seed-3'}` from each folder's results.json.\n\n## " in combined
     again = (tmp_path / "seed-3" / "RESULTS.md").read_text()
     assert again == (uninterrupted / "run" / "seed-3" / "RESULTS.md").read_text()
     (tmp_path / "bad.json").write_text("{}")
