@@ -343,14 +343,13 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
     return "\n".join(lines)
 
 
-def combined(sections: list[tuple[str, dict[str, Any]]], sources: list[str] | None = None) -> str:
+def combined(sections: list[tuple[str, dict[str, Any]]], sources: list[str]) -> str:
     """One markdown of several grids (e.g. for pipelines/experiments/results/RESULTS.md), each a section;
     ``sources`` are the folders as the command was given them, so its line pastes back."""
-    args = sources if sources is not None else [name for name, _ in sections]
     head = [
         "# Experiments",
         "",
-        "Written by `forgevla experiment report " + " ".join(shlex.quote(a) for a in args) + "` from each "
+        "Written by `forgevla experiment report " + " ".join(map(shlex.quote, sources)) + "` from each "
         "folder's results.json.",
         "",
         "",
@@ -476,10 +475,10 @@ def regenerate(paths: list[Path], out: Path | None) -> str:
         folder = path if path.is_dir() else path.parent
         atomic_write_bytes(folder / "RESULTS.md", markdown(summary).encode())
         sections.append((folder.name, summary))
-    sources = [str(p) for p in paths]
-    text = markdown(sections[0][1]) if len(sections) == 1 else combined(sections, sources)
+    if len(sections) == 1 and out is None:
+        return markdown(sections[0][1])
+    text = combined(sections, [str(p) for p in paths])
     if out is not None:
-        text = combined(sections, sources)
         atomic_write_bytes(out, text.encode())
     return text
 
