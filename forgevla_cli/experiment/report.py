@@ -117,16 +117,19 @@ def _ci_num(mean: float | None, ci: Any, digits: int = 4) -> str:
     return _num(mean, digits) + ("" if ci is None else f" [{_num(ci[0], digits)}, {_num(ci[1], digits)}]")
 
 
-def _signed(d: dict[str, Any]) -> str:
-    """A difference with its interval, in points for success rates."""
+def _signed(d: dict[str, Any], of_seeds: int | None = None) -> str:
+    """A difference with its interval, in points for success rates; ``of_seeds``: the grid's seed count,
+    so a difference on fewer of them (a method run on only some seeds) says so."""
     scale, digits, unit = (100.0, 1, " pts") if d["measure"] == "success" else (1.0, 4, "")
     if d["mean"] is None:
         return f"{d['a']} - {d['b']}: not measured"
     text = f"{d['a']} - {d['b']} {scale * d['mean']:+.{digits}f}{unit}"
+    few = of_seeds is not None and d.get("seeds", of_seeds) < of_seeds
     if d["ci"] is None:
-        return text + " (no interval: one seed)"
+        return text + " (no interval: one seed" + (f" of {of_seeds})" if few else ")")
     lo, hi = d["ci"]
-    return text + f" [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
+    text += f" [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
+    return text + (f" (on {d['seeds']} of {of_seeds} seeds)" if few else "")
 
 
 PAPER_LIBERO_GOAL = {
@@ -235,10 +238,11 @@ def _per_seed_lines(summary: dict[str, Any], h: str) -> list[str]:
 
 def _claim_lines(summary: dict[str, Any], h: str) -> list[str]:
     lines: list[str] = []
+    n = len(summary["seeds"])
     if summary["claims"]:
         lines += ["", f"{h} Claims", ""]
         lines += [
-            f"- {c['claim']}: **{c['verdict']}** ({'; '.join(_signed(d) for d in c['differences'])})"
+            f"- {c['claim']}: **{c['verdict']}** ({'; '.join(_signed(d, n) for d in c['differences'])})"
             for c in summary["claims"]
         ]
     top = summary.get("headline")

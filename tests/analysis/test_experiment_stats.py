@@ -171,6 +171,22 @@ def test_a_difference_on_one_seed_has_no_seed_interval() -> None:
     assert s["ci"] is not None and s["ci"][0] > 0
 
 
+def test_a_claim_on_fewer_seeds_than_the_grid_says_so() -> None:
+    """A method run on only some seeds (a grid still running, or --only) enters the claims on the seeds it
+    has; the report names how many, so a one-seed rollout interval is not read as a three-seed one."""
+    from forgevla_cli.experiment.report import build_summary
+
+    data = per_seed()
+    del data[1]["fedprox-0.1"], data[2]["fedprox-0.1"]
+    text = markdown(build_summary(CFG, data, None))
+    assert "fedavg - fedprox-0.1 +50.0 pts [" in text and "] (on 1 of 3 seeds)" in text
+    assert "forgevla - fedavg +50.0 pts [+" in text  # three seeds: no label
+    assert "centralized - fedprox-0.1 +2.0000 (no interval: one seed of 3)" in text  # the t claims too
+    assert text.count("(on 1 of 3 seeds)") == 1 and text.count("one seed of 3)") == 2
+    one = {0: {n: r for n, r in data[0].items()}}
+    assert "of 1 seeds" not in markdown(build_summary(CFG, one, None))
+
+
 def test_old_results_json_reads_as_one_seed(tmp_path: Path) -> None:
     """A results.json of an older forgevla (raw results under "methods", no counts, no per_seed) still
     makes a report: per-task counts come from the rates, the wall time from experiment.log."""
