@@ -183,7 +183,7 @@ def test_a_claim_on_fewer_seeds_than_the_grid_says_so() -> None:
     assert "forgevla - fedavg +50.0 pts [+" in text  # three seeds: no label
     assert "centralized - fedprox-0.1 +2.0000 (no interval: one seed of 3)" in text  # the t claims too
     assert text.count("(on 1 of 3 seeds)") == 1 and text.count("one seed of 3)") == 2
-    one = {0: {n: r for n, r in data[0].items()}}
+    one = {0: data[0]}
     assert "of 1 seeds" not in markdown(build_summary(CFG, one, None))
 
 
