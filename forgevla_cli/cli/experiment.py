@@ -125,7 +125,8 @@ def run_command(config: Path, out: Path, only: str | None, threads: int, seed: i
 def report_command(dirs: tuple[Path, ...], out: Path | None) -> None:
     """Write each run folder's RESULTS.md again from its results.json alone (no checkpoints needed; a
     results.json file may stand for its folder), and print the report (several DIRs: one combined
-    markdown, a section per grid; --out FILE writes that combined markdown to FILE)."""
+    markdown, a section per grid; --out FILE writes that combined markdown to FILE). A grid whose seeds
+    still run (no results.json yet) reports the rows its seed folders have finished, marked partial."""
     from forgevla_cli.experiment.report import regenerate
 
     click.echo(regenerate(list(dirs), out), nl=False)

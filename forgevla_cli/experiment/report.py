@@ -238,7 +238,7 @@ def _per_seed_lines(summary: dict[str, Any], h: str) -> list[str]:
 
 def _claim_lines(summary: dict[str, Any], h: str) -> list[str]:
     lines: list[str] = []
-    n = len(summary["seeds"])
+    n = len(summary["partial"]) if summary.get("partial") else len(summary["seeds"])
     if summary["claims"]:
         lines += ["", f"{h} Claims", ""]
         lines += [
@@ -325,6 +325,7 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
         "",
         _run_line(summary.get("run")),
         "",
+        *_partial_line(summary),
     ]
     methods = summary["methods"]
     lines += _table_lines(cfg, methods, h2)
@@ -451,9 +452,12 @@ def write_report(
 def load_summary(path: Path) -> dict[str, Any]:
     """A run folder's (or a results.json file's) summary, derived afresh from its per-seed results; a
     results.json of an older forgevla (one seed, ``methods`` holding the raw results) reads as one seed,
-    its wall time from the experiment.log beside it where there is one."""
+    its wall time from the experiment.log beside it where there is one. A grid folder without a
+    results.json yet (its seeds still running) gives the partial summary of what its seeds hold."""
     from forgevla_cli.errors import ForgevlaError
 
+    if path.is_dir() and not (path / "results.json").exists() and (path / "config.json").exists():
+        return partial_summary(path)
     file = path / "results.json" if path.is_dir() else path
     try:
         data = json.loads(file.read_text())
@@ -468,6 +472,60 @@ def load_summary(path: Path) -> dict[str, Any]:
         return build_summary(cfg, per_seed, run)
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:  # a file a run did not write
         raise ForgevlaError(f"{file}: not an experiment's results.json ({type(err).__name__}: {err})") from err
+
+
+def partial_summary(folder: Path) -> dict[str, Any]:
+    """A running grid's summary from its seed folders' results.json files (each one written when that
+    seed's row finished), marked partial with the rows each seed holds, so a report can be read, and
+    compared, before the grid's command writes the final one. Only the config's seeds are read."""
+    from forgevla_cli.errors import ForgevlaError
+
+    try:
+        cfg = config_from_dict(json.loads((folder / "config.json").read_text()))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise ForgevlaError(
+            f"{folder / 'config.json'}: not an experiment's config ({type(err).__name__}: {err})"
+        ) from err
+    per_seed: PerSeed = {}
+    walls: list[float] = []
+    machine = None
+    for seed in cfg.seed_list:
+        file = folder / f"seed-{seed}" / "results.json"
+        if not file.exists():
+            continue
+        try:
+            data = json.loads(file.read_text())
+            rows = data["per_seed"][str(seed)]
+            if not isinstance(rows, dict):
+                raise TypeError("per_seed rows are not a mapping")
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ForgevlaError(f"{file}: not seed {seed}'s results ({type(err).__name__}: {err})") from err
+        if rows:
+            per_seed[seed] = rows
+            machine = (data.get("run") or {}).get("machine") or machine
+        log = file.parent / "experiment.log"
+        wall = wall_time(log.read_text())["wall_s"] if log.exists() else None
+        if wall is not None:
+            walls.append(wall)
+    if not per_seed:
+        raise ForgevlaError(f"{folder}: no results.json, and no seed folder holds a finished row yet")
+    run = {"wall_s": None, "seeds_wall_s": sum(walls) if walls else None, "machine": machine}
+    summary = build_summary(cfg, per_seed, run)
+    summary["partial"] = {str(s): sorted(per_seed.get(s, {})) for s in cfg.seed_list}
+    return summary
+
+
+def _partial_line(summary: dict[str, Any]) -> list[str]:
+    """What a partial report holds, per seed, so it is not read as the grid's."""
+    rows = summary.get("partial")
+    if not rows:
+        return []
+    held = "; ".join(f"seed {s}: {', '.join(r) if r else 'none yet'}" for s, r in rows.items())
+    return [
+        f"**Partial**: written from the seed folders while the grid runs ({held}); the grid's command "
+        "writes its report when every seed holds the rows.",
+        "",
+    ]
 
 
 def regenerate(paths: list[Path], out: Path | None) -> str:

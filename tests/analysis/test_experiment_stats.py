@@ -409,3 +409,36 @@ def test_rounds_mean_over_seeds_keeps_the_rounds_order() -> None:
     (row,) = _mean_rounds(seeds)
     assert list(row) == ["round", *keys]
     assert [row[k] for k in keys] == [float(i + 1) for i in range(len(keys))]
+
+
+def test_a_running_grid_reports_what_its_seeds_hold(tmp_path: Path) -> None:
+    """`forgevla experiment report` on a grid whose seeds still run (no results.json yet): the report of
+    the rows each seed folder has finished, marked partial, its claims labelled with their seeds."""
+    import json
+    from dataclasses import asdict
+
+    from forgevla_cli.errors import ForgevlaError
+    from forgevla_cli.experiment.report import build_summary, regenerate
+
+    grid = tmp_path / "grid"
+    grid.mkdir()
+    (grid / "config.json").write_text(json.dumps(asdict(CFG)))
+    with pytest.raises(ForgevlaError, match="no seed folder holds a finished row"):
+        load_summary(grid)
+    data = per_seed()
+    held = {0: data[0], 1: {"fedavg": data[1]["fedavg"], "forgevla": data[1]["forgevla"]}}
+    for seed, rows in held.items():
+        (grid / f"seed-{seed}").mkdir()
+        summary = build_summary(CFG.for_seed(seed), {seed: rows}, None)
+        (grid / f"seed-{seed}" / "results.json").write_text(json.dumps(summary))
+    summary = load_summary(grid)
+    assert summary["seeds"] == [0, 1] and summary["methods"]["forgevla"]["seeds"] == [0, 1]
+    assert summary["partial"]["2"] == [] and summary["partial"]["1"] == ["fedavg", "forgevla"]
+    text = regenerate([grid], None)
+    assert (grid / "RESULTS.md").read_text() == text and not (grid / "results.json").exists()
+    assert "**Partial**" in text and "seed 1: fedavg, forgevla; seed 2: none yet" in text
+    assert "forgevla - fedavg +50.0 pts [" in text and "(on 2 of 3 seeds)" in text
+    assert "fedavg - fedprox-0.1 +50.0 pts [" in text and "(on 1 of 3 seeds)" in text
+    (grid / "seed-1" / "results.json").write_text('{"per_seed": {"0": {}}}')  # another seed's rows
+    with pytest.raises(ForgevlaError, match=r"seed-1/results.json: not seed 1's results"):
+        load_summary(grid)
