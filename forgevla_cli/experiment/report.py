@@ -475,9 +475,10 @@ def load_summary(path: Path) -> dict[str, Any]:
 
 
 def partial_summary(folder: Path) -> dict[str, Any]:
-    """A running grid's summary from its seed folders' results.json files (each one written when that
-    seed's row finished), marked partial with the rows each seed holds, so a report can be read, and
-    compared, before the grid's command writes the final one. Only the config's seeds are read."""
+    """A running grid's summary from what its seed folders hold: each finished row's
+    ``seed-N/methods/NAME/result.json`` (written when the row ends; the seed's own results.json waits for
+    the end of its invocation), marked partial with the rows each seed holds, so a report can be read and
+    compared before the grid's command writes the final one. Only the config's seeds and rows are read."""
     from forgevla_cli.errors import ForgevlaError
 
     try:
@@ -488,28 +489,29 @@ def partial_summary(folder: Path) -> dict[str, Any]:
         ) from err
     per_seed: PerSeed = {}
     walls: list[float] = []
-    machine = None
     for seed in cfg.seed_list:
-        file = folder / f"seed-{seed}" / "results.json"
-        if not file.exists():
-            continue
-        try:
-            data = json.loads(file.read_text())
-            rows = data["per_seed"][str(seed)]
-            if not isinstance(rows, dict):
-                raise TypeError("per_seed rows are not a mapping")
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise ForgevlaError(f"{file}: not seed {seed}'s results ({type(err).__name__}: {err})") from err
+        seed_dir = folder / f"seed-{seed}"
+        rows: dict[str, Any] = {}
+        for method in cfg.for_seed(seed).grid():
+            file = seed_dir / "methods" / method.name / "result.json"
+            if not file.exists():
+                continue
+            try:
+                row = json.loads(file.read_text())
+                if not isinstance(row, dict):
+                    raise TypeError("not a mapping")
+            except (OSError, ValueError, TypeError) as err:
+                raise ForgevlaError(f"{file}: not a finished row's result ({type(err).__name__}: {err})") from err
+            rows[method.name] = row
         if rows:
             per_seed[seed] = rows
-            machine = (data.get("run") or {}).get("machine") or machine
-        log = file.parent / "experiment.log"
+        log = seed_dir / "experiment.log"
         wall = wall_time(log.read_text())["wall_s"] if log.exists() else None
         if wall is not None:
             walls.append(wall)
     if not per_seed:
         raise ForgevlaError(f"{folder}: no results.json, and no seed folder holds a finished row yet")
-    run = {"wall_s": None, "seeds_wall_s": sum(walls) if walls else None, "machine": machine}
+    run = {"wall_s": None, "seeds_wall_s": sum(walls) if walls else None}
     summary = build_summary(cfg, per_seed, run)
     summary["partial"] = {str(s): sorted(per_seed.get(s, {})) for s in cfg.seed_list}
     return summary

@@ -418,7 +418,7 @@ def test_a_running_grid_reports_what_its_seeds_hold(tmp_path: Path) -> None:
     from dataclasses import asdict
 
     from forgevla_cli.errors import ForgevlaError
-    from forgevla_cli.experiment.report import build_summary, regenerate
+    from forgevla_cli.experiment.report import regenerate
 
     grid = tmp_path / "grid"
     grid.mkdir()
@@ -426,19 +426,21 @@ def test_a_running_grid_reports_what_its_seeds_hold(tmp_path: Path) -> None:
     with pytest.raises(ForgevlaError, match="no seed folder holds a finished row"):
         load_summary(grid)
     data = per_seed()
+    data[0]["stray"] = data[0]["fedavg"]  # a folder no row of the config names is not read
     held = {0: data[0], 1: {"fedavg": data[1]["fedavg"], "forgevla": data[1]["forgevla"]}}
     for seed, rows in held.items():
-        (grid / f"seed-{seed}").mkdir()
-        summary = build_summary(CFG.for_seed(seed), {seed: rows}, None)
-        (grid / f"seed-{seed}" / "results.json").write_text(json.dumps(summary))
+        for name, row in rows.items():
+            (grid / f"seed-{seed}" / "methods" / name).mkdir(parents=True)
+            (grid / f"seed-{seed}" / "methods" / name / "result.json").write_text(json.dumps(row))
     summary = load_summary(grid)
     assert summary["seeds"] == [0, 1] and summary["methods"]["forgevla"]["seeds"] == [0, 1]
     assert summary["partial"]["2"] == [] and summary["partial"]["1"] == ["fedavg", "forgevla"]
+    assert "stray" not in summary["methods"]
     text = regenerate([grid], None)
     assert (grid / "RESULTS.md").read_text() == text and not (grid / "results.json").exists()
     assert "**Partial**" in text and "seed 1: fedavg, forgevla; seed 2: none yet" in text
     assert "forgevla - fedavg +50.0 pts [" in text and "(on 2 of 3 seeds)" in text
     assert "fedavg - fedprox-0.1 +50.0 pts [" in text and "(on 1 of 3 seeds)" in text
-    (grid / "seed-1" / "results.json").write_text('{"per_seed": {"0": {}}}')  # another seed's rows
-    with pytest.raises(ForgevlaError, match=r"seed-1/results.json: not seed 1's results"):
+    (grid / "seed-1" / "methods" / "fedavg" / "result.json").write_text('{"per_task": [')  # cut short
+    with pytest.raises(ForgevlaError, match=r"seed-1/methods/fedavg/result.json: not a finished row"):
         load_summary(grid)
