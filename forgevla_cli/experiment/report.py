@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
-from forgevla_cli.experiment.runlog import wall_time
+from forgevla_cli.experiment.runlog import logs_wall_s, wall_time
 from forgevla_cli.experiment.summary import PerSeed, claims, headline, summarize
 from forgevla_cli.fsutil import atomic_write_bytes, atomic_write_json
 
@@ -474,6 +474,27 @@ def load_summary(path: Path) -> dict[str, Any]:
         raise ForgevlaError(f"{file}: not an experiment's results.json ({type(err).__name__}: {err})") from err
 
 
+def finished_rows(cfg: ExperimentConfig, folder: Path) -> dict[str, Any]:
+    """The rows one seed's folder has finished: each ``methods/NAME/result.json`` of the config's grid
+    (written when the row ends), read only for the config's method names, so no directory listing
+    becomes a name; a file that is not a row's result is named in the error."""
+    from forgevla_cli.errors import ForgevlaError
+
+    rows: dict[str, Any] = {}
+    for method in cfg.grid():
+        file = folder / "methods" / method.name / "result.json"
+        if not file.exists():
+            continue
+        try:
+            row = json.loads(file.read_text())
+            if not isinstance(row, dict):
+                raise TypeError("not a mapping")
+        except (OSError, ValueError, TypeError) as err:
+            raise ForgevlaError(f"{file}: not a finished row's result ({type(err).__name__}: {err})") from err
+        rows[method.name] = row
+    return rows
+
+
 def partial_summary(folder: Path) -> dict[str, Any]:
     """A running grid's summary from what its seed folders hold: each finished row's
     ``seed-N/methods/NAME/result.json`` (written when the row ends; the seed's own results.json waits for
@@ -488,30 +509,14 @@ def partial_summary(folder: Path) -> dict[str, Any]:
             f"{folder / 'config.json'}: not an experiment's config ({type(err).__name__}: {err})"
         ) from err
     per_seed: PerSeed = {}
-    walls: list[float] = []
     for seed in cfg.seed_list:
-        seed_dir = folder / f"seed-{seed}"
-        rows: dict[str, Any] = {}
-        for method in cfg.for_seed(seed).grid():
-            file = seed_dir / "methods" / method.name / "result.json"
-            if not file.exists():
-                continue
-            try:
-                row = json.loads(file.read_text())
-                if not isinstance(row, dict):
-                    raise TypeError("not a mapping")
-            except (OSError, ValueError, TypeError) as err:
-                raise ForgevlaError(f"{file}: not a finished row's result ({type(err).__name__}: {err})") from err
-            rows[method.name] = row
+        rows = finished_rows(cfg.for_seed(seed), folder / f"seed-{seed}")
         if rows:
             per_seed[seed] = rows
-        log = seed_dir / "experiment.log"
-        wall = wall_time(log.read_text())["wall_s"] if log.exists() else None
-        if wall is not None:
-            walls.append(wall)
     if not per_seed:
         raise ForgevlaError(f"{folder}: no results.json, and no seed folder holds a finished row yet")
-    run = {"wall_s": None, "seeds_wall_s": sum(walls) if walls else None}
+    logs = (folder / f"seed-{seed}" / "experiment.log" for seed in cfg.seed_list)
+    run = {"wall_s": None, "seeds_wall_s": logs_wall_s(logs)}
     summary = build_summary(cfg, per_seed, run)
     summary["partial"] = {str(s): sorted(per_seed.get(s, {})) for s in cfg.seed_list}
     return summary

@@ -4,7 +4,9 @@ timestamps, and the machine a grid ran on (what the report states beside its fig
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 
 STARTED = "run started"
@@ -47,6 +49,14 @@ def wall_time(log: str) -> dict[str, Any]:
         "finished": spans[-1][-1].strftime("%Y-%m-%d %H:%M"),
         "torch_threads": threads,
     }
+
+
+def logs_wall_s(logs: Iterable[Path]) -> float | None:
+    """Several logs' wall times summed (a grid's seeds: each seed folder's log holds every invocation
+    that ran it, the per-seed processes' too, which the grid's log does not see); None when none
+    logged a time."""
+    times = [w for log in logs if log.exists() and (w := wall_time(log.read_text())["wall_s"]) is not None]
+    return sum(times) if times else None
 
 
 def round_seconds(log: str, method: str, rounds: int) -> float | None:

@@ -145,13 +145,9 @@ class Experiment:
             init = self.make_init()
             for method in grid:
                 self.run_method(method, init)
-        from forgevla_cli.experiment.report import write_report
+        from forgevla_cli.experiment.report import finished_rows, write_report
 
-        results = {
-            m.name: json.loads((self.method_dir(m) / "result.json").read_text())
-            for m in self.cfg.grid()
-            if (self.method_dir(m) / "result.json").exists()
-        }
+        results = finished_rows(self.cfg, self.out)
         summary = write_report(self.cfg, self.out, {self.cfg.seed: results}, run_info(self.out))
         self.log(f"done: {self.out / 'results.json'}, {self.out / 'RESULTS.md'}")
         return summary

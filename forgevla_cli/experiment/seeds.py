@@ -17,7 +17,7 @@ from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import ExperimentConfig
-from forgevla_cli.experiment.runlog import started, wall_time
+from forgevla_cli.experiment.runlog import logs_wall_s, started
 from forgevla_cli.experiment.runner import Experiment, check_folder_config, run_info, run_locked
 
 
@@ -99,17 +99,6 @@ class SeedGrid:
             exp = Experiment(self.cfg.for_seed(seed), seed_folder(self.out, seed), self._seed_log(seed), shared)
             per_seed[seed] = exp.run(only)["per_seed"][str(seed)]
         self.log(f"done: {self.out / 'results.json'}, {self.out / 'RESULTS.md'}")
-        run = run_info(self.out) | {"seeds_wall_s": seeds_wall_s(self.out, seeds)}
+        logs = (seed_folder(self.out, s) / "experiment.log" for s in seeds)
+        run = run_info(self.out) | {"seeds_wall_s": logs_wall_s(logs)}
         return write_report(self.cfg, self.out, per_seed, run)
-
-
-def seeds_wall_s(out: Path, seeds: tuple[int, ...]) -> float | None:
-    """The seeds' own wall times summed (each seed folder's log holds every invocation that ran it, the
-    per-seed processes' too, which the grid's log does not see); None when no seed logged a time."""
-    times = []
-    for seed in seeds:
-        log = seed_folder(out, seed) / "experiment.log"
-        wall = wall_time(log.read_text())["wall_s"] if log.exists() else None
-        if wall is not None:
-            times.append(wall)
-    return sum(times) if times else None

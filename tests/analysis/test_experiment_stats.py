@@ -223,6 +223,18 @@ def test_wall_time_skips_the_gap_between_invocations() -> None:
     assert wall_time("")["wall_s"] is None
 
 
+def test_seed_logs_wall_times_add_up(tmp_path: Path) -> None:
+    """A grid's time is its seed logs' times summed; a seed with no log yet or no timestamp adds nothing."""
+    from forgevla_cli.experiment.runlog import logs_wall_s
+
+    one, two, empty = tmp_path / "a.log", tmp_path / "b.log", tmp_path / "c.log"
+    one.write_text("2026-01-01 10:00:00 run started: seed 0\n2026-01-01 10:02:00 done\n")
+    two.write_text("2026-01-01 11:00:00 run started: seed 1\n2026-01-01 11:00:30 done\n")
+    empty.write_text("no stamp here\n")
+    assert logs_wall_s([one, two, empty, tmp_path / "missing.log"]) == 150.0
+    assert logs_wall_s([empty, tmp_path / "missing.log"]) is None
+
+
 def test_torch_threads_of_each_invocation() -> None:
     """A grid resumed on another thread count says so; a log from before the count was recorded says
     the figure is the last invocation's."""
