@@ -49,6 +49,10 @@ NO_TASK = "(no instruction)"
 """The LeRobot task of an episode without an instruction (an archive not yet annotated): LeRobot needs
 a task_index on every frame; forgevla's own ``task`` column stays empty for such an episode."""
 MAX_INFO_BYTES = 16 * 1024 * 1024
+MIN_FPS = 0.001
+MAX_FPS = 10_000.0
+"""The frame rates a dataset may declare (forgevla's own may also say 0, unknown): beyond them a rate is
+a typo or a forged file, and every timestamp LeRobot derives from it would be nonsense."""
 IMAGE_STRUCT = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 """How LeRobot (through Hugging Face ``datasets.Image``) stores an image feature."""
 STAT_KEYS = ("min", "max", "mean", "std", "count")

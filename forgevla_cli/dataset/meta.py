@@ -58,9 +58,19 @@ def _dims_problem(info: dict[str, Any]) -> str | None:
 
 
 def _fps_problem(info: dict[str, Any]) -> str | None:
+    """A frame rate in a sane range; 0 (unknown) only in forgevla's own layouts, whose frame times are the
+    log's, never in another writer's, where every timestamp is frame_index / fps."""
     fps = info.get("fps")
-    ok = isinstance(fps, int | float) and not isinstance(fps, bool) and math.isfinite(fps) and fps >= 0
-    return None if ok else f"'fps' must be a finite number >= 0, not {fps!r}"
+    own = info.get("format") == fmt.FORMAT_NAME
+    if (
+        isinstance(fps, int | float)
+        and not isinstance(fps, bool)
+        and math.isfinite(fps)
+        and ((fps == 0 and own) or fmt.MIN_FPS <= fps <= fmt.MAX_FPS)
+    ):
+        return None
+    unknown = " (or 0: not known)" if own else ""
+    return f"'fps' must be a number of frames/s in {fmt.MIN_FPS:g}..{fmt.MAX_FPS:g}{unknown}, not {fps!r}"
 
 
 def _instructions_problem(info: dict[str, Any]) -> str | None:
@@ -392,13 +402,18 @@ def read_manifest(root: Path, info: dict[str, Any]) -> list[dict[str, Any]]:
     path = files[0] if len(files) == 1 else root / fmt.EPISODES_DIR
     table = pa.concat_tables([_read_parquet(f) for f in files], promote_options="permissive")
     _check_columns(path, table, fmt.EPISODES_SCHEMA if layout == "v3" else _lerobot_schema())
-    tasks = read_tasks(root) if layout == "lerobot" else []
-    identity = _dataset_identity(root, info) if layout == "lerobot" else ""
+    if table.num_rows and not (root / fmt.TASKS).exists():
+        raise DatasetError(f"{root / fmt.TASKS}: missing, and the episodes table names the tasks of its episodes")
+    tasks = read_tasks(root)
     rows = table.to_pylist()
     end = 0
     for i, row in enumerate(rows):
+        named = [t for t in row.get("tasks") or [] if t not in tasks]
+        if named:
+            raise DatasetError(f"{path}: row {i}: episode {row.get('episode_index')!r} has task {named[0]!r}, "
+                               f"which {root / fmt.TASKS} does not hold")  # fmt: skip
         if layout == "lerobot":
-            row.update(_foreign_fields(root, info, row, tasks, identity))
+            row.update(_foreign_fields(root, info, row, tasks))
         try:
             row["data_file"] = fill_data_path(info["data_path"], row["data/chunk_index"], row["data/file_index"])
         except (TypeError, ValueError):
@@ -435,21 +450,10 @@ def _lerobot_schema() -> pa.Schema:
     return pa.schema([fmt.EPISODES_SCHEMA.field(n) for n in LEROBOT_COLUMNS])
 
 
-def _dataset_identity(root: Path, info: dict[str, Any]) -> str:
-    """A checksum of another writer's metadata (info.json, tasks, episodes table): with the episode index
-    it names an episode, so that ingesting the dataset again skips what was ingested."""
-    import hashlib
-
-    h = hashlib.sha256(json.dumps({k: v for k, v in info.items() if k != "layout"}, sort_keys=True).encode())
-    for p in [root / fmt.TASKS, *episode_files(root)]:
-        if p.exists():
-            h.update(p.read_bytes())
-    return h.hexdigest()
-
-
-def _foreign_fields(
-    root: Path, info: dict[str, Any], row: dict[str, Any], tasks: list[str], identity: str
-) -> dict[str, Any]:
+def _foreign_fields(root: Path, info: dict[str, Any], row: dict[str, Any], tasks: list[str]) -> dict[str, Any]:
+    """forgevla's fields of another writer's episode. Its ``source_sha256`` names the episode by its folder
+    and index only, a stand-in until its content is read: ``forgevla ingest`` records the content's
+    checksum (:func:`~forgevla_cli.dataset.verify.episode_sha256`) instead."""
     import hashlib
 
     instructions = [t for t in tasks if t != fmt.NO_TASK]
@@ -461,7 +465,7 @@ def _foreign_fields(
     span = round((length - 1) / fps * 1e9) if fps > 0 else 0
     return {
         "source": str(root),
-        "source_sha256": hashlib.sha256(f"{identity}:{row.get('episode_index')}".encode()).hexdigest(),
+        "source_sha256": hashlib.sha256(f"lerobot-episode:{root}:{row.get('episode_index')}".encode()).hexdigest(),
         "segment": f"episode-{row.get('episode_index')}",
         "start_ns": 0,
         "end_ns": span,

@@ -16,11 +16,15 @@ import pyarrow.parquet as pq
 
 from forgevla_cli.dataset import format as fmt
 from forgevla_cli.dataset.meta import data_path, looks_like_dataset, read_info, read_manifest
+from forgevla_cli.dataset.verify import finite_problem, frames_problem, image_header, timestamps_problem
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.imaging import DecodeError, decode_image
 
 TIMESTAMP_TOLERANCE_S = 1e-4
 """LeRobot's own tolerance (``tolerance_s``) between a timestamp and frame_index / fps."""
+MAX_TIMESTAMP_S = 9e9
+"""LeRobot's timestamps are seconds from the episode's start; beyond ~285 years they would not fit in int64
+nanoseconds."""
 
 
 def _decode_all(path: Path, frames: list[bytes]) -> npt.NDArray[np.uint8]:
@@ -73,8 +77,13 @@ def fixed_vectors(table: pa.Table, name: str, width: int | None = None) -> npt.N
     """A vector column (state, action: a fixed-size list, or a list of ``width`` items) as T x width."""
     col = table.column(name).combine_chunks()
     if pa.types.is_fixed_size_list(col.type):
+        if width is not None and col.type.list_size != width:
+            raise DatasetError(f"column {name!r} holds {col.type.list_size}-D vectors, the metadata declares {width}")
         width = col.type.list_size
-    values = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
+    if col.null_count:
+        raise DatasetError(f"column {name!r} has an empty (null) vector")
+    with np.errstate(over="ignore"):  # a float64 beyond float32's range is infinite, then refused as such
+        values = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
     if width is None or values.size != len(col) * width:
         raise DatasetError(f"column {name!r} does not hold {width}-D vectors")
     return values.reshape(-1, width)
@@ -157,6 +166,10 @@ class Dataset:
             names += ["timestamp", "frame_index"]
         else:
             names += ["timestamp", "frame_index", "episode_index"]
+        declared = self.info.get("features") if self.layout != "legacy" else None
+        for name, ft in (declared or {}).items():
+            if isinstance(ft, dict) and ft.get("dtype") != "video" and name not in schema.names:
+                return f"lacks column {name!r}, a feature {self.root / fmt.INFO} declares"
         for name in names:
             if name not in schema.names:
                 return f"lacks column {name!r}"
@@ -229,6 +242,15 @@ class Dataset:
             actions = fixed_vectors(table, fmt.ACTION, int(self.info["action_dim"]))
         except DatasetError as err:
             raise DatasetError(f"{path}: episode {index}: {err}") from err
+        times = self._times(table, row)
+        problem = (
+            timestamps_problem(times)
+            or finite_problem(fmt.ACTION, actions)
+            or (None if states is None else finite_problem(fmt.STATE, states))
+            or self._frames_problem(images)
+        )
+        if problem:
+            raise DatasetError(f"{path}: episode {index}: {problem}")
         task_index = row["task_index"]
         return EpisodeRecord(
             index=int(row["episode_index"]),
@@ -236,7 +258,7 @@ class Dataset:
             encoded_images=images,
             actions=actions,
             states=states,
-            timestamps=self._times(table, row),
+            timestamps=times,
             task=row["task"],
             task_index=None if task_index is None or task_index < 0 else int(task_index),
             task_confidence=row["task_confidence"],
@@ -244,15 +266,45 @@ class Dataset:
             segment=row["segment"],
         )
 
+    def _frames_problem(self, images: dict[str, list[bytes]]) -> str | None:
+        """Whether each camera's stored frames are what info.json declares: size and, in forgevla's layouts,
+        codec (another writer declares none: its frames need only agree with each other); another writer's
+        declared channels too, since LeRobot's reader returns the channels a frame has."""
+        for cam, frames in images.items():
+            c = self.info["cameras"][cam]
+            if c.get("video"):
+                continue  # decoded from the video file and stored as PNG here: nothing declared to contradict
+            codec = None if self.layout == "lerobot" else c["codec"]
+            channels = None
+            if self.layout == "lerobot":
+                shape = self.info["features"][fmt.IMAGE_PREFIX + cam].get("shape")
+                channels = int(shape[2])
+            problem = frames_problem(cam, frames, codec, int(c["height"]), int(c["width"]), channels)
+            if problem:
+                return f"{problem} ({self.root / fmt.INFO})"
+        return None
+
+    def codec(self, camera: str, frames: list[bytes]) -> str:
+        """The codec of a camera's stored frames: as declared (forgevla's layouts), else sniffed from the
+        first frame (another writer's, whose frames :meth:`episode` checked to agree)."""
+        if self.layout != "lerobot" or not frames:
+            return str(self.info["cameras"][camera]["codec"])
+        head = image_header(frames[0])
+        return head[0] if head is not None else str(self.info["cameras"][camera]["codec"])
+
     def _times(self, table: pa.Table, row: dict[str, Any]) -> npt.NDArray[np.int64]:
         """Each frame's time in nanoseconds: the source log's (forgevla's), else LeRobot's timestamp."""
+        where = f"{self.data_path(row)}: episode {row['episode_index']}"
+        for name in ("timestamp", "frame_index", fmt.LOG_TIME):
+            if name in table.column_names and table.column(name).null_count:
+                raise DatasetError(f"{where}: column {name!r} has an empty (null) value")
         if self.layout == "legacy":
             return table.column("timestamp").to_numpy().astype(np.int64)
         if fmt.LOG_TIME in table.column_names:
             return table.column(fmt.LOG_TIME).to_numpy().astype(np.int64)
         seconds = table.column("timestamp").to_numpy().astype(np.float64)
-        if not np.isfinite(seconds).all():
-            raise DatasetError(f"{self.data_path(row)}: episode {row['episode_index']} has a non-finite timestamp")
+        if not (np.isfinite(seconds).all() and np.abs(seconds).max(initial=0.0) <= MAX_TIMESTAMP_S):
+            raise DatasetError(f"{where}: a timestamp is not a finite number of seconds below {MAX_TIMESTAMP_S:g}")
         frames = table.column("frame_index").to_numpy().astype(np.float64)
         if self.fps > 0 and np.abs(seconds - frames / self.fps).max(initial=0.0) <= TIMESTAMP_TOLERANCE_S:
             seconds = frames / self.fps  # on LeRobot's grid: exact, not float32's rounding of it

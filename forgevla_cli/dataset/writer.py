@@ -27,6 +27,7 @@ import pyarrow.parquet as pq
 from forgevla_cli.dataset import format as fmt
 from forgevla_cli.dataset.episode import Episode
 from forgevla_cli.dataset.meta import holds_data, read_info, read_manifest, read_tasks
+from forgevla_cli.dataset.verify import finite_problem, timestamps_problem
 from forgevla_cli.errors import DatasetError, ForgevlaError
 from forgevla_cli.fsutil import (
     atomic_write_json,
@@ -98,16 +99,40 @@ def image_stats(frames: list[bytes]) -> dict[str, Any]:
     return {**shaped, "count": [len(picks)]}
 
 
-def stage_episode(staging: Path, ep: Episode) -> StagedEpisode:
+def episode_problem(ep: Episode) -> str | None:
+    """What no file may hold, whatever the episode came from: frame times that go back, non-finite states
+    or actions, arrays of other lengths than the episode."""
+    n = int(ep.timestamps.size)
+    lengths = [ep.actions.shape[0], *(() if ep.states is None else (ep.states.shape[0],))]
+    lengths += [len(frames) for frames in ep.images.values()]
+    if n == 0 or any(k != n for k in lengths):
+        return f"{n} frame times but {lengths} actions, states and frames"
+    return (
+        timestamps_problem(ep.timestamps)
+        or finite_problem(fmt.ACTION, ep.actions)
+        or (None if ep.states is None else finite_problem(fmt.STATE, ep.states))
+    )
+
+
+def stage_episode(staging: Path, ep: Episode, where: str | None = None) -> StagedEpisode:
     """Write one episode's frames into ``staging`` (any process may do this; the writer commits it), and
-    its statistics (the decoding for the image statistics runs here, in the worker)."""
+    its statistics (the decoding for the image statistics runs here, in the worker). An episode that fails
+    :func:`episode_problem` is a :class:`DatasetError` beginning with ``where`` (the file and the episode;
+    its segment when not given), and nothing is written."""
+    where = where or f"episode {ep.segment or '0'}"
+    problem = episode_problem(ep)
+    if problem:
+        raise DatasetError(f"{where}: {problem}")
     n = int(ep.timestamps.size)
     cameras = list(ep.images)
     state_dim = None if ep.states is None else int(ep.states.shape[1])
     schema = fmt.staged_schema(cameras, int(ep.actions.shape[1]), state_dim)
     columns: list[Any] = [pa.array(np.arange(n, dtype=np.int64)), pa.array(ep.timestamps.astype(np.int64))]
     columns += [pa.array(ep.images[cam], type=pa.binary()) for cam in cameras]
-    stats = {fmt.IMAGE_PREFIX + cam: image_stats(ep.images[cam]) for cam in cameras}
+    try:
+        stats = {fmt.IMAGE_PREFIX + cam: image_stats(ep.images[cam]) for cam in cameras}
+    except DatasetError as err:
+        raise DatasetError(f"{where}: {err}") from err
     if ep.states is not None:
         columns.append(_fixed_list(ep.states))
         stats[fmt.STATE] = vector_stats(ep.states)
@@ -124,7 +149,8 @@ def stage_episode(staging: Path, ep: Episode) -> StagedEpisode:
         path.unlink(missing_ok=True)
         raise
     stamps = ep.timestamps
-    fps = float(1e9 / np.median(np.diff(stamps))) if stamps.size > 1 else 0.0
+    step = float(np.median(np.diff(stamps))) if stamps.size > 1 else 0.0
+    fps = 1e9 / step if step > 0 else 0.0  # frames of one instant say nothing of the rate
     return StagedEpisode(
         path=path,
         length=n,
@@ -153,7 +179,7 @@ def stage_existing(ds: Dataset, ep: EpisodeRecord, staging: Path, task: str | No
     cams = ds.info["cameras"]
     stored = Episode(
         ep.encoded_images,
-        {c: cams[c]["codec"] for c in ep.encoded_images},
+        {c: ds.codec(c, frames) for c, frames in ep.encoded_images.items()},
         {c: (cams[c]["height"], cams[c]["width"]) for c in ep.encoded_images},
         ep.actions,
         ep.states,
@@ -161,10 +187,13 @@ def stage_existing(ds: Dataset, ep: EpisodeRecord, staging: Path, task: str | No
         ep.segment,
         task,
     )
-    try:
-        staged = stage_episode(staging, stored)
-    except DatasetError as err:
-        raise DatasetError(f"{ds.root}: episode {ep.index}: {err}") from err
+    staged = stage_episode(staging, stored, f"{ds.root}: episode {ep.index}")
+    if ds.fps > 0 and staged.fps > 0 and abs(staged.fps / ds.fps - 1) > FPS_TOLERANCE:
+        staged.path.unlink(missing_ok=True)
+        raise DatasetError(
+            f"{ep.path}: episode {ep.index}: its frame times say {staged.fps:g} frames/s, "
+            f"{ds.root / fmt.INFO} declares fps {ds.fps:g}"
+        )
     fps = ds.fps or staged.fps
     return StagedEpisode(**{**staged.__dict__, "fps": fps})
 
@@ -284,6 +313,11 @@ class DatasetWriter:
 
     def _new_info(self, ep: StagedEpisode) -> dict[str, Any]:
         fps = self.fps or ep.fps
+        if fps and not fmt.MIN_FPS <= fps <= fmt.MAX_FPS:
+            raise DatasetError(
+                f"{self.root}: a frame rate of {fps:g} per second is outside {fmt.MIN_FPS:g}..{fmt.MAX_FPS:g} "
+                "(give --rate)"
+            )
         return {
             "codebase_version": fmt.CODEBASE_VERSION,
             "robot_type": None,
@@ -355,8 +389,8 @@ class DatasetWriter:
         folders: set[Path] = set()
         results: list[list[int] | DatasetError] = []
         for source, sha256, staged in batch:
-            candidate = info if info is not None or not staged else self._new_info(staged[0])
             try:
+                candidate = info if info is not None or not staged else self._new_info(staged[0])
                 for ep in staged:
                     assert candidate is not None
                     self._check(candidate, source, ep)

@@ -92,8 +92,9 @@ BAD_INFO = [
     ({"action_dim": "2"}, None, "'action_dim' must be a positive integer, not '2'"),
     ({}, "action_dim", "'action_dim' must be a positive integer, not None"),
     ({"state_dim": 0}, None, "'state_dim' must be a positive integer or null, not 0"),
-    ({"fps": float("nan")}, None, "'fps' must be a finite number >= 0, not nan"),
-    ({"fps": -1}, None, "'fps' must be a finite number >= 0, not -1"),
+    ({"fps": float("nan")}, None, "'fps' must be a number of frames/s in 0.001..10000 (or 0: not known), not nan"),
+    ({"fps": -1}, None, "'fps' must be a number of frames/s in 0.001..10000 (or 0: not known), not -1"),
+    ({"fps": 1e300}, None, "'fps' must be a number of frames/s in 0.001..10000 (or 0: not known), not 1e+300"),
     ({"instructions": ["a", 3]}, None, "'instructions' must be a list of non-empty strings or null"),
     ({"instructions": ["a", "a"]}, None, "'instructions' lists an instruction twice"),
     ({"ingest": "yes"}, None, "'ingest' must be an object or null"),
@@ -196,7 +197,7 @@ def test_a_data_file_without_the_promised_columns_is_one_line(dataset: Path) -> 
     ds = open_dataset(dataset)
     with pytest.raises(DatasetError) as err:
         ds.episode(1)
-    assert str(err.value) == f"{path}: episode 1: lacks column 'action'"
+    assert str(err.value) == f"{path}: episode 1: lacks column 'action', a feature {dataset / fmt.INFO} declares"
 
 
 def test_a_refused_run_leaves_no_folder_no_lock_no_staging(tmp_path: Path, dataset: Path) -> None:
