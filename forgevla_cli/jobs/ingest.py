@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.dataset.reader import Dataset
+from forgevla_cli.dataset.verify import episode_sha256
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode, stage_existing
 from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError
 from forgevla_cli.fsutil import check_output_paths, hash_files
@@ -101,7 +102,7 @@ def _work(log: LogFile, options: ExtractOptions, staging: Path) -> Answer:
             return sha
         result = extract(log, options)
         result.sha256 = sha
-        staged = [stage_episode(staging, ep) for ep in result.episodes]
+        staged = [stage_episode(staging, ep, f"{log.path}: episode {ep.segment or '0'}") for ep in result.episodes]
         result.episodes = []
         return Extracted(result, staged)
     except ForgevlaError as err:
@@ -144,13 +145,12 @@ def ingest(
     if not logs and not any(len(ds) for ds in datasets):
         raise UsageError(f"no logs or episodes found under {', '.join(str(p) for p in inputs)}")
     with DatasetWriter(out, options.fingerprint(), fps=options.rate) as writer:
-        for ds in datasets:
-            for outcome in _ingest_dataset(ds, writer, drop_tasks):
-                report.files.append(outcome)
-                if on_file:
-                    on_file(outcome)
-                if outcome.status == "failed" and not keep_going:
-                    return report
+        for outcome in _ingest_datasets(datasets, writer, drop_tasks, keep_going):
+            report.files.append(outcome)
+            if on_file:
+                on_file(outcome)
+            if outcome.status == "failed" and not keep_going:
+                return report
         known = writer.sources
 
         def commit(batch: list[tuple[LogFile, Answer]]) -> list[FileOutcome]:
@@ -199,24 +199,83 @@ def _by_source(ds: Dataset) -> dict[str, list[int]]:
     return groups
 
 
-def _ingest_dataset(ds: Dataset, writer: DatasetWriter, drop_tasks: bool) -> Iterator[FileOutcome]:
-    """A dataset's episodes into ``writer``, one commit per source (skipped when already there)."""
-    for sha, indices in _by_source(ds).items():
-        source = ds.rows[indices[0]]["source"]
-        name = f"{ds.root}: {source}" if source != str(ds.root) else f"{ds.root}: episode {indices[0]}"
-        if writer.has_source(sha):
-            yield FileOutcome(name, "skipped")
+@dataclass
+class _DatasetSource:
+    """One source of an input dataset, read, verified and staged (or skipped, or failed: ``outcome``)."""
+
+    name: str
+    source: str
+    sha256: str
+    staged: list[StagedEpisode] = field(default_factory=list)
+    outcome: FileOutcome | None = None
+
+
+def _stage_source(
+    ds: Dataset, indices: list[int], writer: DatasetWriter, drop_tasks: bool, seen: set[str]
+) -> _DatasetSource:
+    """A source's episodes read (each verified by the reader) and staged. Another writer's episode is
+    known by its content (:func:`episode_sha256`), so a grown dataset adds only its new episodes and a
+    change to its metadata alone adds none."""
+    row = ds.rows[indices[0]]
+    source, sha = row["source"], row["source_sha256"]
+    name = f"{ds.root}: {source}" if source != str(ds.root) else f"{ds.root}: episode {row['episode_index']}"
+    work = _DatasetSource(name, source, sha)
+    if ds.layout != "lerobot" and (writer.has_source(sha) or sha in seen):
+        work.outcome = FileOutcome(name, "skipped")
+        return work
+    try:
+        for i in indices:
+            ep = ds.episode(i)
+            if ds.layout == "lerobot":
+                work.sha256 = episode_sha256(ep.index, ep.timestamps, ep.actions, ep.states, ep.encoded_images)
+                if writer.has_source(work.sha256) or work.sha256 in seen:
+                    work.outcome = FileOutcome(name, "skipped")
+                    return work
+            work.staged.append(stage_existing(ds, ep, writer.staging, None if drop_tasks else ep.task))
+    except ForgevlaError as err:
+        _unstage([work])
+        work.outcome = FileOutcome(name, "failed", error=str(err), error_code=err.exit_code)
+    seen.add(work.sha256)
+    return work
+
+
+def _unstage(works: list[_DatasetSource]) -> None:
+    for work in works:
+        for staged in work.staged:
+            staged.path.unlink(missing_ok=True)
+        work.staged = []
+
+
+def _ingest_datasets(
+    datasets: list[Dataset], writer: DatasetWriter, drop_tasks: bool, keep_going: bool
+) -> Iterator[FileOutcome]:
+    """The input datasets' episodes into ``writer``, one commit per source (skipped when already there).
+
+    Every episode is read, verified and staged before the first commit: a bad one (without ``keep_going``)
+    is refused with the output exactly as it was, not after the sources before it went in."""
+    works: list[_DatasetSource] = []
+    seen: set[str] = set()
+    for ds in datasets:
+        for indices in _by_source(ds).values():
+            work = _stage_source(ds, indices, writer, drop_tasks, seen)
+            works.append(work)
+            if work.outcome is not None and work.outcome.status == "failed" and not keep_going:
+                _unstage(works)
+                yield from (w.outcome for w in works if w.outcome is not None)
+                return
+    for work in works:
+        if work.outcome is not None:
+            yield work.outcome
             continue
         try:
-            staged = []
-            for i in indices:
-                ep = ds.episode(i)
-                staged.append(stage_existing(ds, ep, writer.staging, None if drop_tasks else ep.task))
-            writer.commit(source, sha, staged)
+            writer.commit(work.source, work.sha256, work.staged)
         except ForgevlaError as err:
-            yield FileOutcome(name, "failed", error=str(err), error_code=err.exit_code)
+            yield FileOutcome(work.name, "failed", error=str(err), error_code=err.exit_code)
+            if not keep_going:
+                _unstage(works)
+                return
             continue
-        yield FileOutcome(name, "ok", len(staged), sum(s.length for s in staged))
+        yield FileOutcome(work.name, "ok", len(work.staged), sum(s.length for s in work.staged))
 
 
 def extract_in_order(
