@@ -185,6 +185,8 @@ def aggregate_command(
             r = report["server_refine"]
             info(f"  server seed step: {server_epochs} epoch(s) on {r['episodes']} episodes, task loss "
                  f"{r['task_loss']:.4f}")  # fmt: skip
+    for note in report.get("server_refine", {}).get("state_notes", []):
+        info(f"note: {note}")
     if done.rejected:
         sys.exit(EXIT_FAILURE)
 

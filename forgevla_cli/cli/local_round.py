@@ -83,7 +83,8 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 @click.option(
     "--optimizer-state",
     type=click.Path(dir_okay=False, path_type=Path),
-    help="Keep this site's optimiser state here between rounds (read if present, then rewritten; never sent).",
+    help="Keep this site's optimiser state here between rounds (its moments and step counts; read if present, "
+    "then rewritten; never sent).",
 )
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--skip-existing", is_flag=True, help="Do nothing (exit 0) if OUT exists: this round is done.")
@@ -120,6 +121,7 @@ def local_round_command(
     """
     import torch
 
+    from forgevla_cli.federated.checkpoint import federation_origin
     from forgevla_cli.federated.update import save_update
     from forgevla_cli.jobs.checkpoints import global_checkpoint
     from forgevla_cli.jobs.local_round import load_carried, local_round, save_carried, update_path
@@ -148,7 +150,9 @@ def local_round_command(
                 "lr_decoder": lr_decoder, "warmup_steps": warmup_steps, "alpha_cp": alpha_cp, "tau": tau,
                 "prox_mu": prox_mu, "seed": seed, "schedule": lr_schedule, "round_decay": round_decay}  # fmt: skip
     options = round_options(settings, ckpt)
-    carried = load_carried(optimizer_state, int(ckpt["round"])) if optimizer_state is not None else None
+    carried = None
+    if optimizer_state is not None:
+        carried = load_carried(optimizer_state, int(ckpt["round"]), site, federation_origin(ckpt, sha))
     model = policy_from_checkpoint(ckpt)
     data = site_data(ckpt, triplets, model)
     info(f"round {ckpt['round']} from {path}: {data.episodes} episodes, {len(data)} samples, client {site}")
@@ -160,8 +164,8 @@ def local_round_command(
 
         update, timing = local_round(ckpt, sha, data, options, site, on_step, model, carried)
     if carried is not None and optimizer_state is not None:
-        if carried.reset:
-            info(f"note: {optimizer_state}: {carried.reset}")
+        for note in carried.notes():
+            info(f"note: {optimizer_state}: {note}")
         save_carried(optimizer_state, carried, int(ckpt["round"]))
     out.parent.mkdir(parents=True, exist_ok=True)
     save_update(out, update, force=force)

@@ -298,14 +298,16 @@ class Experiment:
             }
         )
 
-    def carried(self, folder: Path, client: str, r: int) -> Any:
-        """A site's optimiser state for round ``r`` (``carry_optimizer``), from its file (so that a resumed
-        run continues it exactly); None when the config does not carry it."""
+    def carried(self, folder: Path, client: str, r: int, ckpt: dict[str, Any], sha: str) -> Any:
+        """A site's optimiser state for round ``r`` (``carry_optimizer``) of the federation of ``ckpt``
+        (of sha256 ``sha``), from its file (so that a resumed run continues it exactly); None when the
+        config does not carry it."""
+        from forgevla_cli.federated.checkpoint import federation_origin
         from forgevla_cli.jobs.local_round import load_carried
 
         if not self.cfg.carry_optimizer:
             return None
-        return load_carried(folder / "sites" / f"{client}.optimizer.pt", r)
+        return load_carried(folder / "sites" / f"{client}.optimizer.pt", r, client, federation_origin(ckpt, sha))
 
     def data(self, name: str, ckpt: dict[str, Any]) -> Any:
         """A dataset's samples, decoded once per run (every method starts from the same normalisation)."""
@@ -382,7 +384,7 @@ class Experiment:
             if file.exists():
                 continue
             seed = self.cfg.seed * 100_000 + 1000 * r + c
-            carried = self.carried(folder, name, r)
+            carried = self.carried(folder, name, r, ckpt, sha)
             options = self._options(method, seed, r)
             update, _ = local_round(ckpt, sha, self.data(name, ckpt), options, name, None, None, carried)
             if carried is not None:
@@ -419,6 +421,7 @@ class Experiment:
     def central_round(self, method: Method, folder: Path, r: int) -> None:
         from forgevla_cli.federated.checkpoint import (
             checkpoint_sha256,
+            lineage,
             load_checkpoint,
             next_checkpoint_path,
             publish_checkpoint,
@@ -439,11 +442,11 @@ class Experiment:
         t0 = time.perf_counter()
         model = policy_from_checkpoint(ckpt)
         options = for_round(self._options(method, self.cfg.seed * 100_000 + 1000 * r, r), r)
-        carried = self.carried(folder, "all", r)  # the same recipe as the sites'
+        carried = self.carried(folder, "all", r, ckpt, sha)  # the same recipe as the sites'
         metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options, None, carried)
         if carried is not None:
             save_carried(folder / "sites" / "all.optimizer.pt", carried, r)
-        result = {**ckpt, "round": r + 1, "params": stored_params(model), "parent_sha256": sha}
+        result = {**ckpt, "round": r + 1, "params": stored_params(model), **lineage(ckpt, sha)}
         target = next_checkpoint_path(path, r)
         report = {
             "round": r + 1,

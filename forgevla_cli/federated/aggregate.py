@@ -19,6 +19,7 @@ import torch
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated import algebra
+from forgevla_cli.federated.checkpoint import lineage
 from forgevla_cli.federated.memory import release_pages, return_freed_memory
 from forgevla_cli.federated.options import STRATEGIES, AggregateOptions, server_opt_config
 from forgevla_cli.federated.server_opt import ServerOptimizer
@@ -190,7 +191,7 @@ def aggregate(
         "round": int(checkpoint["round"]) + 1,
         "params": new_params,
         "bank": torch.from_numpy(bank).float(),
-        "parent_sha256": base_sha256,
+        **lineage(checkpoint, base_sha256),
     }
     result.pop("server_state", None)
     if (state := opt.state()) is not None:

@@ -39,6 +39,22 @@ def next_checkpoint_path(current: Path, round_index: int) -> Path:
     return checkpoint_path(current.parent, round_index + 1)
 
 
+def federation_origin(checkpoint: dict[str, Any], sha256: str) -> str:
+    """The federation's identity: the sha256 of its round-0 checkpoint (``sha256``, the file's own, at
+    round 0; its ``origin_sha256`` after), or "" for a later checkpoint written before that field."""
+    if int(checkpoint["round"]) == 0:
+        return sha256
+    origin = checkpoint.get("origin_sha256", "")
+    return origin if isinstance(origin, str) else ""
+
+
+def lineage(checkpoint: dict[str, Any], sha256: str) -> dict[str, str]:
+    """What a checkpoint made from ``checkpoint`` (of sha256 ``sha256``) records of where it comes from:
+    its parent and, when known, its federation's round-0 checkpoint."""
+    origin = federation_origin(checkpoint, sha256)
+    return {"parent_sha256": sha256, **({"origin_sha256": origin} if origin else {})}
+
+
 GLOBAL_RE = re.compile(r"global-(\d{4,})\.pt$")
 
 
@@ -86,6 +102,9 @@ def _structure_problem(data: dict[str, Any]) -> str | None:
         return f"round must be a non-negative integer, not {data['round']!r}"
     if not isinstance(data["config"], dict) or not isinstance(data["norm"], dict):
         return "config and norm must be tables"
+    origin = data.get("origin_sha256", "")
+    if not isinstance(origin, str) or not (origin == "" or re.fullmatch(r"[0-9a-f]{64}", origin)):
+        return "origin_sha256 must be a sha256 in hex"
     found = first_non_finite({"params": params, "bank": bank, "norm": data["norm"]})
     return None if found is None else f"holds NaN or infinity (in {found})"
 

@@ -51,6 +51,8 @@ Refine = Callable[[dict[str, Any], dict[str, Any]], None]
 """Changes an aggregate (and its report) in place before the server step writes it."""
 REFINE_STATE = "server-refine.optimizer.pt"
 """Beside the global checkpoints: the optimiser state of the server's training on its seed set."""
+SERVER_CLIENT = "(server)"
+"""Whose state the server's seed step keeps: a name no site can have (site ids start with a letter or digit)."""
 
 
 def seed_set_refine(
@@ -58,7 +60,9 @@ def seed_set_refine(
 ) -> Refine:
     """The server's own training of the aggregate on the public seed set it already holds, ``epochs``
     passes per round (task loss, and the CP loss against the refreshed bank when ``alpha_cp`` > 0),
-    its AdamW state carried between rounds in ``state_file`` like a site's (None: a fresh one).
+    its AdamW state carried between rounds in ``state_file`` like a site's (None: a fresh one), as
+    client :data:`SERVER_CLIENT` of the aggregate's federation; what the report's ``state_notes`` say
+    of it is for the user.
 
     Client drift at several local epochs pulls the average towards each site's few tasks; a few steps on
     a set that holds every task pull it back (pipelines/experiments/RESULTS.md, "server seed step")."""
@@ -74,12 +78,18 @@ def seed_set_refine(
     def refine(result: dict[str, Any], report: dict[str, Any]) -> None:
         model = policy_from_checkpoint(result)
         data = site_data(result, seed_set, model)
-        carried = load_carried(state_file, round_index) if state_file is not None else None
+        carried = None
+        if state_file is not None:
+            carried = load_carried(state_file, round_index, SERVER_CLIENT, str(result.get("origin_sha256", "")))
         metrics, _ = train_round(model, data, list(result["instructions"]), result["bank"], base, None, carried)
+        notes = []
         if carried is not None and state_file is not None:
             save_carried(state_file, carried, round_index)
+            notes = [f"{state_file}: {n}" for n in carried.notes()]
         result["params"] = stored_params(model)
         report["server_refine"] = {"seed_set": str(seed_set), "episodes": data.episodes, **metrics}
+        if notes:
+            report["server_refine"]["state_notes"] = notes
 
     return refine
 

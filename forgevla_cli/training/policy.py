@@ -153,40 +153,170 @@ def batch(
     return images, torch.from_numpy(data.states[idx]), [instructions[t] for t in data.tasks[idx]]
 
 
+GRAD_CLIP = 1.0
+"""Every step's gradient is clipped to this norm, so no element of AdamW's moments can exceed it (in
+absolute value; the second moment's elements lie in [0, GRAD_CLIP**2])."""
+MOMENTS = ("exp_avg", "exp_avg_sq")
+"""The per-parameter tensors of AdamW (without amsgrad) that a carried state continues, beside ``step``."""
+_NOT_HYPER = ("params", "lr", "initial_lr", "param_names")
+"""Entries of a saved parameter group that are not hyper-parameters to compare (the learning rate is
+set at every step from the round's options)."""
+
+
 @dataclass
 class CarriedOptimizer:
     """A site's AdamW state carried from one local round to the next (kept on the site, never uploaded):
     the moments and step counts continue, so a round does not start with a fresh warmup and the large
-    first bias-corrected steps of a fresh Adam. ``state`` is None at first, or when it did not fit the
-    model (``reset`` then says why); :func:`train_round` stores the new state in it."""
+    first bias-corrected steps of a fresh Adam. ``state`` is None at first, or when it could not be
+    used (``reset`` then says why); :func:`train_round` keeps the state it started from in ``start`` and
+    stores the new one in ``state``. Only the moments and step counts of a state are ever used: the
+    round's options set every hyper-parameter (``note`` lists those the state recorded otherwise).
+    ``client`` and ``origin`` (the sha256 of the federation's round-0 checkpoint) say whose state it is
+    (``unchecked`` says what of it could not be checked); ``source`` names its file in messages."""
 
     state: dict[str, Any] | None = None
     reset: str = ""
     start: dict[str, Any] | None = None  # the state the round started from (a re-run of it starts there)
+    note: str = ""
+    client: str = ""
+    origin: str = ""
+    unchecked: str = ""
+    source: str = ""
+
+    def notes(self) -> list[str]:
+        """What a user is told of this state, one line each: why it started afresh, what of its identity
+        could not be checked, the settings it recorded that are not used."""
+        return [n for n in (self.reset, self.unchecked, self.note) if n]
+
+
+def _plain(value: Any) -> bool:
+    """A value a parameter group's hyper-parameter can hold (numbers, flags, strings, None, tuples)."""
+    if isinstance(value, list | tuple):
+        return all(_plain(v) for v in value)
+    return value is None or isinstance(value, bool | int | float | str)
+
+
+def _step_value(step: Any) -> float | None:
+    """A step count as a float (from a one-element tensor or a number), or None when it is not a number."""
+    if isinstance(step, torch.Tensor):
+        if step.numel() != 1 or step.layout != torch.strided or step.dtype == torch.bool or step.is_complex():
+            return None
+        return float(step.reshape(()).item())
+    if isinstance(step, int | float) and not isinstance(step, bool):
+        return float(step)
+    return None
+
+
+def optimizer_state_problem(state: Any) -> str | None:
+    """What makes ``state`` (an AdamW ``state_dict``, as a carried state file holds it) unusable, or
+    None: parameter groups of parameter indices and plain values, and for each parameter a step count
+    that is a non-negative whole number and finite floating-point moments of one shape within the
+    bounds that clipped gradients allow. The parameters' shapes are checked against the model when it
+    is loaded (:func:`train_round`)."""
+    if not isinstance(state, dict) or not isinstance(state.get("state"), dict):
+        return "is not an optimiser state (no per-parameter state)"
+    groups = state.get("param_groups")
+    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
+        return "is not an optimiser state (no parameter groups)"
+    indices: list[int] = []
+    for g in groups:
+        params = g.get("params")
+        if not isinstance(params, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in params):
+            return "parameter groups must list parameter indices"
+        bad = next((k for k, v in g.items() if k != "params" and not (isinstance(k, str) and _plain(v))), None)
+        if bad is not None:
+            return f"parameter group entry {bad!r} is not a plain value"
+        indices += params
+    if sorted(indices) != list(range(len(indices))):
+        return "parameter groups must number the parameters 0, 1, ..."
+    for index, entry in state["state"].items():
+        if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index < len(indices):
+            return f"holds the state of parameter {index!r}, which its groups do not list"
+        if not isinstance(entry, dict):
+            return f"parameter {index}: its state is not a table"
+        step = _step_value(entry.get("step"))
+        if step is None or not math.isfinite(step) or step < 0 or step != math.floor(step):
+            return f"parameter {index}: step must be a non-negative whole number, not {entry.get('step')!r}"
+        tensors = [entry.get(key) for key in MOMENTS]
+        for key, t in zip(MOMENTS, tensors, strict=True):
+            if not isinstance(t, torch.Tensor) or t.layout != torch.strided or not t.is_floating_point():
+                return f"parameter {index}: {key} is not a floating-point tensor"
+            if not bool(torch.isfinite(t).all()):
+                return f"parameter {index}: {key} holds NaN or infinity"
+        m, v = tensors
+        assert isinstance(m, torch.Tensor) and isinstance(v, torch.Tensor)
+        if m.shape != v.shape:
+            return f"parameter {index}: exp_avg is {list(m.shape)}, exp_avg_sq {list(v.shape)}"
+        limit = GRAD_CLIP * (1 + 1e-3)  # float rounding of the clip and of the moving averages
+        if m.numel() and (float(m.abs().max()) > limit or float(v.min()) < 0 or float(v.max()) > limit**2):
+            return (
+                f"parameter {index}: moments outside what gradients clipped to norm {GRAD_CLIP:g} give "
+                f"(|exp_avg| <= {GRAD_CLIP:g}, 0 <= exp_avg_sq <= {GRAD_CLIP**2:g})"
+            )
+    return None
 
 
 def _load_carried(opt: torch.optim.Optimizer, carried: CarriedOptimizer) -> bool:
-    """Load the carried state into ``opt`` when every moment fits its parameter; False (and a reason)
-    otherwise."""
+    """Copy the carried moments and step counts into ``opt`` (copies: training never changes the carried
+    state, so a round run again starts from the same one); the hyper-parameters stay the round's, and
+    ``carried.note`` lists those the state recorded otherwise. False when there is nothing to carry.
+
+    A state that is malformed or does not fit the model is a :class:`UsageError` naming its file."""
     state = carried.state
     if state is None:
         return False
-    try:
-        groups = state["param_groups"]
-        sizes = [len(g["params"]) for g in opt.param_groups]
-        if [len(g["params"]) for g in groups] != sizes:
-            raise ValueError("other parameter groups")
-        params = [p for g in opt.param_groups for p in g["params"]]
-        for index, entry in state["state"].items():
-            for key in ("exp_avg", "exp_avg_sq"):
-                t = entry[key]
-                if t.shape != params[int(index)].shape or not bool(torch.isfinite(t).all()):
-                    raise ValueError(f"{key} of parameter {index} does not fit")
-        opt.load_state_dict(state)
-    except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as err:
-        carried.reset = f"the optimiser state does not fit this model ({err}); started afresh"
-        return False
+    where = carried.source or "carried optimiser state"
+    problem = optimizer_state_problem(state)
+    if problem is not None:
+        raise UsageError(f"{where}: optimiser state {problem}")
+    sizes = [len(g["params"]) for g in opt.param_groups]
+    saved = [len(g["params"]) for g in state["param_groups"]]
+    if saved != sizes:
+        raise UsageError(
+            f"{where}: optimiser state has parameter groups of {saved} parameters, this model {sizes} "
+            "(delete the file to start afresh)"
+        )
+    params = [p for g in opt.param_groups for p in g["params"]]
+    for index, entry in state["state"].items():
+        if entry["exp_avg"].shape != params[index].shape:
+            raise UsageError(
+                f"{where}: optimiser state of parameter {index} is {list(entry['exp_avg'].shape)}, the "
+                f"parameter {list(params[index].shape)} (delete the file to start afresh)"
+            )
+    ignored: set[str] = set()
+    scalar = torch.float64 if torch.get_default_dtype() == torch.float64 else torch.float32  # as AdamW's own
+    for index, entry in state["state"].items():
+        p = params[index]
+        step = torch.tensor(_step_value(entry["step"]), dtype=scalar)
+        opt.state[p] = {"step": step, **{k: entry[k].detach().to(p.dtype).clone() for k in MOMENTS}}
+        ignored |= {str(k) for k in entry if k not in (*MOMENTS, "step")}
+    carried.note = _hyper_difference(state["param_groups"], opt.param_groups, ignored)
     return True
+
+
+def _comparable(value: Any) -> Any:
+    """A plain value in a form where equal settings compare equal (a tuple and a list of the same
+    numbers, 0.9 and 0.9) and different ones do not (True and 1)."""
+    if isinstance(value, list | tuple):
+        return tuple(_comparable(v) for v in value)
+    return (type(value).__name__ if isinstance(value, bool | str) or value is None else "number", value)
+
+
+def _hyper_difference(saved: list[dict[str, Any]], used: list[dict[str, Any]], ignored: set[str]) -> str:
+    """One line naming the hyper-parameters a carried state recorded otherwise than the round uses, and
+    the per-parameter entries it held beyond the moments and step counts (neither is used); "" if none."""
+    diffs: dict[str, None] = {}
+    for old, new in zip(saved, used, strict=True):
+        for key, value in old.items():
+            if key in _NOT_HYPER:
+                continue
+            mine = new.get(key, "(none)")
+            if _comparable(value) != _comparable(mine):
+                diffs[f"{key} {value!r} (used: {mine!r})"] = None
+    parts = list(diffs) + [f"per-parameter {k} (not used)" for k in sorted(ignored)]
+    if not parts:
+        return ""
+    return "the state's own settings are not used, this round's options are: " + ", ".join(parts)
 
 
 def lr_factor(step: int, total: int, warmup: int, schedule: str, span: tuple[float, float] = (0.0, 1.0)) -> float:
@@ -227,6 +357,8 @@ def train_round(
         [{"params": enc, "lr": options.lr_encoder}, {"params": dec, "lr": options.lr_decoder}], weight_decay=0.0
     )
     base_lrs = [options.lr_encoder, options.lr_decoder]
+    if carried is not None:
+        carried.start = carried.state  # never changed below: _load_carried copies it into the optimiser
     resumed = carried is not None and _load_carried(opt, carried)
     factors: list[float] = []
     start = [p.detach().clone() for _, p in params] if options.prox_mu > 0 else []
@@ -270,7 +402,7 @@ def train_round(
                 group["lr"] = lr * factor
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_([p for _, p in params], 1.0)
+            torch.nn.utils.clip_grad_norm_([p for _, p in params], GRAD_CLIP)
             opt.step()
             step += 1
             sums["loss"] += float(loss.detach())

@@ -83,7 +83,12 @@ def run_recipe(name: str, demo: Path, folder: Path, start: Path) -> dict[str, An
     import torch
 
     torch.set_num_threads(1)
-    from forgevla_cli.federated.checkpoint import checkpoint_path, checkpoint_sha256, load_checkpoint
+    from forgevla_cli.federated.checkpoint import (
+        checkpoint_path,
+        checkpoint_sha256,
+        federation_origin,
+        load_checkpoint,
+    )
     from forgevla_cli.federated.options import aggregate_options
     from forgevla_cli.federated.update import save_update
     from forgevla_cli.jobs.aggregate import server_step
@@ -117,7 +122,8 @@ def run_recipe(name: str, demo: Path, folder: Path, start: Path) -> dict[str, An
             for c, site in enumerate(SITES):
                 ro = round_options({"epochs": r["epochs"], "lr_encoder": r["lr"], "lr_decoder": r["lr"],
                                     "alpha_cp": r["alpha_cp"], "seed": 1000 * e + c})  # fmt: skip
-                carried = load_carried(folder / f"{site}.optimizer.pt", e) if r["carry"] else None
+                state = folder / f"{site}.optimizer.pt"
+                carried = load_carried(state, e, site, federation_origin(ckpt, sha)) if r["carry"] else None
                 update, _ = local_round(ckpt, sha, data[site], ro, site, None, None, carried)
                 if carried is not None:
                     save_carried(folder / f"{site}.optimizer.pt", carried, e)

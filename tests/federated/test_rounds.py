@@ -300,3 +300,132 @@ def test_the_server_trains_the_aggregate_on_its_seed_set(fed: Path, tmp_path: Pa
     code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", tmp_path / "x.pt",
                        "--server-epochs", "2")  # fmt: skip
     assert code == 2 and err.count("ERROR") == 1 and "--seed-set" in err and not (tmp_path / "x.pt").exists()
+
+
+def _site_round(fed: Path, glob: Path, out: Path, client: str, state: Path, *extra: str | Path) -> tuple[int, str]:
+    code, _, err = run("local-round", fed / f"site-{client}", "--global", glob, "--out", out, "--client", client,
+                       "--optimizer-state", state, *QUICK, *extra)  # fmt: skip
+    return code, err
+
+
+@pytest.fixture(scope="module")
+def round1(fed: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Round 0 of site a with its optimiser state kept, aggregated with site b's into round 1."""
+    root = tmp_path_factory.mktemp("round1")
+    shutil.copytree(fed / "global", root / "global")
+    code, err = _site_round(fed, root / "global", root / "a0.pt", "a", root / "site-a" / "optimizer.pt")
+    assert code == 0, err
+    code, _, err = run("aggregate", root / "a0.pt", fed / "updates" / "b.pt", "--global", root / "global")
+    assert code == 0, err
+    return root
+
+
+def _copy_round1(round1: Path, tmp_path: Path) -> tuple[Path, Path]:
+    shutil.copytree(round1 / "global", tmp_path / "global")
+    shutil.copytree(round1 / "site-a", tmp_path / "site-a")
+    return tmp_path / "global", tmp_path / "site-a" / "optimizer.pt"
+
+
+def test_a_site_round_run_again_publishes_the_same_bytes(fed: Path, round1: Path, tmp_path: Path) -> None:
+    glob, state = _copy_round1(round1, tmp_path)
+    origin = file_sha256(glob / "global-0000.pt")
+    assert load_checkpoint(glob / "global-0001.pt")["origin_sha256"] == origin
+    after0 = torch.load(state, weights_only=True)["after"]
+    code, err = _site_round(fed, glob, tmp_path / "a1.pt", "a", state)
+    assert code == 0 and "note:" not in err, err
+    first = file_sha256(tmp_path / "a1.pt")
+    saved = torch.load(state, weights_only=True)
+    assert (saved["round"], saved["client"], saved["origin_sha256"]) == (1, "a", origin)
+    for index, entry in after0["state"].items():  # `before` is the state before: round 0's `after`
+        assert all(torch.equal(v, saved["before"]["state"][index][k]) for k, v in entry.items())
+        assert float(saved["after"]["state"][index]["step"]) == float(entry["step"]) + 3
+    # the update was lost: the round again from the state file, twice, publishes the same bytes
+    for _ in range(2):
+        code, err = _site_round(fed, glob, tmp_path / "a1.pt", "a", state, "--force")
+        assert code == 0, err
+        assert file_sha256(tmp_path / "a1.pt") == first
+
+
+def test_a_site_states_settings_are_not_used_and_a_bad_step_is_refused(fed: Path, round1: Path, tmp_path: Path) -> None:
+    glob, state = _copy_round1(round1, tmp_path)
+    code, err = _site_round(fed, glob, tmp_path / "clean.pt", "a", state)
+    assert code == 0, err
+    clean = file_sha256(tmp_path / "clean.pt")
+    data = torch.load(state, weights_only=True)  # now of round 1: a re-run starts from `before`
+    for group in data["before"]["param_groups"]:
+        group.update(maximize=True, amsgrad=True, weight_decay=0.5)
+    torch.save(data, state)
+    code, err = _site_round(fed, glob, tmp_path / "tampered.pt", "a", state)
+    assert code == 0, err
+    assert file_sha256(tmp_path / "tampered.pt") == clean  # no gradient ascent, no amsgrad traceback
+    notes = [line for line in err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and str(state) in notes[0] and all(k in notes[0] for k in ("maximize", "amsgrad"))
+    data = torch.load(state, weights_only=True)
+    next(iter(data["before"]["state"].values()))["step"] = torch.tensor(-1.0)
+    torch.save(data, state)
+    code, err = _site_round(fed, glob, tmp_path / "bad.pt", "a", state)
+    assert code == 2 and err.count("ERROR") == 1 and str(state) in err and "step must be" in err, err
+    assert "Traceback" not in err and not (tmp_path / "bad.pt").exists()
+
+
+def test_a_state_file_of_another_client_or_federation_is_refused(fed: Path, round1: Path, tmp_path: Path) -> None:
+    glob, state = _copy_round1(round1, tmp_path)
+    before = state.read_bytes()
+    code, err = _site_round(fed, glob, tmp_path / "b.pt", "b", state)
+    assert code == 2 and err.count("ERROR") == 1 and f"{state}: site optimiser state of client 'a', not 'b'" in err
+    # another federation: a round-0 checkpoint of other initial weights from the same seed set
+    other = tmp_path / "other"
+    code, _, err = run("init", "--instructions", fed / "tasks.txt", "--seed-set", fed / "seed", "--seed", "1",
+                       "--out", other / "global-0000.pt", "-j", "1", "--pretrain-epochs", "0")  # fmt: skip
+    assert code == 0, err
+    code, err = _site_round(fed, other, tmp_path / "x.pt", "a", state)
+    assert code == 2 and err.count("ERROR") == 1 and f"{state}: site optimiser state of another federation" in err
+    assert state.read_bytes() == before and not (tmp_path / "x.pt").exists() and not (tmp_path / "b.pt").exists()
+    # the server's seed-step state of one federation is refused by another's aggregate, nothing written
+    from forgevla_cli.jobs.aggregate import REFINE_STATE
+
+    seed_step = ("--seed-set", fed / "seed", "--server-epochs", "1")
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global",
+                       glob / "global-0000.pt", "--out", tmp_path / "trial" / "global-0001.pt", *seed_step)  # fmt: skip
+    assert code == 0, err
+    code, err = _site_round(fed, other, tmp_path / "o.pt", "a", tmp_path / "other-a.pt")
+    assert code == 0, err
+    shutil.copyfile(tmp_path / "trial" / REFINE_STATE, other / REFINE_STATE)
+    code, _, err = run("aggregate", tmp_path / "o.pt", "--global", other, *seed_step)
+    assert code == 2 and err.count("ERROR") == 1 and "of another federation" in err, err
+    assert str(other / REFINE_STATE) in err and sorted(p.name for p in other.iterdir() if "0001" in p.name) == []
+
+
+def test_a_server_seed_step_run_again_publishes_the_same_bytes(fed: Path, tmp_path: Path) -> None:
+    from forgevla_cli.jobs.aggregate import REFINE_STATE, SERVER_CLIENT
+
+    glob = tmp_path / "global"
+    shutil.copytree(fed / "global", glob)
+    seed_step = ("--seed-set", fed / "seed", "--server-epochs", "1")
+    code, _, err = run("aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global", glob, *seed_step)
+    assert code == 0, err
+    updates = []
+    for site in ("a", "b"):  # round 1's updates
+        updates.append(tmp_path / f"{site}1.pt")
+        code, _, err = run("local-round", fed / f"site-{site}", "--global", glob, "--out", updates[-1], "--client",
+                           site, *QUICK)  # fmt: skip
+        assert code == 0, err
+    after0 = torch.load(glob / REFINE_STATE, weights_only=True)["after"]
+    code, _, err = run("aggregate", *updates, "--global", glob, *seed_step)
+    assert code == 0 and "note:" not in err, err
+    first = file_sha256(glob / "global-0002.pt")
+    saved = torch.load(glob / REFINE_STATE, weights_only=True)
+    assert (saved["round"], saved["client"], saved["origin_sha256"]) == (
+        1,
+        SERVER_CLIENT,
+        file_sha256(glob / "global-0000.pt"),
+    )
+    for index, entry in after0["state"].items():  # the seed step of round 1 started from round 0's end
+        assert all(torch.equal(v, saved["before"]["state"][index][k]) for k, v in entry.items())
+    # the checkpoint was lost (or the step killed before it): the step again, twice, gives the same bytes
+    for _ in range(2):
+        for lost in glob.glob("global-0002*"):
+            lost.unlink()
+        code, _, err = run("aggregate", *updates, "--global", glob, *seed_step)
+        assert code == 0, err
+        assert file_sha256(glob / "global-0002.pt") == first

@@ -99,34 +99,25 @@ def test_carried_state_continues_the_optimiser_and_skips_the_warmup(tmp_path: Pa
     # through the site's file (weights_only) and a second round: the step counts go on
     path = tmp_path / "site" / "optimizer.pt"
     path.parent.mkdir()
+    carried.client = "a"
     save_carried(path, carried, 0)
-    again = load_carried(path, 1)
+    again = load_carried(path, 1, "a", "")
     seen: list[float] = []
     train_round(model, data, instructions, bank, options, lambda s, t, loss: seen.append(s), again)
     assert {float(s["step"]) for s in again.state["state"].values()} == {4.0} and not again.reset
     # a fresh round warms up over 20 steps; a carried one starts at the full rate
     fresh, _ = train_round(model, data, instructions, bank, options)
-    carried_metrics, _ = train_round(model, data, instructions, bank, options, None, load_carried(path, 1))
+    carried_metrics, _ = train_round(model, data, instructions, bank, options, None, load_carried(path, 1, "a", ""))
     assert fresh["lr_start"] == pytest.approx(1e-3 / 20) and carried_metrics["lr_start"] == pytest.approx(1e-3)
     assert len(seen) == 2
 
 
-def test_a_state_that_does_not_fit_starts_afresh_and_a_damaged_file_is_an_error(tmp_path: Path) -> None:
-    instructions, model, _ = _setup()
-    data = _two_task_data(16)
-    options = RoundOptions(epochs=1, batch_size=16)
-    carried = CarriedOptimizer()
-    train_round(model, data, instructions, random_bank(2, 32, 0), options, None, carried)
-    assert carried.state is not None
-    first = next(iter(carried.state["state"].values()))
-    first["exp_avg"] = torch.zeros(3, 3)  # another model's shape
-    train_round(model, data, instructions, random_bank(2, 32, 0), options, None, carried)
-    assert "does not fit" in carried.reset and carried.state is not None
+def test_a_damaged_file_is_an_error_and_an_absent_one_starts_afresh(tmp_path: Path) -> None:
     bad = tmp_path / "optimizer.pt"
     bad.write_bytes(b"not a torch file")
     with pytest.raises(UsageError, match=r"optimizer\.pt: not a torch file, not a forgevla site optimiser state"):
-        load_carried(bad, 0)
-    assert load_carried(tmp_path / "absent.pt", 3).state is None
+        load_carried(bad, 0, "a", "")
+    assert load_carried(tmp_path / "absent.pt", 3, "a", "").state is None
 
 
 def test_a_round_run_again_starts_from_the_same_state(tmp_path: Path) -> None:
@@ -134,12 +125,12 @@ def test_a_round_run_again_starts_from_the_same_state(tmp_path: Path) -> None:
     data = _two_task_data(16)
     options = RoundOptions(epochs=1, batch_size=16)
     path = tmp_path / "optimizer.pt"
-    first = load_carried(path, 0)
+    first = load_carried(path, 0, "a", "")
     train_round(model, data, instructions, random_bank(2, 32, 0), options, None, first)
     save_carried(path, first, 0)
-    again = load_carried(path, 0)  # round 0 once more (its update was lost): from the start again
+    again = load_carried(path, 0, "a", "")  # round 0 once more (its update was lost): from the start again
     assert again.state is None and not again.reset
-    nxt = load_carried(path, 1)
+    nxt = load_carried(path, 1, "a", "")
     assert nxt.state is not None and {float(s["step"]) for s in nxt.state["state"].values()} == {1.0}
-    stale = load_carried(path, 5)
+    stale = load_carried(path, 5, "a", "")
     assert stale.state is None and "round 0, not 4" in stale.reset
