@@ -49,6 +49,11 @@ class DatasetError(ForgevlaError):
     """An episodes/triplets dataset that is missing, malformed or incompatible."""
 
 
+class SimulatorError(ForgevlaError):
+    """A simulator, its worker process or a policy's action failed during a rollout: the run stops and
+    scores nothing (a lost episode is never counted as a failure of the policy)."""
+
+
 def os_error_line(err: OSError) -> str:
     """An OSError in one line: ``PATH: reason`` (both paths for a rename)."""
     reason = err.strerror or str(err)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import click
 
-from forgevla_cli.cli.common import echo_json, error_line, info, progress
+from forgevla_cli.cli.common import echo_json, info, progress
 from forgevla_cli.cli.options import default_workers, json_option, render_quality_option, workers_option
 from forgevla_cli.errors import EXIT_OK
 from forgevla_cli.fsutil import atomic_write_json
@@ -90,18 +91,27 @@ def evaluate_command(
         video_dir=video_dir,
         render_quality=render_quality,
     )
-    with progress("evaluate", "episodes") as bar:
-        bar.start(len(chosen) * episodes_per_task)
-        wins = 0
+    try:
+        with progress("evaluate", "episodes") as bar:
+            bar.start(len(chosen) * episodes_per_task)
+            wins = 0
 
-        def on_episode(o: RolloutOutcome) -> None:
-            nonlocal wins
-            wins += o.success
-            if o.error:
-                error_line(f"task {o.task} episode {o.episode} (seed {o.seed}): simulator failed: {o.error}")
-            bar.advance(1, f"{wins} successes")
+            def on_episode(o: RolloutOutcome) -> None:
+                nonlocal wins
+                wins += o.success
+                bar.advance(1, f"{wins} successes")
 
-        report = evaluate(checkpoint, options, workers=default_workers(workers), on_episode=on_episode)
+            def on_restart(message: str) -> None:
+                click.echo(f"warning: {message}", err=True)
+
+            report = evaluate(
+                checkpoint, options, workers=default_workers(workers), on_episode=on_episode, on_restart=on_restart
+            )
+    except KeyboardInterrupt as err:  # episodes are scored together: none is kept for a re-run
+        terminated = type(err).__name__ == "Terminated"
+        what = "terminated (SIGTERM)" if terminated else "interrupted"
+        click.echo(f"{what}; nothing is kept: {out} is not written, and a re-run starts the evaluation over", err=True)
+        sys.exit(143 if terminated else 130)
     atomic_write_json(out, report)
     if as_json:
         echo_json(report)

@@ -1,22 +1,35 @@
-"""``forgevla evaluate``: roll out a checkpoint's policy (or the scripted experts) and score it."""
+"""``forgevla evaluate``: roll out a checkpoint's policy (or the scripted experts) and score it.
+
+Only the policy's own outcomes are scored: a simulator, worker or action failure stops the evaluation
+with a :class:`~forgevla_cli.errors.SimulatorError` and no report (a lost episode counted as a failure
+would publish a wrong success rate). A worker that died or hung after its start is restarted and its
+episode rerun from its seed, at most :data:`RESTARTS` times in a run, each restart in the report."""
 
 from __future__ import annotations
 
+import contextlib
 import time
 import traceback
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from forgevla_cli.errors import UsageError
+from forgevla_cli.errors import SimulatorError, UsageError
 from forgevla_cli.sim.metrics import pass_at_k
 
 EVAL_SEED_BASE = 1_000_000_000  # evaluation seeds never coincide with `simulate` seeds
 SEED_STRIDE = 1_000_003
 EXPERT = "expert"
+RESTARTS = 2
+"""Worker restarts allowed in one evaluation (a worker killed or hung mid-episode; one that cannot start
+or breaks the protocol is never restarted). More means the machine or the simulator is not sound: the
+run stops rather than score what is left."""
+STEP_LIMIT_S = 2.0
+"""Seconds per control step at most, for the backstop on a worker process's episode (a tabletop step
+with a policy and a frame takes a few ms, a LIBERO step at high render quality ~0.3 s)."""
 
 
 @dataclass(frozen=True)
@@ -28,6 +41,7 @@ class EvalOptions:
     ks: tuple[int, ...] = (1, 3, 5)
     video_dir: Path | None = None
     render_quality: str = "fast"
+    restarts: int = RESTARTS
 
 
 @dataclass
@@ -38,8 +52,21 @@ class RolloutOutcome:
     success: bool
     length: int
     wall_s: float
-    error: str | None = None
     video: str | None = None
+    restarts: list[str] = field(default_factory=list)  # why its worker was restarted and it was rerun
+
+
+def episode_label(options: EvalOptions, task: int, j: int) -> str:
+    """How errors and restarts name an episode: task, episode and its seed (LIBERO: its init state)."""
+    from forgevla_cli.sim.suites import get_suite
+
+    if get_suite(options.suite).backend == "libero":
+        return f"task {task} episode {j} (init state {j})"
+    return f"task {task} episode {j} (seed {episode_seed(options, task, j)})"
+
+
+def _budget_note(budget: int) -> str:
+    return "no worker restart allowed" if budget <= 0 else f"worker restarts used up: {budget} allowed in a run"
 
 
 def episode_seed(options: EvalOptions, task: int, j: int) -> int:
@@ -118,8 +145,9 @@ def _policy(source: str, suite_name: str) -> Any:
 
 
 def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
-    """One evaluation episode (in a worker); a simulator crash fails the episode, not the evaluation."""
-    from forgevla_cli.sim.rollout import run_episode
+    """One evaluation episode (in a worker); a simulator crash or a non-finite action stops the
+    evaluation (in-process, the simulator is deterministic: a rerun would fail the same way)."""
+    from forgevla_cli.sim.rollout import ActionError, run_episode
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(options.suite)
@@ -148,19 +176,29 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
                 write_video(options.video_dir / f"task_{task_index:02d}.mp4", result.frames, suite.control_hz)
             )
         return outcome
+    except ActionError as err:
+        raise SimulatorError(f"{source}: {episode_label(options, task_index, j)}: {err}") from None
+    except SimulatorError as err:
+        _CACHE.pop("env_key", None)  # rebuild the simulator for the next evaluation in this process
+        raise SimulatorError(f"{suite.name}: {episode_label(options, task_index, j)}: {err}") from None
     except UsageError:
         raise
     except Exception as err:
-        _CACHE.pop("env_key", None)  # rebuild the simulator for the next episode
+        _CACHE.pop("env_key", None)
         line = traceback.format_exc(limit=-1).strip().splitlines()[-1]
-        return RolloutOutcome(task_index, j, seed, False, 0, 0.0, error=f"{type(err).__name__}: {err} ({line})")
+        raise SimulatorError(
+            f"{suite.name}: {episode_label(options, task_index, j)}: the simulator failed: "
+            f"{type(err).__name__}: {err} ({line})"
+        ) from err
 
 
 def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
     """One LIBERO episode by LeRobot's protocol: episode j starts from init state j (mod the task's 50,
-    as LeRobot's evaluation does), its "seed"; a worker crash fails the episode and the next one starts
-    a new worker."""
+    as LeRobot's evaluation does), its "seed". A worker that died or hung mid-episode is restarted and
+    the episode rerun from its init state (within the run's budget); any other failure stops the run."""
     from forgevla_cli.sim.libero.client import CAMERAS, LiberoEnv, run_expert_episode, run_policy_episode
+    from forgevla_cli.sim.remote import WorkerCrashed
+    from forgevla_cli.sim.rollout import ActionError
     from forgevla_cli.sim.suites import get_suite
 
     # the expert renders both cameras (for a video, as LIBERO's demos hold them); a checkpoint its own
@@ -172,12 +210,29 @@ def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) 
             _CACHE.pop("libero").close()
         _CACHE["libero"] = LiberoEnv(cameras=cameras, fast_render=fast)
     video = options.video_dir is not None and j == 0
-    if source == EXPERT:
-        ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)
-    else:
-        task = get_suite(options.suite).task(task_index)
-        ep = run_policy_episode(_CACHE["libero"], task, j, _policy(source, options.suite), keep_frames=video)
-    outcome = RolloutOutcome(task_index, j, j, ep.success, ep.length, ep.wall_s, error=ep.error)
+    where = episode_label(options, task_index, j)
+    restarts: list[str] = []
+    while True:
+        try:
+            if source == EXPERT:
+                ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)
+            else:
+                task = get_suite(options.suite).task(task_index)
+                ep = run_policy_episode(_CACHE["libero"], task, j, _policy(source, options.suite), keep_frames=video)
+            break
+        except ActionError as err:
+            raise SimulatorError(f"{source}: {where}: {err}") from None
+        except WorkerCrashed as err:
+            used = _CACHE.get("restarts_used", 0)
+            if not err.restartable:
+                raise SimulatorError(f"{where}: {err}") from None
+            if used >= options.restarts:
+                raise SimulatorError(f"{where}: {err} ({_budget_note(options.restarts)})") from None
+            _CACHE["restarts_used"] = used + 1
+            restarts.append(str(err))  # the worker is gone: the rerun starts a new one
+        except SimulatorError as err:
+            raise SimulatorError(f"{where}: {err}") from None
+    outcome = RolloutOutcome(task_index, j, j, ep.success, ep.length, ep.wall_s, restarts=restarts)
     if video and options.video_dir is not None and ep.frames:
         outcome.video = str(write_video(options.video_dir / f"task_{task_index:02d}.mp4", ep.frames, 20))
     return outcome
@@ -202,17 +257,27 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
     return path
 
 
-def _runs(source: str, options: EvalOptions, workers: int) -> Iterator[RolloutOutcome]:
-    from forgevla_cli.sim.workers import run_ordered
+def episode_timeout(options: EvalOptions) -> float:
+    """The backstop on one episode in a worker process: its start (a LIBERO worker's limit), every step
+    at :data:`STEP_LIMIT_S`, for each run it may take (the first and its restarts)."""
+    from forgevla_cli.sim.libero.client import STARTUP_LIMIT
+    from forgevla_cli.sim.suites import get_suite
 
-    jobs = [(source, options, t, j) for t in options.tasks for j in range(options.episodes_per_task)]
-    return run_ordered(_rollout, jobs, workers)
+    suite = get_suite(options.suite)
+    horizon = max(suite.task(t).horizon for t in options.tasks)
+    return (1 + max(options.restarts, 0)) * (STARTUP_LIMIT + horizon * STEP_LIMIT_S)
 
 
 def summarize(
-    options: EvalOptions, outcomes: list[RolloutOutcome], instructions: dict[int, str], wall_s: float, policy: str
+    options: EvalOptions,
+    outcomes: list[RolloutOutcome],
+    instructions: dict[int, str],
+    wall_s: float,
+    policy: str,
+    restarts: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """The eval report: per task and overall success rate and Pass@K, episode lengths, wall time."""
+    """The eval report: per task and overall success rate and Pass@K, episode lengths, wall time, and
+    the worker restarts it took (each with its episode and why)."""
     n = options.episodes_per_task
     ks = [k for k in options.ks if k <= n]
     per_task: list[dict[str, Any]] = []
@@ -230,7 +295,6 @@ def summarize(
                 "pass_at_k": {str(k): pass_at_k(len(mine), c, k) for k in ks if k <= len(mine)},
                 "mean_length": float(np.mean(lengths)) if lengths else 0.0,
                 "lengths": lengths,
-                "errors": [o.error for o in mine if o.error],
                 **({"video": next(o.video for o in mine if o.video)} if any(o.video for o in mine) else {}),
             }
         )
@@ -243,7 +307,8 @@ def summarize(
         "success_rate": float(np.mean([p["success_rate"] for p in per_task])) if per_task else 0.0,
         "pass_at_k": {str(k): float(np.mean([p["pass_at_k"][str(k)] for p in per_task])) for k in ks},
         "episodes": len(outcomes),
-        "failed_episodes": sum(o.error is not None for o in outcomes),
+        "restarts": list(restarts or []),
+        "restart_budget": options.restarts,
         "steps": steps,
         "wall_s": round(wall_s, 3),
         "steps_per_s": round(steps / wall_s, 2) if wall_s else None,
@@ -252,26 +317,55 @@ def summarize(
 
 
 def evaluate(
-    source: str, options: EvalOptions, workers: int = 1, on_episode: Callable[[RolloutOutcome], None] | None = None
+    source: str,
+    options: EvalOptions,
+    workers: int = 1,
+    on_episode: Callable[[RolloutOutcome], None] | None = None,
+    on_restart: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Roll out ``source`` (a checkpoint path or ``expert``) on the chosen tasks and summarise."""
+    """Roll out ``source`` (a checkpoint path or ``expert``) on the chosen tasks and summarise; a
+    :class:`~forgevla_cli.errors.SimulatorError` when an episode is lost beyond the restart budget."""
     from forgevla_cli.sim.suites import get_suite
+    from forgevla_cli.sim.workers import run_ordered
 
     suite = get_suite(options.suite)
     instructions = {t: suite.task(t).instruction for t in options.tasks}
     check_policy_source(source, suite.name)
+    if options.restarts < 0:
+        raise UsageError(f"restarts {options.restarts}: at least 0")
     started = time.perf_counter()
+    jobs = [(source, options, t, j) for t in options.tasks for j in range(options.episodes_per_task)]
     outcomes = []
+    restarts: list[dict[str, Any]] = []
+
+    def restarted(task: int, episode: int, reason: str) -> None:
+        if len(restarts) >= options.restarts:
+            where = episode_label(options, task, episode)
+            raise SimulatorError(f"{where}: {reason} ({_budget_note(options.restarts)})")
+        restarts.append({"task": task, "episode": episode, "reason": reason})
+        if on_restart:
+            on_restart(f"{episode_label(options, task, episode)}: {reason}; restarted, the episode runs again")
+
+    def lost(index: int, reason: str) -> None:  # a worker process of the pool died or hung
+        restarted(jobs[index][2], jobs[index][3], reason)
+
+    _CACHE["restarts_used"] = 0
+    runs: Generator[RolloutOutcome, None, None] = run_ordered(
+        _rollout, jobs, workers, timeout=episode_timeout(options), on_lost=lost
+    )
     try:
-        for outcome in _runs(source, options, workers):
-            outcomes.append(outcome)
-            if on_episode:
-                on_episode(outcome)
+        with contextlib.closing(runs):
+            for outcome in runs:
+                for reason in outcome.restarts:
+                    restarted(outcome.task, outcome.episode, reason)
+                outcomes.append(outcome)
+                if on_episode:
+                    on_episode(outcome)
     finally:
         lib = _CACHE.pop("libero", None)
         if lib is not None:
             lib.close()
-    return summarize(options, outcomes, instructions, time.perf_counter() - started, source)
+    return summarize(options, outcomes, instructions, time.perf_counter() - started, source, restarts)
 
 
 def evaluate_offline(checkpoint: Path, triplets: Path) -> dict[str, Any]:

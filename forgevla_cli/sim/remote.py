@@ -1,6 +1,8 @@
 """A simulator worker in another process (and venv): started on demand, one request at a time over
 pipes in the format of ``wire``, a timeout per call, killed by PID (its whole process group) when it
-hangs, and started afresh on the next call after a crash."""
+hangs, and started afresh on the next call after a crash. Each failure says whether a restart is sound:
+a worker that died or hung after its start may be restarted by the caller; one that cannot start or
+breaks the protocol would do it again."""
 
 from __future__ import annotations
 
@@ -17,19 +19,34 @@ from typing import Any
 
 import numpy.typing as npt
 
-from forgevla_cli.errors import ForgevlaError
-from forgevla_cli.sim.wire import WireError, read_message, write_message
+from forgevla_cli.errors import ForgevlaError, SimulatorError
+from forgevla_cli.sim.wire import StreamEnded, WireError, read_message, write_message
 
 Arrays = dict[str, npt.NDArray[Any]]
 
 
-class WorkerError(ForgevlaError):
+class WorkerError(SimulatorError):
     """The worker refused a request (it stays up)."""
 
 
-class WorkerCrashed(ForgevlaError):
-    """The worker died, hung past its timeout or broke the protocol; it is gone (the next call starts
-    a new one)."""
+class WorkerCrashed(SimulatorError):
+    """The worker could not start or broke the protocol; it is gone (the next call starts a new one).
+    ``restartable`` is False: a new worker would fail the same way."""
+
+    restartable = False
+
+
+class WorkerDied(WorkerCrashed):
+    """The worker's process ended (or closed its pipes) after its start: killed, crashed, out of memory.
+    A new worker may rerun what it was doing."""
+
+    restartable = True
+
+
+class WorkerHung(WorkerCrashed):
+    """The worker gave no reply within the call's timeout after its start; it was killed."""
+
+    restartable = True
 
 
 class Worker:
@@ -40,7 +57,7 @@ class Worker:
         argv: list[str],
         env: dict[str, str] | None = None,
         name: str = "worker",
-        start_timeout: float = 120.0,
+        start_timeout: float = 60.0,
         timeout: float = 60.0,
         cwd: Path | None = None,
     ) -> None:
@@ -87,8 +104,16 @@ class Worker:
         threading.Thread(target=self._read_replies, args=(proc,), daemon=True).start()
         self._drain = threading.Thread(target=self._drain_stderr, args=(proc,), daemon=True)
         self._drain.start()
-        self.ready = self._reply("start", self.start_timeout)[0]
-        return self.ready
+        try:
+            ready = self._reply("start", self.start_timeout)[0]
+        except SimulatorError as err:  # a worker that cannot start would not start the next time either
+            self.kill()
+            raise WorkerCrashed(str(err)) from None
+        if ready.get("ready") is not True:
+            self.kill()
+            raise WorkerCrashed(f"{self.name}: start: the worker broke the protocol (its first message is not 'ready')")
+        self.ready = ready
+        return ready
 
     def _read_replies(self, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None
@@ -146,16 +171,25 @@ class Worker:
         except queue.Empty:
             pid = self.pid
             self.kill()
-            raise WorkerCrashed(f"{self.name}: {op}: no reply in {timeout:g} s; killed (pid {pid})") from None
+            raise WorkerHung(f"{self.name}: {op}: no reply in {timeout:g} s; killed (pid {pid})") from None
         if isinstance(got, BaseException):
+            ended = isinstance(got, (StreamEnded, OSError))
             code = None
-            if self.proc is not None:  # out of step but alive: it gets a moment, then the kill below
+            if self.proc is not None and ended:  # gone, or going: it gets a moment, then the kill below
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     code = self.proc.wait(timeout=2.0)
-            self._drain.join(timeout=2.0)  # its last words, before they are read out
+            elif self.proc is not None:
+                code = self.proc.poll()
+            self._drain.join(timeout=2.0 if ended else 0.2)  # its last words, before they are read out
             tail = self.stderr_tail()
+            pid = self.pid
             self.kill()
-            raise WorkerCrashed(
+            if not ended:  # bytes that are not the protocol: a worker out of step, never a reply
+                raise WorkerCrashed(
+                    f"{self.name}: {op}: the worker broke the protocol ({got}); killed (pid {pid})"
+                    + (f": {tail}" if tail else "")
+                )
+            raise WorkerDied(
                 f"{self.name}: {op}: the worker stopped ({got}; exit {code})" + (f": {tail}" if tail else "")
             )
         header, arrays = got
@@ -172,12 +206,12 @@ class Worker:
         assert self.proc is not None and self.proc.stdin is not None
         try:
             write_message(self.proc.stdin, {"op": op, **fields}, arrays)
+        except WireError as err:  # refused before a byte was sent: the worker is still in step
+            raise WorkerError(f"{self.name}: {op}: not sent: {err}") from err
         except (BrokenPipeError, OSError) as err:
             tail = self.stderr_tail()
             self.kill()
-            raise WorkerCrashed(
-                f"{self.name}: {op}: the worker is gone ({err})" + (f": {tail}" if tail else "")
-            ) from err
+            raise WorkerDied(f"{self.name}: {op}: the worker is gone ({err})" + (f": {tail}" if tail else "")) from err
         return self._reply(op, self.timeout if timeout is None else timeout)
 
 

@@ -9,6 +9,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from forgevla_cli.errors import SimulatorError
 from forgevla_cli.sim.render import render_rgb
 from forgevla_cli.sim.suites import Suite, Task
 
@@ -74,6 +75,32 @@ class EpisodeResult:
     sim_states: list[npt.NDArray[np.float64]] = field(default_factory=list)  # LIBERO's ``states`` per step
 
 
+class ActionError(SimulatorError):
+    """A policy's actions that must not reach the simulator: not numbers, not ``k x action_dim``, or
+    holding NaN or infinity (MuJoCo would warn, reset its state and go on)."""
+
+
+def checked_chunk(chunk: Any, action_dim: int, step: int) -> FloatArray:
+    """The policy's chunk as ``k x action_dim`` float32, or :class:`ActionError` naming the step whose
+    action is not finite (a finite value out of [-1, 1] is clipped by the caller, as before)."""
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):  # a float64 beyond float32 is infinity, refused below
+            a = np.asarray(chunk, dtype=np.float32)
+    except (TypeError, ValueError) as err:
+        raise ActionError(f"step {step}: the policy's actions are not numbers ({err})") from None
+    if a.size == 0 or a.ndim > 2 or a.size % action_dim or (a.ndim == 2 and a.shape[1] != action_dim):
+        raise ActionError(f"step {step}: the policy returned actions of shape {a.shape}, not k x {action_dim}")
+    a = a.reshape(-1, action_dim)
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+    if bad.size:
+        row = int(bad[0])
+        raise ActionError(
+            f"step {step + row}: the policy's action holds NaN or infinity ({a[row].tolist()}); "
+            "stopped before the simulator"
+        )
+    return a
+
+
 def proprio(env: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Arm + finger joint positions and velocities, end-effector position and quaternion (x, y, z, w)."""
     robot = env.robots[0]
@@ -116,11 +143,15 @@ def run_episode(
     """One seeded episode. Renders a frame only when the policy needs one (it uses images and its chunk
     is used up) or when recording (every ``record_every`` control steps); records :class:`StepLog`
     entries when recording."""
+    from forgevla_cli.sim.backend import route_mujoco_warnings
+
+    warnings = route_mujoco_warnings()
     started = time.perf_counter()
     rng = np.random.default_rng(seed)
     env.rng = np.random.default_rng(seed)
     env.set_task(task.goal)
     env.reset()
+    warnings.take()  # those of an earlier episode or the reset were printed; the steps' are checked
     policy.reset(task, rng)
     queue: list[FloatArray] = []
     steps: list[StepLog] = []
@@ -146,8 +177,7 @@ def run_episode(
             obs = Observation(
                 step, {suite.camera: frame} if frame is not None else {}, np.concatenate([pos, eef, quat]), objects
             )
-            chunk = np.asarray(policy.act(obs), dtype=np.float32).reshape(-1, suite.action_dim)
-            queue = list(chunk)
+            queue = list(checked_chunk(policy.act(obs), suite.action_dim, step))
         action = np.clip(queue.pop(0), -1.0, 1.0)
         if record_every is not None:
             steps.append(
@@ -163,6 +193,9 @@ def run_episode(
                 )
             )
         env.step(action)
+        seen = warnings.take()
+        if seen:
+            raise SimulatorError(f"step {step}: MuJoCo: {seen[0]} (the simulation is not trusted past it)")
         length = step + 1
         if env._check_success():
             success = True

@@ -26,6 +26,10 @@ class WireError(Exception):
     """The stream broke the format (or ended): the other end is gone or out of step."""
 
 
+class StreamEnded(WireError):
+    """The stream ended (at a message or inside one): the other end is gone, not out of step."""
+
+
 def _finite(obj: Any) -> bool:
     if isinstance(obj, float):
         return math.isfinite(obj)
@@ -68,7 +72,7 @@ def _read_exact(stream: IO[bytes], n: int) -> bytes:
     while left:
         chunk = stream.read(left)
         if not chunk:
-            raise WireError(f"stream ended {left} bytes short of an array")
+            raise StreamEnded(f"stream ended {left} bytes short of an array")
         chunks.append(chunk)
         left -= len(chunk)
     return b"".join(chunks)
@@ -78,7 +82,7 @@ def read_message(stream: IO[bytes]) -> tuple[dict[str, Any], dict[str, npt.NDArr
     """Read one message: its header (without ``arrays``) and its arrays by name."""
     line = stream.readline(MAX_HEADER + 1)
     if not line:
-        raise WireError("stream ended")
+        raise StreamEnded("stream ended")
     if len(line) > MAX_HEADER or not line.endswith(b"\n"):
         raise WireError("header line too long or cut off")
     try:

@@ -3,12 +3,23 @@ already hold a render context (forking one deadlocks EGL in the child)."""
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
-from collections.abc import Callable, Iterable, Iterator
+import os
+import signal
+from collections.abc import Callable, Generator, Iterable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
+from forgevla_cli.errors import SimulatorError
+
 T = TypeVar("T")
+
+LostHandler = Callable[[int, str], None]
+"""Told that job ``index`` was lost with its worker (``reason``): returning reruns it and the jobs after
+it in a new pool; raising (a :class:`~forgevla_cli.errors.SimulatorError`) stops the run."""
 
 
 def preload() -> None:
@@ -27,19 +38,63 @@ def pool(workers: int, **kwargs: Any) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(workers, mp_context=ctx, **kwargs)
 
 
-def run_ordered(fn: Callable[..., T], jobs: Iterable[tuple[Any, ...]], workers: int) -> Iterator[T]:
+def _kill(executor: ProcessPoolExecutor) -> None:
+    """SIGKILL to every process of the pool (a hung one never ends by itself), then shut it down."""
+    for proc in list(getattr(executor, "_processes", {}).values()):
+        if proc.pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+    executor.shutdown(wait=True, cancel_futures=True)
+
+
+def run_ordered(
+    fn: Callable[..., T],
+    jobs: Iterable[tuple[Any, ...]],
+    workers: int,
+    *,
+    timeout: float | None = None,
+    on_lost: LostHandler | None = None,
+) -> Generator[T, None, None]:
     """``fn(*job)`` for every job, in job order: inline for one worker, else in simulation workers.
-    Stopping the iteration (Ctrl-C) cancels what has not started."""
+    A worker process that dies (the pool breaks) or gives no result within ``timeout`` seconds (from
+    when its result is awaited: by then its job has started) loses its job: ``on_lost`` decides (the
+    default stops the run with a :class:`~forgevla_cli.errors.SimulatorError`). Stopping the iteration
+    (Ctrl-C) cancels what has not started."""
     jobs = list(jobs)
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
             yield fn(*job)
         return
-    with pool(workers) as executor:
-        futures = [executor.submit(fn, *job) for job in jobs]
+    done = 0
+    while done < len(jobs):
+        executor = pool(workers)
+        futures = [executor.submit(fn, *job) for job in jobs[done:]]
+        lost = None
+        graceful = False
         try:
             for fut in futures:
-                yield fut.result()
+                try:
+                    result = fut.result(timeout=timeout)
+                except BrokenProcessPool as err:
+                    lost = f"a simulation worker process died ({err})"
+                    break
+                except FutureTimeout:
+                    lost = f"no result from its simulation worker process in {timeout:g} s; the workers were killed"
+                    break
+                yield result
+                done += 1
+            graceful = lost is None
+        except KeyboardInterrupt as err:  # Ctrl-C reached the workers too: they end by themselves, cleaning up
+            graceful = type(err) is KeyboardInterrupt  # not SIGTERM, which only this process had
+            raise
         finally:
             for fut in futures:
                 fut.cancel()
+            if graceful:
+                executor.shutdown(wait=True)
+            else:
+                _kill(executor)
+        if lost is not None:
+            if on_lost is None:
+                raise SimulatorError(lost)
+            on_lost(done, lost)

@@ -51,7 +51,7 @@ def test_scripted_episode_frames_and_a_killed_worker(env: LiberoEnv) -> None:
     step = env.step(np.array([0, 0, 0, 0, 0, 0, -1], np.float32))
     assert step.t == 1 and np.isfinite(step.state).all()
     episode = run_expert_episode(env, STOVE, 0)
-    assert episode.success and episode.error is None and 60 < episode.length < 300, episode
+    assert episode.success and 60 < episode.length < 300, episode
     again = run_expert_episode(env, STOVE, 0)
     assert again.length == episode.length  # init state k is the same episode every time (seeded reset)
     # a worker killed by PID mid-episode: one clear error, then the next episode on a new worker
@@ -65,6 +65,92 @@ def test_scripted_episode_frames_and_a_killed_worker(env: LiberoEnv) -> None:
     env.task = None
     episode = run_expert_episode(env, STOVE, 1)
     assert episode.success and env.worker.pid != pid and env.worker.starts == 2
+
+
+def _kill_at_step(monkeypatch: pytest.MonkeyPatch, step: int, times: int, sig: int = signal.SIGKILL) -> list[int]:
+    """Send ``sig`` to the real worker at expert step ``step`` of its episode, in the first ``times``
+    episodes run (each rerun counts): the pids signalled."""
+    real = LiberoEnv.expert_step
+    signalled: list[int] = []
+    count = {"n": 0, "pid": None}
+
+    def expert_step(self: LiberoEnv, render: bool = True) -> object:
+        if self.worker.pid != count["pid"]:
+            count.update(n=0, pid=self.worker.pid)
+        count["n"] += 1
+        if count["n"] == step and len(signalled) < times and self.worker.pid is not None:
+            signalled.append(self.worker.pid)
+            os.kill(self.worker.pid, sig)
+        return real(self, render)
+
+    monkeypatch.setattr(LiberoEnv, "expert_step", expert_step)
+    return signalled
+
+
+def test_a_worker_killed_mid_episode_is_restarted_and_the_episode_rerun(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """kill -9 of the real worker mid-episode: a new worker reruns the episode from its init state, the
+    restart is said on stderr and in the report; past the run's budget, an error (the CLI's one line and
+    no report for such an error: tests/sim/test_faults.py)."""
+    from forgevla_cli.errors import SimulatorError
+    from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
+
+    killed = _kill_at_step(monkeypatch, 30, times=1)
+    out = tmp_path / "eval.json"
+    args = ("evaluate", "expert", "--suite", "libero-goal", "--tasks", str(STOVE), "-n", "1", "-j", "1", "--json")
+    code, stdout, err = run(*args, "--out", out)
+    assert code == 0 and len(killed) == 1, err
+    report = json.loads(stdout)
+    (restart,) = report["restarts"]
+    assert restart["task"] == STOVE and restart["episode"] == 0 and "the worker stopped" in restart["reason"]
+    assert f"warning: task {STOVE} episode 0 (init state 0): libero worker: expert_step: the worker stopped" in err
+    (task,) = report["per_task"]
+    assert task["successes"] == 1 and task["mean_length"] > 30  # the rerun's own length, not 0 or a sum
+    assert wait_gone(killed[0])
+    killed = _kill_at_step(monkeypatch, 2, times=2)  # the first run and its one restart
+    used_up = r"\(worker restarts used up: 1 allowed in a run\)$"
+    with pytest.raises(SimulatorError, match=rf"^task {STOVE} episode 0 \(init state 0\): libero worker: "
+                       rf"expert_step: the worker stopped .*{used_up}"):  # fmt: skip
+        evaluate("expert", EvalOptions("libero-goal", (STOVE,), 1, restarts=1), 1)
+    assert len(killed) == 2 and all(wait_gone(pid) for pid in killed)
+
+
+def test_a_stopped_worker_is_a_hang_and_a_non_finite_action_never_reaches_it(
+    env: LiberoEnv, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGSTOP on the real worker mid-episode: killed at the call's timeout (short here), an error with
+    no restart allowed; a policy's NaN is refused at its step before it is sent."""
+    import forgevla_cli.jobs.evaluate as eval_job
+    import forgevla_cli.sim.libero.client as client
+    from forgevla_cli.errors import SimulatorError
+    from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
+    from forgevla_cli.sim.libero.client import run_policy_episode
+    from forgevla_cli.sim.rollout import ActionError
+    from forgevla_cli.sim.suites import get_suite
+
+    monkeypatch.setattr(client, "CALL_TIMEOUT", 2.0)  # 30 s in use
+    stopped = _kill_at_step(monkeypatch, 5, times=1, sig=signal.SIGSTOP)
+    eval_job._CACHE.clear()
+    with pytest.raises(SimulatorError, match=r"task 7 episode 0 \(init state 0\): libero worker: expert_step: no "
+                       r"reply in 2 s; killed \(pid \d+\) \(no worker restart allowed\)"):  # fmt: skip
+        evaluate("expert", EvalOptions("libero-goal", (STOVE,), 1, restarts=0, ks=(1,)), 1)
+    assert len(stopped) == 1 and wait_gone(stopped[0])
+
+    class NaNPolicy:
+        needs_images = True
+        needs_object_state = False
+
+        def reset(self, task: object, rng: object) -> None:
+            pass
+
+        def act(self, obs: object) -> np.ndarray:
+            return np.full((4, 7), np.inf, np.float32)
+
+    task = get_suite("libero-goal").task(STOVE)
+    with pytest.raises(ActionError, match=r"step 0: the policy's action holds NaN or infinity \(\[inf,"):
+        run_policy_episode(env, task, 0, NaNPolicy())
+    assert env.worker.alive() and env.step(np.zeros(7, np.float32)).t == 1  # the worker never saw it
 
 
 def test_render_quality_high_is_robosuites_own(env: LiberoEnv) -> None:
@@ -83,7 +169,7 @@ def test_plate_expert_sweeps_the_cheese_then_pushes(env: LiberoEnv) -> None:
     """Task 5 on init state 3, where the plate rode onto the cream cheese jammed against the stove
     before the expert swept the cheese aside first."""
     episode = run_expert_episode(env, 5, 3)
-    assert episode.success and episode.error is None and episode.length < 280, episode
+    assert episode.success and episode.length < 280, episode
 
 
 def test_evaluate_expert_json_and_refusals(tmp_path: Path) -> None:
@@ -233,7 +319,7 @@ def test_checkpoint_rollout_on_libero_goal(tmp_path: Path) -> None:
                          "1", "--json", "--out", tmp_path / "eval.json")  # fmt: skip
     assert code == 0, err
     report = json.loads(out)
-    assert report["episodes"] == 1 and report["failed_episodes"] == 0, report
+    assert report["episodes"] == 1 and report["restarts"] == [], report
     (task,) = report["per_task"]
     assert 1 <= task["mean_length"] <= 300 and task["successes"] in (0, 1)
     code, _, err = run("-q", "simulate", "--suite", "tabletop-reach", "--tasks", "0", "-n", "1", "--annotated",

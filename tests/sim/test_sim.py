@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from forgevla_cli.dataset import open_dataset
-from forgevla_cli.errors import UsageError
+from forgevla_cli.errors import SimulatorError, UsageError
 from forgevla_cli.federated.checkpoint import fresh_checkpoint, load_checkpoint, save_checkpoint
 from forgevla_cli.jobs.evaluate import EvalOptions, evaluate, evaluate_offline
 from forgevla_cli.jobs.ingest import ingest
@@ -244,18 +244,48 @@ def test_suites_lists_tasks() -> None:
     assert len(suites["tabletop-goal"]["tasks"]) == 16
 
 
-def test_evaluation_goes_on_after_a_simulator_crash(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_simulator_crash_stops_the_evaluation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A lost episode is never scored as the policy's failure: the evaluation stops, naming the episode."""
     import forgevla_cli.jobs.evaluate as eval_job
 
     eval_job._CACHE.clear()
     env = get_suite(SUITE).make_env()
     _crash_on_step(monkeypatch, env, 2)
     eval_job._CACHE.update(env=env, env_key=(SUITE, "fast"))  # the worker's simulator, for this suite
-    report = evaluate("expert", EvalOptions(SUITE, (4,), 3, ks=(1,)), workers=1)
-    (task,) = report["per_task"]
-    assert task["successes"] == 2 and report["failed_episodes"] == 1
-    assert task["success_rate"] == pytest.approx(2 / 3) and "simulation unstable" in task["errors"][0]
+    seed = eval_job.episode_seed(EvalOptions(SUITE, (4,), 3), 4, 0)
+    with pytest.raises(SimulatorError, match=rf"tabletop-reach: task 4 episode 0 \(seed {seed}\): the simulator "
+                       r"failed: RuntimeError: mjWARN_BADQACC: simulation unstable"):  # fmt: skip
+        evaluate("expert", EvalOptions(SUITE, (4,), 3, ks=(1,)), workers=1)
+    assert "env_key" not in eval_job._CACHE  # the next evaluation builds a new simulator
     eval_job._CACHE.clear()
+
+
+def test_a_non_finite_action_is_stopped_at_its_step() -> None:
+    """Any policy (here the expert, its action at step 5 made NaN): the step named, the simulator untouched."""
+    from forgevla_cli.sim.experts import expert_for
+    from forgevla_cli.sim.rollout import ActionError, run_episode
+
+    class Faulty:
+        def __init__(self) -> None:
+            self.expert = expert_for(SUITE)
+            self.needs_images = self.expert.needs_images
+            self.needs_object_state = self.expert.needs_object_state
+
+        def reset(self, task: object, rng: np.random.Generator) -> None:
+            self.expert.reset(task, rng)  # type: ignore[arg-type]
+
+        def act(self, obs: object) -> np.ndarray:
+            chunk = np.asarray(self.expert.act(obs), dtype=np.float32)  # type: ignore[arg-type]
+            return np.full_like(chunk, np.nan) if obs.step == 5 else chunk  # type: ignore[attr-defined]
+
+    suite = get_suite(SUITE)
+    env = suite.make_env()
+    task = suite.task(0)
+    with pytest.raises(ActionError, match=r"step 5: the policy's action holds NaN or infinity \(\[nan, "):
+        run_episode(env, suite, task, 3, Faulty())
+    assert env.timestep == 5 and np.isfinite(env.sim.data.qpos).all()  # steps 0-4 ran, step 5 never did
+    with pytest.raises(ActionError, match=r"step 0: the policy returned actions of shape \(3,\), not k x 7"):
+        run_episode(env, suite, task, 3, type("Short", (Faulty,), {"act": lambda self, obs: np.zeros(3)})())
 
 
 def test_one_process_evaluating_two_checkpoints_rolls_out_each(tmp_path: Path) -> None:

@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from forgevla_cli.errors import UsageError
+from forgevla_cli.errors import SimulatorError, UsageError
 from forgevla_cli.sim.libero.tasks import HORIZON
-from forgevla_cli.sim.remote import Worker, WorkerCrashed
+from forgevla_cli.sim.remote import Worker, WorkerCrashed, WorkerHung
 
 __all__ = ["HORIZON", "LiberoEnv", "libero_python", "record_expert_episode", "run_expert_episode"]
 
@@ -22,8 +22,15 @@ WORKER = Path(__file__).with_name("worker.py")
 REPO = Path(__file__).resolve().parents[3]
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 """The cameras LIBERO's demos hold (``agentview_rgb``, ``eye_in_hand_rgb``)."""
-CALL_TIMEOUT = 60.0
-START_TIMEOUT = 180.0
+STARTUP_LIMIT = 60.0
+"""Seconds from launching a worker to its first task built (its ready message, then ``make``: importing
+robosuite 1.4 and LIBERO, building the simulation and its render context). Measured 2026-12-21 on this
+2-core machine shared with other jobs (load 2.4): ready in 0.1 s, the first make 14.6 s from a cold
+file cache and 4.4 s warm, so a minute is four times the slowest start seen; past it the worker is
+killed and the run stops (a worker that cannot start would not start the next time either)."""
+CALL_TIMEOUT = 30.0
+"""Seconds for any later request: a reset (10 settle steps, the first frame) took 6.8 s at most in the
+same measurement (0.35 s warm), a task switch's make 2.2 s, a step about 0.1 s."""
 
 
 def libero_python() -> Path:
@@ -70,6 +77,9 @@ _SHAPES = {"state": (8,), "joint_pos": (9,), "joint_vel": (9,), "eef_pos": (3,),
 
 
 def _frame(header: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Frame:
+    warned = header.get("mujoco_warnings")
+    if warned:
+        raise SimulatorError(f"libero worker: step {header.get('t')}: MuJoCo: {str(warned[0])[:300]}")
     images = {k: v for k, v in arrays.items() if v.dtype == np.uint8 and v.ndim == 3}
     for key, shape in _SHAPES.items():
         value = arrays.get(key)
@@ -103,29 +113,48 @@ class LiberoEnv:
     def __init__(
         self,
         camera_size: int = 128,
-        timeout: float = CALL_TIMEOUT,
+        timeout: float | None = None,
         cameras: tuple[str, ...] = CAMERAS,
         fast_render: bool = True,
+        startup: float | None = None,
     ) -> None:
         self.camera_size = camera_size
         self.cameras = cameras
         self.fast_render = fast_render
+        self.startup = STARTUP_LIMIT if startup is None else startup
         self.worker = Worker(
             [str(libero_python()), str(WORKER)],
             env=worker_env(),
             name="libero worker",
-            start_timeout=START_TIMEOUT,
-            timeout=timeout,
+            start_timeout=self.startup,
+            timeout=CALL_TIMEOUT if timeout is None else timeout,
         )
         self.task: int | None = None
         self.info: dict[str, Any] = {}
 
     def make(self, task: int) -> dict[str, Any]:
+        """Build ``task``'s simulation (starting the worker first if none runs: both within ``startup``)."""
         if task != self.task or not self.worker.alive():
             self.task = None
-            self.info = self.worker.call(
-                "make", task=task, camera_size=self.camera_size, cameras=list(self.cameras), fast=self.fast_render
-            )[0]
+            timeout = None
+            starting = not self.worker.alive()
+            if starting:
+                began = time.monotonic()
+                self.worker.start()
+                timeout = max(self.startup - (time.monotonic() - began), 1.0)
+            try:
+                self.info = self.worker.call(
+                    "make",
+                    task=task,
+                    camera_size=self.camera_size,
+                    cameras=list(self.cameras),
+                    fast=self.fast_render,
+                    timeout=timeout,
+                )[0]
+            except WorkerHung as err:
+                if not starting:
+                    raise
+                raise WorkerCrashed(f"libero worker: not started within {self.startup:g} s ({err})") from None
             self.task = task
         return self.info
 
@@ -171,14 +200,13 @@ class LiberoEpisode:
     success: bool
     length: int
     wall_s: float
-    error: str | None = None
     frames: list[npt.NDArray[np.uint8]] = field(default_factory=list)
 
 
 def run_expert_episode(env: LiberoEnv, task: int, init_state: int, keep_frames: bool = False) -> LiberoEpisode:
     """One episode of the task's scripted expert by LeRobot's protocol (init state k, 10 settle steps, at
-    most 300 steps, success = ``check_success``); a worker crash is the episode's error, and the next
-    episode starts a new worker."""
+    most 300 steps, success = ``check_success``). A worker failure raises (never an episode's outcome);
+    the next call starts a new worker."""
     started = time.perf_counter()
     frames: list[npt.NDArray[np.uint8]] = []
     try:
@@ -189,10 +217,10 @@ def run_expert_episode(env: LiberoEnv, task: int, init_state: int, keep_frames: 
                 frames.append(frame.images["agentview"])
             frame = env.expert_step(render=keep_frames)
             length += 1
-    except WorkerCrashed as err:
+    except WorkerCrashed:
         env.task = None
-        return LiberoEpisode(task, init_state, False, 0, time.perf_counter() - started, str(err))
-    return LiberoEpisode(task, init_state, frame.success, length, time.perf_counter() - started, None, frames)
+        raise
+    return LiberoEpisode(task, init_state, frame.success, length, time.perf_counter() - started, frames)
 
 
 def record_expert_episode(
@@ -248,8 +276,9 @@ def run_policy_episode(
     env: LiberoEnv, task: Any, init_state: int, policy: Any, keep_frames: bool = False
 ) -> LiberoEpisode:
     """A checkpoint's episode by LeRobot's protocol: frames rendered only when the policy's chunk is used up
-    (or for a video), the 16-D state of forgevla's logs."""
-    from forgevla_cli.sim.rollout import Observation
+    (or for a video), the 16-D state of forgevla's logs. A non-finite action stops the episode before it
+    is sent (:class:`~forgevla_cli.sim.rollout.ActionError`); a worker failure raises."""
+    from forgevla_cli.sim.rollout import Observation, checked_chunk
 
     started = time.perf_counter()
     frames: list[npt.NDArray[np.uint8]] = []
@@ -264,14 +293,12 @@ def run_policy_episode(
             if not queue:
                 if not frame.images:
                     raise WorkerCrashed("libero worker: no frame where the policy needed one")
-                chunk = np.asarray(policy.act(Observation(length, frame.images, frame.proprio)), dtype=np.float32)
-                if chunk.ndim != 2 or chunk.shape[1] != 7 or not np.isfinite(chunk).all():
-                    raise WorkerCrashed(f"the policy returned actions of shape {chunk.shape}, not k x 7 finite")
-                queue = list(chunk)
+                chunk = policy.act(Observation(length, frame.images, frame.proprio))
+                queue = list(checked_chunk(chunk, 7, length))
             action = queue.pop(0)
             frame = env.step(action, render=keep_frames or not queue)
             length += 1
-    except WorkerCrashed as err:
+    except WorkerCrashed:
         env.task = None
-        return LiberoEpisode(task.index, init_state, False, 0, time.perf_counter() - started, str(err))
-    return LiberoEpisode(task.index, init_state, frame.success, length, time.perf_counter() - started, None, frames)
+        raise
+    return LiberoEpisode(task.index, init_state, frame.success, length, time.perf_counter() - started, frames)

@@ -62,6 +62,23 @@ def patch_fast_rendering() -> None:
     binding_utils.MjRenderContext.__init__ = fast_init
 
 
+MUJOCO_WARNINGS: list[str] = []
+"""MuJoCo's warnings since the last reply that reported them (one process, one handler)."""
+
+
+def route_mujoco_warnings() -> None:
+    """MuJoCo's warnings on stderr and into the next step's reply, never on stdout or into a
+    MUJOCO_LOG.TXT in the user's current folder (MuJoCo's own handler does both)."""
+    import mujoco
+
+    def warn(text: Any) -> None:
+        line = text.decode(errors="replace") if isinstance(text, bytes) else str(text)
+        MUJOCO_WARNINGS.append(line)
+        sys.stderr.write(f"warning: MuJoCo: {line}\n")
+
+    mujoco.set_mju_user_warning(warn)
+
+
 def fast_rendering_patched() -> bool:
     from robosuite.utils import binding_utils
 
@@ -119,6 +136,7 @@ class Session:
         b = self._benchmark()
         if not 0 <= task < b.get_num_tasks():
             raise ValueError(f"no task {task} in {SUITE} (0-{b.get_num_tasks() - 1})")
+        route_mujoco_warnings()
         fast = bool(header.get("fast", True))
         if fast:
             patch_fast_rendering()
@@ -141,6 +159,7 @@ class Session:
         self.env.seed(0)
         self.env.reset()  # builds the simulation and its render context once; later resets are soft
         self.task, self.init_states, self.cameras = task, states, cameras
+        MUJOCO_WARNINGS.clear()  # building a scene may warn; only an episode's own warnings are reported
         return {
             "task": task,
             "name": info.name,
@@ -177,7 +196,11 @@ class Session:
         arrays["eef_quat"] = np.asarray(raw["robot0_eef_quat"], dtype=np.float32)
         if self.record:
             arrays["sim_state"] = np.asarray(self.env.get_sim_state(), dtype=np.float64)
-        return {"t": self.t, "success": bool(self.env.check_success()), **(extra or {})}, arrays
+        reply = {"t": self.t, "success": bool(self.env.check_success()), **(extra or {})}
+        if MUJOCO_WARNINGS:  # an unstable simulation: MuJoCo reset its state and went on; the client stops
+            reply["mujoco_warnings"] = MUJOCO_WARNINGS[:5]
+            MUJOCO_WARNINGS.clear()
+        return reply, arrays
 
     def reset(self, header: dict[str, Any], arrays: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
         import numpy as np
