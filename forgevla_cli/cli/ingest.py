@@ -38,7 +38,13 @@ Exit codes: 0 every file ingested (or already there), 1 a file failed, 2 usage e
 @click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Dataset folder to create or extend.")
 @mapping_options
 @workers_option("Files")
-@click.option("--keep-going", "-k", is_flag=True, help="Ingest the other files when one fails (exit 1).")
+@click.option(
+    "--keep-going",
+    "-k",
+    is_flag=True,
+    help="Ingest the other files when one fails (exit 1), and a log whose message counts differ from what "
+    "it declares (with a warning).",
+)
 @click.option(
     "--drop-tasks", is_flag=True, help="Leave the episodes of input datasets unlabelled (their tasks dropped)."
 )
@@ -72,6 +78,8 @@ def ingest_command(
                 bar.stop()
                 error_line(outcome.error or outcome.path)
                 codes.append(EXIT_USAGE if outcome.error_code == EXIT_USAGE else EXIT_FAILURE)
+            for warning in outcome.warnings:
+                click.echo(f"WARNING: {warning}", err=True)
             bar.advance(1, f"{samples:,} samples")
 
         report = ingest(

@@ -37,6 +37,7 @@ class FileOutcome:
     dropped: dict[str, int] = field(default_factory=dict)
     error: str | None = None
     error_code: int = 0
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -94,13 +95,13 @@ Answer = Extracted | str | tuple[str, int]
 """A worker's answer: staged episodes, the checksum of a source already ingested, or (error, exit code)."""
 
 
-def _work(log: LogFile, options: ExtractOptions, staging: Path) -> Answer:
+def _work(log: LogFile, options: ExtractOptions, staging: Path, keep_going: bool = False) -> Answer:
     """Run in a worker: staged episodes, ``sha`` when already ingested, or ``(error, exit code)``."""
     try:
         sha = source_sha256(log)
         if sha in _KNOWN:
             return sha
-        result = extract(log, options)
+        result = extract(log, options, keep_going)
         result.sha256 = sha
         staged = [stage_episode(staging, ep, f"{log.path}: episode {ep.segment or '0'}") for ep in result.episodes]
         result.episodes = []
@@ -177,10 +178,14 @@ def ingest(
                         if note not in report.notes:
                             report.notes.append(note)
                     samples = sum(s.length for s in answer.staged)
-                    outcomes.append(FileOutcome(path, "ok", len(answer.staged), samples, dict(result.dropped)))
+                    outcomes.append(
+                        FileOutcome(
+                            path, "ok", len(answer.staged), samples, dict(result.dropped), warnings=result.warnings
+                        )
+                    )
             return outcomes
 
-        for batch in extract_in_order(logs, options, workers, known, writer.staging):
+        for batch in extract_in_order(logs, options, workers, known, writer.staging, keep_going):
             stop = False
             for outcome in commit(batch):
                 report.files.append(outcome)
@@ -284,15 +289,17 @@ def extract_in_order(
     workers: int,
     known: frozenset[str],
     staging: Path,
+    keep_going: bool = False,
 ) -> Iterator[list[tuple[LogFile, Answer]]]:
     """Extract logs (inline for one worker, else in a process pool) and yield them in input order,
-    in batches of those already finished, so that the parent commits them with one manifest write."""
+    in batches of those already finished, so that the parent commits them with one manifest write.
+    ``keep_going`` turns a log's message counts that differ from what it declares into warnings."""
     if workers <= 1 or len(logs) == 1:
         _init_worker(known)
         batch: list[tuple[LogFile, Answer]] = []
         started = time.monotonic()
         for log in logs:
-            answer = _work(log, options, staging)
+            answer = _work(log, options, staging, keep_going)
             batch.append((log, answer))
             if isinstance(answer, tuple) or time.monotonic() - started >= GROUP_COMMIT_S:
                 yield batch
@@ -309,7 +316,7 @@ def extract_in_order(
 
         def refill() -> None:
             while len(pending) < window and (log := next(queue, None)) is not None:
-                pending.append((log, pool.submit(_work, log, options, staging)))
+                pending.append((log, pool.submit(_work, log, options, staging, keep_going)))
 
         try:
             refill()

@@ -15,7 +15,7 @@ from forgevla_cli.dataset.reader import is_dataset, open_dataset
 from forgevla_cli.errors import ForgevlaError, LogError
 from forgevla_cli.logs import hdf5
 from forgevla_cli.logs.messages import IMAGE, IMAGE_TYPES, normalize_msgtype
-from forgevla_cli.logs.readers import HDF5, LogFile, describe, discover, open_message_log
+from forgevla_cli.logs.readers import HDF5, LogFile, count_differences, describe, discover, open_message_log
 
 NS = 1e9
 
@@ -41,17 +41,36 @@ def _image_info(msgtype: str, msg: Any) -> dict[str, Any]:
     return info
 
 
-def inspect_log(log: LogFile) -> dict[str, Any]:
-    """Storage, duration, message count and per-topic type/count/rate (and image encoding/size)."""
+def inspect_log(log: LogFile, keep_going: bool = False) -> dict[str, Any]:
+    """Storage, duration, message count and per-topic type/count/rate (and image encoding/size).
+
+    Every message is counted as it is read and each topic's count compared with what the log declares;
+    a difference is an error, or with ``keep_going`` a warning in the report's ``warnings``. A topic
+    whose messages cannot be decoded (its type unusable, or its first message not decoding) is listed,
+    counted and named in ``warnings``.
+    """
     if log.storage == HDF5:
         return inspect_hdf5(log)
+    warnings: list[str] = []
     with ExitStack() as stack:
         reader = open_message_log(log, stack)
         storage = reader.storage
         times: dict[str, list[int]] = defaultdict(list)
+        firsts: dict[str, bytes] = {}
         try:
-            for topic, log_ns in reader.log_times():
+            for topic, log_ns, raw in reader.raw_messages(reader.topics):
                 times[topic].append(log_ns)
+                if topic not in firsts:
+                    firsts[topic] = raw
+            differences = count_differences(reader.topics, {t: len(v) for t, v in times.items()}, reader.topics)
+            if differences and not keep_going:
+                raise LogError(
+                    log.path,
+                    "messages read differ from what the log declares: "
+                    + "; ".join(differences)
+                    + " (--keep-going shows the log with a warning)",
+                )
+            warnings += [f"{log.path}: messages read differ from what the log declares: {d}" for d in differences]
             topics = []
             for name, info in sorted(reader.topics.items()):
                 msgtype = normalize_msgtype(info.msgtype)
@@ -59,31 +78,39 @@ def inspect_log(log: LogFile) -> dict[str, Any]:
                     "name": name,
                     "type": msgtype,
                     "count": len(times[name]),
+                    "declared": info.count,
                     "rate_hz": _rate(times[name]),
                 }
-                if msgtype in IMAGE_TYPES and times[name]:
-                    _, _, raw = next(iter(reader.raw_messages([name])))
-                    first = reader.deserialize(name, raw)
-                    entry.update(_image_info(msgtype, first))
+                problem = info.problem
+                if problem is None and name in firsts:
+                    try:
+                        first = reader.deserialize(name, firsts[name])
+                    except Exception as err:  # the log's own definition does not fit its data
+                        problem = f"its first message does not decode: {describe(err)}"
+                    else:
+                        if msgtype in IMAGE_TYPES:
+                            entry.update(_image_info(msgtype, first))
+                if problem:
+                    entry["problem"] = problem
+                    warnings.append(f"{log.path}: {name}: not decoded: {problem}")
                 topics.append(entry)
         except ForgevlaError:
             raise
         except Exception as err:
             raise LogError(log.path, f"cannot read {log.storage} log: {describe(err)}") from err
     count = sum(len(t) for t in times.values())
-    if count == 0:
-        raise LogError(log.path, "log holds no messages")
-    start = min(t[0] for t in times.values() if t)
-    end = max(t[-1] for t in times.values() if t)
+    start = min((t[0] for t in times.values() if t), default=None)
+    end = max((t[-1] for t in times.values() if t), default=None)
     return {
         "path": str(log.path),
         "kind": "log",
         "storage": storage,
-        "duration_s": round((end - start) / NS, 3),
+        "duration_s": round((end - start) / NS, 3) if start is not None and end is not None else 0.0,
         "message_count": count,
         "start_ns": start,
         "end_ns": end,
         "topics": topics,
+        "warnings": warnings,
     }
 
 
@@ -157,27 +184,28 @@ def inspect_dataset(path: Path) -> dict[str, Any]:
 
 
 def inspect_paths(
-    paths: Sequence[Path], on_item: Callable[[int], None] | None = None
-) -> tuple[list[dict[str, Any]], list[str]]:
-    """Reports for every dataset and log under ``paths``, and the one-line errors of those that failed.
+    paths: Sequence[Path], on_item: Callable[[int], None] | None = None, keep_going: bool = False
+) -> tuple[list[dict[str, Any]], list[ForgevlaError]]:
+    """Reports for every dataset and log under ``paths``, and the errors (one line each, their cause
+    chained for ``--debug``) of those that failed. ``keep_going``: see :func:`inspect_log`.
 
     ``on_item`` is called first with the number of items, then with 1 after each one.
     """
     items: list[Path | LogFile] = []
-    errors: list[str] = []
+    errors: list[ForgevlaError] = []
     for path in paths:
         found: list[Path | LogFile] = [path] if is_dataset(path) else list(discover([path]))
         if not found:
-            errors.append(f"{path}: not a forgevla dataset (no {INFO}) and holds no logs")
+            errors.append(ForgevlaError(f"{path}: not a forgevla dataset (no {INFO}) and holds no logs"))
         items.extend(found)
     if on_item:
         on_item(-len(items))
     reports: list[dict[str, Any]] = []
     for item in items:
         try:
-            reports.append(inspect_dataset(item) if isinstance(item, Path) else inspect_log(item))
+            reports.append(inspect_dataset(item) if isinstance(item, Path) else inspect_log(item, keep_going))
         except ForgevlaError as err:
-            errors.append(str(err))
+            errors.append(err)
         if on_item:
             on_item(1)
     return reports, errors

@@ -54,13 +54,15 @@ BOUNDS: dict[str, Bound] = {"rate": POSITIVE, "max_age": NON_NEGATIVE, "split_ga
 
 @dataclass
 class ExtractResult:
-    """What one log gave: its episodes, the samples dropped (by reason) and the mapping used."""
+    """What one log gave: its episodes, the samples dropped (by reason), the mapping used and the
+    warnings (unmapped topics that cannot be decoded; counts that differ, under ``keep_going``)."""
 
     log: LogFile
     episodes: list[Episode]
     mapping: StreamMapping
     dropped: Counter[str] = field(default_factory=Counter)
     sha256: str = ""
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def samples(self) -> int:

@@ -26,7 +26,7 @@ from forgevla_cli.logs.messages import (
     normalize_msgtype,
     vector_getter,
 )
-from forgevla_cli.logs.readers import HDF5, LogFile, open_message_log
+from forgevla_cli.logs.readers import HDF5, LogFile, count_differences, open_message_log
 
 NS = 1_000_000_000
 
@@ -66,15 +66,27 @@ def _stack_vectors(path: Path, stream: _Stream, rows: list[npt.NDArray[np.float3
     return np.stack(rows).astype(np.float32, copy=False)
 
 
-def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
-    """Read a bag-like log, align every mapped stream on the reference, split, and return episodes."""
+def extract_messages(log: LogFile, options: ExtractOptions, keep_going: bool = False) -> ExtractResult:
+    """Read a bag-like log, align every mapped stream on the reference, split, and return episodes.
+
+    Each mapped topic's messages are counted as they are read and compared with what the log declares:
+    a difference is an error, or a warning with ``keep_going``. A mapped topic whose type cannot be
+    decoded is an error; an unmapped one is named in the warnings.
+    """
     path = log.path
+    warnings: list[str] = []
     with ExitStack() as stack:
         reader = open_message_log(log, stack)
         topics = {name: normalize_msgtype(t.msgtype) for name, t in reader.topics.items()}
         if not reader.topics or sum(t.count for t in reader.topics.values()) == 0:
             raise LogError(path, "log holds no messages")
         mapping = resolve_mapping(str(path), topics, options.cameras, options.actions, options.states, options.no_state)
+        mapped = {s.topic for s in (*mapping.cameras, *mapping.actions, *mapping.states)}
+        for name, info in sorted(reader.topics.items()):
+            if info.problem and name in mapped:
+                raise LogError(path, f"{name}: cannot decode: {info.problem}")
+            if info.problem:
+                warnings.append(f"{path}: {name}: skipped (not mapped), cannot decode: {info.problem}")
         streams: dict[str, list[_Stream]] = {}
         all_streams: list[_Stream] = []
         getters: list[Callable[[Any], Any] | None] = []
@@ -107,6 +119,15 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
                         stamp = value
                 raws[topic].append(raw)
                 stamps_by_topic[topic].append(stamp)
+            differences = count_differences(reader.topics, {t: len(r) for t, r in raws.items()}, raws)
+            if differences and not keep_going:
+                raise LogError(
+                    path,
+                    "messages read differ from what the log declares: "
+                    + "; ".join(differences)
+                    + " (--keep-going ingests what was read, with a warning)",
+                )
+            warnings += [f"{path}: messages read differ from what the log declares: {d}" for d in differences]
             for topic, group in streams.items():
                 for stream in group:
                     stream.stamps = stamps_by_topic[topic]
@@ -138,7 +159,7 @@ def extract_messages(log: LogFile, options: ExtractOptions) -> ExtractResult:
             from forgevla_cli.logs.readers import describe
 
             raise LogError(path, f"cannot read {log.storage} log: {describe(err)}") from err
-    return ExtractResult(log, episodes, mapping, dropped)
+    return ExtractResult(log, episodes, mapping, dropped, warnings=warnings)
 
 
 def _camera_frames(
@@ -270,10 +291,10 @@ def _episodes(
     return episodes, dropped
 
 
-def extract(log: LogFile, options: ExtractOptions) -> ExtractResult:
-    """Episodes of one log of any supported kind."""
+def extract(log: LogFile, options: ExtractOptions, keep_going: bool = False) -> ExtractResult:
+    """Episodes of one log of any supported kind (``keep_going``: see :func:`extract_messages`)."""
     if log.storage == HDF5:
         from forgevla_cli.logs.hdf5 import extract_hdf5
 
         return extract_hdf5(log, options)
-    return extract_messages(log, options)
+    return extract_messages(log, options, keep_going)

@@ -12,6 +12,9 @@ import numpy as np
 import numpy.typing as npt
 
 from forgevla_cli.imaging import STORE_JPEG_QUALITY, DecodeError, encode_jpeg_bgr, encoded_problem
+from forgevla_cli.logs.readers import normalize_msgtype
+
+__all__ = ["normalize_msgtype"]
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
@@ -37,11 +40,6 @@ PNG_LEVEL = 1
 
 FloatArray = npt.NDArray[np.float32]
 _FIELD_RE = re.compile(r"^(?P<path>[A-Za-z_][\w.]*)(?:\[(?P<lo>-?\d*):(?P<hi>-?\d*)\])?$")
-
-
-def normalize_msgtype(msgtype: str) -> str:
-    """``sensor_msgs/Image`` (ROS1 style) -> ``sensor_msgs/msg/Image``."""
-    return msgtype if "/msg/" in msgtype else msgtype.replace("/", "/msg/", 1)
 
 
 def header_stamp_ns(msg: Any) -> int | None:
@@ -73,6 +71,32 @@ def _codec_of(data: bytes) -> str | None:
     if data[:4] == PNG_MAGIC:
         return "png"
     return None
+
+
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+_JPEG_STANDALONE = frozenset({0x01, *range(0xD0, 0xD9)})
+
+
+def stored_as_rgb(data: bytes, codec: str) -> bool:
+    """Whether an encoded frame's header declares 3 colour channels of 8 bits, so that any reader
+    (LeRobot's included) decodes its bytes as kept to ``[h, w, 3]``; grey, alpha, palette and 16-bit
+    PNGs and grey or CMYK JPEGs do not, and are converted to RGB."""
+    if codec == "png":  # IHDR right after the signature: bit depth at 24, colour type at 25 (2 = RGB)
+        return len(data) > 25 and data[12:16] == b"IHDR" and data[24] == 8 and data[25] == 2
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return False
+        marker = data[i + 1]
+        if marker == 0xFF:
+            i += 1
+        elif marker in _JPEG_STANDALONE:
+            i += 2
+        elif marker in _JPEG_SOF:  # length(2) precision(1) height(2) width(2) components(1)
+            return i + 9 < len(data) and data[i + 4] == 8 and data[i + 9] == 3
+        else:
+            i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+    return False
 
 
 def _encode(bgr: npt.NDArray[np.uint8], codec: str) -> bytes:
@@ -128,9 +152,11 @@ class ImagePreparer:
     """Turns one camera's messages into :class:`EncodedImage`, checking that every frame decodes.
 
     Compressed JPEG/PNG frames keep their bytes when no resize or rotation is asked (no generation
-    loss). They are still decoded, the first in full and the rest at 1/8 scale (which runs libjpeg's
-    whole entropy decoder at a fraction of the cost), so that a frame that will not decode is an error
-    at ingest and not at training time. Raw frames are stored as PNG.
+    loss) and their header declares 8-bit RGB; other frames (grey, alpha, palette, 16-bit, CMYK) are
+    converted to RGB and re-encoded in their codec, so that every stored frame decodes to
+    ``[h, w, 3]`` as the dataset declares. All are decoded, the first in full and the rest at 1/8
+    scale (which runs libjpeg's whole entropy decoder at a fraction of the cost), so that a frame that
+    will not decode is an error at ingest and not at training time. Raw frames are stored as PNG.
     """
 
     def __init__(self, msgtype: str, size: tuple[int, int] | None, rotate_180: bool) -> None:
@@ -152,7 +178,7 @@ class ImagePreparer:
         if problem:
             raise DecodeError(problem)
         buf = np.frombuffer(data, dtype=np.uint8)
-        passthrough = self.size is None and not self.rotate_180
+        passthrough = self.size is None and not self.rotate_180 and stored_as_rgb(data, codec)
         if passthrough and codec == "jpeg" and self._full is not None:
             small = cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8)
             if small is None:
@@ -169,6 +195,8 @@ class ImagePreparer:
                 self._full = (height, width)
                 self._reduced = ((height + 7) // 8, (width + 7) // 8)
             return EncodedImage(data, codec, height, width)
+        if self.size is None and not self.rotate_180:  # not RGB as stored: converted, size kept
+            return EncodedImage(_encode(bgr, codec), codec, bgr.shape[0], bgr.shape[1])
         bgr = _resize(bgr, self.size, self.rotate_180)
         return EncodedImage(_encode(bgr, codec), codec, bgr.shape[0], bgr.shape[1])
 

@@ -1,17 +1,27 @@
 """Open any supported robot log behind one small interface.
 
-ROS1 bags and ROS2 bags (folders or bare ``.db3`` / ``.mcap`` storage files) go through
-``rosbags.highlevel.AnyReader``; MCAP files of another profile (``ros1``) are read with the ``mcap``
-library and deserialised with a ``rosbags`` typestore built from the file's own schemas. No format is
-parsed here: this module only chooses the library and wraps its errors with the file name.
+ROS1 bags and ROS2 bags (folders or bare ``.db3`` / ``.mcap`` storage files) are read with rosbags'
+format readers (``rosbags.rosbag1.Reader``, ``rosbags.rosbag2.Reader``); MCAP files of another profile
+(``ros1``) are read with the ``mcap`` library. Both are deserialised with a ``rosbags`` typestore built
+from the log's own definitions. No format is parsed here: this module chooses the library, matches what
+a log declares with what it stores, and wraps library errors with the file name.
+
+rosbags' ``AnyReader`` is not used: it keeps a stored rosbag2 message only when its connection's QoS
+and digest equal metadata.yaml's (rosbag2's own test bags differ there and read as empty), and one
+definition it cannot parse makes the whole log unreadable. Here a rosbag2 folder's storage files are
+read through their storage plugin's own connections, matched to metadata.yaml's topics by topic and
+type (a differing serialization format is an error), and a topic whose definition cannot be used is
+listed with its ``problem`` (its messages are still counted) while every other topic decodes.
 """
 
 from __future__ import annotations
 
+import heapq
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import ExitStack
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
@@ -45,6 +55,7 @@ class LogFile:
 
 def _ros2_folder_storage(folder: Path) -> str:
     kinds = {BAG_SUFFIXES.get(p.suffix) for p in folder.iterdir() if p.is_file()}
+    kinds |= {BAG_SUFFIXES.get(Path(p.stem).suffix) for p in folder.iterdir() if p.suffix == ".zstd"}
     return ROS2_MCAP if ROS2_MCAP in kinds else ROS2_SQLITE3
 
 
@@ -93,11 +104,17 @@ def discover(paths: Iterable[Path]) -> list[LogFile]:
 
 @dataclass(frozen=True)
 class Topic:
-    """What a log says about one topic, without reading its messages."""
+    """What a log says about one topic, without reading its messages.
+
+    ``count`` is what the log declares (metadata.yaml, the ROS1 chunk index, MCAP statistics);
+    ``problem`` says why its messages cannot be decoded (None when they can): such a topic is still
+    listed and counted, but not deserialised.
+    """
 
     name: str
     msgtype: str
     count: int
+    problem: str | None = None
 
 
 class MessageLog(Protocol):
@@ -106,8 +123,6 @@ class MessageLog(Protocol):
     path: Path
     storage: str
     topics: dict[str, Topic]
-    start_ns: int
-    end_ns: int
 
     def log_times(self) -> Iterator[tuple[str, int]]:
         """Yield ``(topic, log_time_ns)`` for every message, without deserialising it."""
@@ -126,11 +141,26 @@ class MessageLog(Protocol):
         ...
 
 
+def count_differences(topics: Mapping[str, Topic], read: Mapping[str, int], names: Iterable[str]) -> list[str]:
+    """One phrase per topic of ``names`` whose messages read differ from what the log declares."""
+    return [
+        f"{name}: {read.get(name, 0)} messages read, {topics[name].count} declared"
+        for name in sorted(names)
+        if read.get(name, 0) != topics[name].count
+    ]
+
+
+def normalize_msgtype(msgtype: str) -> str:
+    """``sensor_msgs/Image`` (ROS1 and early ROS 2 style) -> ``sensor_msgs/msg/Image``; names with a
+    namespace (``pkg/msg/T``, ``pkg/srv/T``) are left as they are."""
+    return msgtype.replace("/", "/msg/", 1) if msgtype.count("/") == 1 else msgtype
+
+
 def _header_decoder(typestore: Any, msgtype: str, ros1: bool) -> Callable[[bytes], int] | None:
     fields = typestore.fielddefs.get(msgtype)
     if not fields or not fields[1] or fields[1][0][0] != "header":
         return None
-    if fields[1][0][1][1] != "std_msgs/msg/Header":
+    if normalize_msgtype(fields[1][0][1][1]) != "std_msgs/msg/Header":
         return None
     # Only the stamp is read, with rosbags' own deserialiser for builtin_interfaces/Time: it opens
     # the CDR payload; in ROS1 it follows the header's uint32 seq.
@@ -150,57 +180,286 @@ def _header_decoder(typestore: Any, msgtype: str, ros1: bool) -> Callable[[bytes
     return ros1_stamp if ros1 else cdr_stamp
 
 
+# ---------------------------------------------------------------- typestores
+
+EMPTY_MD5 = "d41d8cd98f00b204e9800998ecf8427e"
+"""The ROS1 md5sum of an empty message definition (a type without fields, such as std_msgs/Empty)."""
+
 _TYPESTORES: dict[str, Any] = {}
-"""Typestores by their type definitions: rosbags generates (de)serialisers per typestore, which costs
-~15 ms per log; logs with the same definitions share one typestore in this process."""
+"""Typestores by their type definitions: registering types generates code (~15 ms per log) and
+rosbags generates (de)serialisers per typestore; logs with the same definitions share one typestore
+in this process."""
+
+_CHECKED: dict[tuple[int, str, str], str | None] = {}
+"""(typestore id, type, digest) -> the problem found when checking the digest, or None."""
 
 
-def _shared_typestore(typestore: Any) -> Any:
-    key = repr(sorted(typestore.fielddefs.items()))
-    return _TYPESTORES.setdefault(key, typestore)
+def _default_typestore(ros1: bool) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    key = "default-ros1" if ros1 else "default-ros2"
+    if key not in _TYPESTORES:
+        _TYPESTORES[key] = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    return _TYPESTORES[key]
+
+
+def _typestore_for(typs: dict[str, Any]) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    key = repr(sorted(typs.items()))
+    store = _TYPESTORES.get(key)
+    if store is None:
+        store = get_typestore(Stores.EMPTY)
+        store.register(typs)
+        _TYPESTORES[key] = store
+    return store
+
+
+def parse_definition(fmt: str, text: str, msgtype: str) -> dict[str, Any]:
+    """The types of one message definition (``msg`` text or ``idl``), by rosbags' parsers."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    if fmt == "msg":
+        return dict(get_types_from_msg(text, msgtype))
+    sep = "=" * 80 + "\n"
+    if not text.startswith(f"{sep}IDL: "):
+        return dict(get_types_from_idl(text))
+    typs: dict[str, Any] = {}
+    for block in text.split(sep)[1:]:
+        typs.update(get_types_from_idl(block.split("\n", 1)[1]))
+    return typs
+
+
+def _undefined(fielddefs: Mapping[str, Any], msgtype: str) -> str | None:
+    """The first type ``msgtype`` needs that ``fielddefs`` lacks (itself included), or None."""
+    seen: set[str] = set()
+    todo = [msgtype]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        entry = fielddefs.get(name)
+        if entry is None:
+            return name
+        for _field, desc in entry[1]:
+            while desc[0] in (3, 4):  # ARRAY, SEQUENCE: (element, length)
+                desc = desc[1][0]
+            if desc[0] == 2:  # NAME
+                todo.append(desc[1])
+    return None
+
+
+@dataclass(frozen=True)
+class Definition:
+    """One topic's type as a log defines it (``fmt`` "msg", "idl" or "" for none)."""
+
+    topic: str
+    msgtype: str
+    fmt: str
+    text: str
+    digest: str = ""
+
+
+def build_typestore(definitions: Iterable[Definition], ros1: bool) -> tuple[Any, dict[str, str], dict[str, str]]:
+    """A typestore for a log's definitions, each topic's type name in it, and the topics whose type
+    cannot be used, with why (an empty or unparsable definition, a missing sub-type, a digest that does
+    not match). A topic without a definition uses the ROS distribution's default types."""
+    problems: dict[str, str] = {}
+    typs: dict[str, Any] = {}
+    defs = [d if d.text.strip() or ros1 else Definition(d.topic, d.msgtype, "", "") for d in definitions]
+    needs_default = False
+    for d in defs:
+        if not d.fmt:
+            needs_default = True
+            continue
+        if not d.text.strip():
+            if not ros1:  # an empty schema in a ROS 2 log: the distribution's own definition applies
+                needs_default = True
+            elif d.digest == EMPTY_MD5:  # a ROS1 type without fields (std_msgs/Empty)
+                typs.setdefault(normalize_msgtype(d.msgtype), ([], []))
+            else:
+                problems[d.topic] = f"{d.msgtype} has an empty message definition"
+            continue
+        try:
+            typs.update(parse_definition(d.fmt, d.text, d.msgtype))
+        except Exception as err:
+            problems[d.topic] = f"message definition of {d.msgtype} cannot be parsed: {describe(err)}"
+    if not typs:
+        store = _default_typestore(ros1)
+    elif needs_default:
+        store = _typestore_for({**_default_typestore(ros1).fielddefs, **typs})
+    else:
+        try:
+            store = _typestore_for(typs)
+        except Exception as err:
+            raise ValueError(f"message definitions cannot be registered: {describe(err)}") from err
+    names: dict[str, str] = {}
+    for d in defs:
+        if d.topic in problems:
+            continue
+        name = normalize_msgtype(d.msgtype)
+        if name not in store.fielddefs and d.msgtype in store.fielddefs:
+            name = d.msgtype
+        names[d.topic] = name
+        missing = _undefined(store.fielddefs, name)
+        if missing is not None:
+            problems[d.topic] = f"type {missing} is not defined" + (f" (needed by {name})" if missing != name else "")
+        elif d.digest and d.fmt:
+            problem = _digest_problem(store, name, d.digest, ros1)
+            if problem:
+                problems[d.topic] = problem
+    return store, names, problems
+
+
+def _digest_problem(store: Any, msgtype: str, digest: str, ros1: bool) -> str | None:
+    key = (id(store), msgtype, digest)
+    if key not in _CHECKED:
+        try:
+            have = store.generate_msgdef(msgtype)[1] if ros1 else store.hash_rihs01(msgtype)
+            _CHECKED[key] = None if have == digest else f"{msgtype} definition does not match its digest {digest}"
+        except Exception as err:
+            _CHECKED[key] = f"{msgtype} digest cannot be checked: {describe(err)}"
+    return _CHECKED[key]
+
+
+def _zstd_decompress() -> Callable[[bytes], bytes]:
+    """zstd as rosbags itself imports it (the standard library's from Python 3.14)."""
+    import importlib
+    import sys
+
+    module = importlib.import_module("compression.zstd" if sys.version_info >= (3, 14) else "backports.zstd")
+    decompress: Callable[[bytes], bytes] = module.decompress
+    return decompress
+
+
+# ---------------------------------------------------------------- readers
 
 
 class RosbagsLog:
-    """ROS1 and ROS2 logs through ``rosbags.highlevel.AnyReader``."""
+    """ROS1 bags and ROS2 bags through rosbags' ``rosbag1.Reader`` / ``rosbag2.Reader``.
+
+    A rosbag2 folder is read storage file by storage file through the storage plugin's connections,
+    each matched to metadata.yaml's topic by topic and type, whatever QoS or digest either records.
+    """
 
     def __init__(self, path: Path, storage: str, stack: ExitStack) -> None:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
+        from rosbags.interfaces import MessageDefinitionFormat
+        from rosbags.rosbag1 import Reader as Reader1
+        from rosbags.rosbag2 import Reader as Reader2
+        from rosbags.rosbag2.reader import DirectoryReader
 
         self.path = path
         self.storage = storage
-        self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        stack.enter_context(self._reader)
-        self.topics: dict[str, Topic] = {}
-        for con in self._reader.connections:
-            old = self.topics.get(con.topic)
-            count = con.msgcount + (old.count if old else 0)
-            self.topics[con.topic] = Topic(con.topic, con.msgtype, count)
-        self.start_ns = self._reader.start_time if self._reader.message_count else 0
-        self.end_ns = self._reader.end_time if self._reader.message_count else 0
-        self._typestore = _shared_typestore(self._reader.typestore)
-        self._ros1 = not self._reader.is2
+        self._ros1 = storage == ROS1
+        reader: Any = Reader1(path) if self._ros1 else Reader2(path)
+        stack.enter_context(reader)
+        self._reader = reader
+        declared: dict[str, int] = {}
+        msgtypes: dict[str, str] = {}
+        fmts = {MessageDefinitionFormat.MSG: "msg", MessageDefinitionFormat.IDL: "idl"}
+        definitions: dict[str, Definition] = {}
+        if self._ros1:
+            for name, info in reader.topics.items():  # counts from the chunk index
+                declared[name] = info.msgcount
+            for con in reader.connections:
+                msgtypes.setdefault(con.topic, con.msgtype)
+                definitions.setdefault(
+                    con.topic, Definition(con.topic, con.msgtype, "msg", con.msgdef.data, con.digest)
+                )
+        else:
+            # What metadata.yaml (or, for a bare storage file, the file itself) declares.
+            for con in reader.connections:
+                declared[con.topic] = declared.get(con.topic, 0) + con.msgcount
+                msgtypes.setdefault(con.topic, con.msgtype)
+            directory = reader.storage if isinstance(reader.storage, DirectoryReader) else None
+            storages = directory.storages if directory is not None else [reader.storage]
+            compression = directory.metadata.compression_mode if directory is not None else None
+            self._decompress = _zstd_decompress() if compression == "message" else None
+            self._sources: list[tuple[Any, dict[int, str]]] = []
+            conflicts: dict[str, str] = {}
+            for st in storages:
+                ids: dict[int, str] = {}
+                for con in st.connections:
+                    conflict = self._match(con, msgtypes, declared)
+                    if conflict:
+                        conflicts.setdefault(con.topic, conflict)
+                    ids[con.id] = con.topic
+                    fmt = fmts.get(con.msgdef.format, "")
+                    if con.topic not in definitions or (fmt and not definitions[con.topic].fmt):
+                        definitions[con.topic] = Definition(con.topic, con.msgtype, fmt, con.msgdef.data, con.digest)
+                self._sources.append((st, ids))
+            for name, msgtype in msgtypes.items():
+                definitions.setdefault(name, Definition(name, msgtype, "", ""))
+        self._typestore, self._typenames, problems = build_typestore(definitions.values(), self._ros1)
+        if not self._ros1:
+            problems.update(conflicts)
+        self.topics: dict[str, Topic] = {
+            name: Topic(name, normalize_msgtype(msgtypes[name]), declared.get(name, 0), problems.get(name))
+            for name in msgtypes
+        }
+
+    def _match(self, con: Any, msgtypes: dict[str, str], declared: dict[str, int]) -> str | None:
+        """Check a stored rosbag2 connection against the topic metadata.yaml declares for it: a
+        serialization format other than cdr is an error; a type that differs, the topic's problem."""
+        fmt = getattr(con.ext, "serialization_format", "cdr")
+        if fmt != "cdr":
+            raise LogError(self.path, f"{con.topic}: serialization format {fmt!r} is not supported (only cdr)")
+        have = msgtypes.get(con.topic)
+        if have is None:  # stored but not in metadata.yaml: read it, declared 0 (the counts then differ)
+            msgtypes[con.topic] = con.msgtype
+            declared.setdefault(con.topic, 0)
+        elif normalize_msgtype(have) != normalize_msgtype(con.msgtype):
+            return f"stored as {con.msgtype}, but metadata.yaml says {have}"
+        return None
+
+    def _messages(self, wanted: set[str] | None) -> Iterator[tuple[str, int, bytes]]:
+        if self._ros1:
+            cons = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
+            if cons:
+                for con, log_ns, raw in self._reader.messages(connections=cons):
+                    yield con.topic, log_ns, raw
+            return
+        streams = []
+        for st, ids in self._sources:
+            cons = [c for c in st.connections if wanted is None or ids[c.id] in wanted]
+            if cons:
+                streams.append(self._storage_messages(st, cons, ids))
+        if len(streams) == 1:
+            yield from streams[0]
+        elif streams:  # split bags: files in time order, merged in case they overlap
+            yield from heapq.merge(*streams, key=itemgetter(1))
+
+    def _storage_messages(self, st: Any, cons: list[Any], ids: dict[int, str]) -> Iterator[tuple[str, int, bytes]]:
+        decompress = self._decompress
+        if decompress is None:
+            for con, log_ns, raw in st.messages(cons):
+                yield ids[con.id], log_ns, raw
+        else:
+            for con, log_ns, raw in st.messages(cons):
+                yield ids[con.id], log_ns, decompress(raw)
 
     def log_times(self) -> Iterator[tuple[str, int]]:
-        for con, log_ns, _raw in self._reader.messages():
-            yield con.topic, log_ns
+        for topic, log_ns, _raw in self._messages(None):
+            yield topic, log_ns
 
     def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
-        wanted = set(topics)
-        cons = [c for c in self._reader.connections if c.topic in wanted]
-        # One log, one sub-reader: iterate it directly (AnyReader's merge across logs costs ~10%).
-        (sub,) = self._reader.readers
-        for con, log_ns, raw in sub.messages(connections=cons):
-            yield con.topic, log_ns, raw
+        return self._messages(set(topics))
+
+    def _typename(self, topic: str) -> str:
+        info = self.topics[topic]
+        if info.problem:
+            raise LogError(self.path, f"{topic}: cannot decode: {info.problem}")
+        return self._typenames[topic]
 
     def deserialize(self, topic: str, raw: bytes) -> Any:
-        msgtype = self.topics[topic].msgtype
+        msgtype = self._typename(topic)
         if self._ros1:
             return self._typestore.deserialize_ros1(raw, msgtype)
         return self._typestore.deserialize_cdr(raw, msgtype)
 
     def header_decoder(self, topic: str) -> Callable[[bytes], int] | None:
-        return _header_decoder(self._typestore, self.topics[topic].msgtype, self._ros1)
+        return _header_decoder(self._typestore, self._typename(topic), self._ros1)
 
 
 class McapLog:
@@ -208,7 +467,6 @@ class McapLog:
 
     def __init__(self, path: Path, stack: ExitStack) -> None:
         from mcap.reader import make_reader
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
         self.path = path
         self.storage = MCAP_ROS1
@@ -217,25 +475,37 @@ class McapLog:
         summary = self._reader.get_summary()
         if summary is None or summary.statistics is None:
             raise LogError(path, "MCAP file has no summary section (unfinished recording?)")
-        self._typestore = get_typestore(Stores.ROS1_NOETIC)
-        self._msgtypes: dict[int, str] = {}
-        self._encodings: dict[int, str] = {}
-        self._channel_ids: dict[str, int] = {}
+        self._encodings: dict[str, str] = {}
         counts = summary.statistics.channel_message_counts
-        self.topics: dict[str, Topic] = {}
+        ros1 = False
+        definitions: list[Definition] = []
+        unusable: dict[str, str] = {}
+        declared: dict[str, int] = {}
+        msgtypes: dict[str, str] = {}
         for channel in summary.channels.values():
             schema = summary.schemas.get(channel.schema_id)
             name = schema.name if schema else "?"
-            msgtype = name if "/msg/" in name else name.replace("/", "/msg/", 1)
-            if schema and schema.encoding in ("ros1msg", "ros2msg"):
-                types = get_types_from_msg(schema.data.decode(), msgtype)
-                self._typestore.register(types)
-            self._msgtypes[channel.id] = msgtype
-            self._encodings[channel.id] = channel.message_encoding
-            self._channel_ids[channel.topic] = channel.id
-            self.topics[channel.topic] = Topic(channel.topic, msgtype, counts.get(channel.id, 0))
-        self.start_ns = summary.statistics.message_start_time
-        self.end_ns = summary.statistics.message_end_time
+            topic = channel.topic
+            declared[topic] = declared.get(topic, 0) + counts.get(channel.id, 0)
+            if topic in msgtypes:
+                continue
+            msgtypes[topic] = name
+            self._encodings[topic] = channel.message_encoding
+            ros1 = ros1 or channel.message_encoding == "ros1"
+            fmt = {"ros1msg": "msg", "ros2msg": "msg", "ros2idl": "idl"}.get(schema.encoding if schema else "")
+            if channel.message_encoding not in ("ros1", "cdr"):
+                unusable[topic] = f"message encoding {channel.message_encoding!r} is not supported (ros1, cdr)"
+            elif schema is None or fmt is None:
+                unusable[topic] = f"schema encoding {schema.encoding if schema else 'none'!r} is not supported"
+            else:
+                definitions.append(Definition(topic, name, fmt, schema.data.decode(errors="replace")))
+        self._ros1 = ros1
+        self._typestore, self._typenames, problems = build_typestore(definitions, ros1)
+        problems.update(unusable)
+        self.topics: dict[str, Topic] = {
+            topic: Topic(topic, normalize_msgtype(msgtypes[topic]), declared[topic], problems.get(topic))
+            for topic in msgtypes
+        }
 
     def log_times(self) -> Iterator[tuple[str, int]]:
         for _schema, channel, message in self._reader.iter_messages(log_time_order=True):
@@ -245,30 +515,31 @@ class McapLog:
         for _schema, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
             yield channel.topic, message.log_time, message.data
 
+    def _typename(self, topic: str) -> str:
+        info = self.topics[topic]
+        if info.problem:
+            raise LogError(self.path, f"{topic}: cannot decode: {info.problem}")
+        return self._typenames[topic]
+
     def deserialize(self, topic: str, raw: bytes) -> Any:
-        cid = self._channel_ids[topic]
-        if self._encodings[cid] == "ros1":
-            return self._typestore.deserialize_ros1(raw, self._msgtypes[cid])
-        if self._encodings[cid] == "cdr":
-            return self._typestore.deserialize_cdr(raw, self._msgtypes[cid])
-        raise LogError(self.path, f"{topic}: unsupported message encoding {self._encodings[cid]!r}")
+        msgtype = self._typename(topic)
+        if self._encodings[topic] == "ros1":
+            return self._typestore.deserialize_ros1(raw, msgtype)
+        return self._typestore.deserialize_cdr(raw, msgtype)
 
     def header_decoder(self, topic: str) -> Callable[[bytes], int] | None:
-        cid = self._channel_ids[topic]
-        if self._encodings[cid] not in ("ros1", "cdr"):
-            return None
-        return _header_decoder(self._typestore, self._msgtypes[cid], self._encodings[cid] == "ros1")
+        return _header_decoder(self._typestore, self._typename(topic), self._encodings[topic] == "ros1")
 
 
 def open_message_log(log: LogFile, stack: ExitStack) -> MessageLog:
     """Open a bag-like log; the ``stack`` closes it. Library errors become :class:`LogError`."""
-    from rosbags.highlevel import AnyReaderError
-
     if log.path.is_file() and log.path.stat().st_size == 0:
         raise LogError(log.path, "empty file")
     try:
         return RosbagsLog(log.path, log.storage, stack)
-    except AnyReaderError as err:
+    except LogError:
+        raise
+    except Exception as err:
         if log.storage == ROS2_MCAP and "Profile is not ros2" in str(err):
             try:
                 return McapLog(log.path, stack)
@@ -276,10 +547,6 @@ def open_message_log(log: LogFile, stack: ExitStack) -> MessageLog:
                 raise
             except Exception as inner:
                 raise LogError(log.path, f"cannot read MCAP file: {describe(inner)}") from inner
-        raise LogError(log.path, f"cannot read {log.storage} log: {describe(err)}") from err
-    except LogError:
-        raise
-    except Exception as err:
         raise LogError(log.path, f"cannot read {log.storage} log: {describe(err)}") from err
 
 
