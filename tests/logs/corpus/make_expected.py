@@ -111,7 +111,7 @@ def db3(path: Path, tally: Tally) -> None:
             plain = Path(tmp, path.stem)
             plain.write_bytes(zstd.decompress(path.read_bytes()))
             path = plain
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        con = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)  # no -wal/-shm files made
         try:
             rows = con.execute(
                 "SELECT topics.name, COUNT(messages.id), MIN(messages.timestamp), MAX(messages.timestamp) "
