@@ -12,6 +12,15 @@ from pathlib import Path
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+"""Ctrl-C (128 + SIGINT), the shell's convention."""
+EXIT_TERMINATED = 143
+"""SIGTERM (128 + SIGTERM): a supervisor that stopped the run sees that it ended on its signal."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main process where Ctrl-C raises KeyboardInterrupt, so that the same clean-up
+    runs (staging folders, locks, temp files), then the exit is :data:`EXIT_TERMINATED`."""
 
 
 class ForgevlaError(Exception):

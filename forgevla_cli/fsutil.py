@@ -124,23 +124,70 @@ def remove_leftovers(folder: Path, name: str | None = None) -> list[Path]:
     return removed
 
 
+class _Writes:
+    """A binary file that remembers the first OSError its writes met: a writer that catches it and raises
+    its own error instead (torch.save's "unexpected pos" RuntimeError on a full disk) still fails as what
+    it was, a write that the file system refused."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f = f
+        self.failed: OSError | None = None
+
+    def write(self, data: Any) -> int:
+        try:
+            return self._f.write(data)
+        except OSError as err:
+            self.failed = self.failed or err
+            raise
+
+    def flush(self) -> None:
+        try:
+            self._f.flush()
+        except OSError as err:
+            self.failed = self.failed or err
+            raise
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._f, name)
+
+
+def write_failure(path: Path, err: OSError) -> OSError:
+    """``err`` (disk full, file too large, I/O error) as an OSError naming ``path``, the file that could not
+    be written (not the temp name beside it, nor none): the CLI prints it as one line."""
+    import errno as errnos
+
+    code = err.errno if err.errno is not None else errnos.EIO
+    return OSError(code, f"cannot write ({err.strerror or err}); nothing written", str(path))
+
+
 @contextmanager
 def atomic_file(path: Path) -> Iterator[IO[bytes]]:
     """A binary file that becomes ``path`` when the block ends without error: written under a temp name
     beside it, fsynced, renamed over it, folder fsynced. On error the temp file is removed; a kill
     leaves it, and the next write of ``path`` (or :func:`folder_lock` on the folder) removes it.
-    The file gets :func:`file_mode` (tempfile's own 0600 is not kept)."""
+    A write the file system refuses (disk full) is an OSError naming ``path``, whatever the writer in the
+    block made of it. The file gets :func:`file_mode` (tempfile's own 0600 is not kept)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_leftovers(path.parent, path.name)
-    fd, tmp = temp_beside(path)
+    try:
+        fd, tmp = temp_beside(path)
+    except OSError as err:
+        raise write_failure(path, err) from err
+    writes: _Writes | None = None
     try:
         with os.fdopen(fd, "wb") as f:
-            yield f
-            f.flush()
+            writes = _Writes(f)
+            yield writes  # type: ignore[misc]
+            writes.flush()
             os.fsync(f.fileno())
             os.replace(tmp, path)  # before close: the temp file stays locked until it has its name
-    except BaseException:
+    except BaseException as err:
         tmp.unlink(missing_ok=True)
+        failed = writes.failed if writes is not None else None
+        if failed is None and isinstance(err, OSError) and err.filename is None:
+            failed = err  # fsync, or the close's last flush
+        if failed is not None and not isinstance(err, KeyboardInterrupt):
+            raise write_failure(path, failed) from err
         raise
     fsync_dir(path.parent)
 

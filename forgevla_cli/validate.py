@@ -32,7 +32,7 @@ class Bound:
             return False
         if self.integer and not isinstance(value, int):
             return False
-        if not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             return False
         if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
             return False
@@ -40,13 +40,17 @@ class Bound:
 
     def describe(self) -> str:
         kind = "an integer" if self.integer else "a finite number"
+
+        def show(x: float) -> str:
+            return str(int(x)) if self.integer else f"{x:g}"
+
         if self.low is not None and self.high is not None:
             left, right = "(" if self.low_open else "[", ")" if self.high_open else "]"
-            return f"{kind} in {left}{self.low:g}, {self.high:g}{right}"
+            return f"{kind} in {left}{show(self.low)}, {show(self.high)}{right}"
         if self.low is not None:
-            return f"{kind} {'>' if self.low_open else '>='} {self.low:g}"
+            return f"{kind} {'>' if self.low_open else '>='} {show(self.low)}"
         if self.high is not None:
-            return f"{kind} {'<' if self.high_open else '<='} {self.high:g}"
+            return f"{kind} {'<' if self.high_open else '<='} {show(self.high)}"
         return kind
 
 
@@ -55,6 +59,15 @@ NON_NEGATIVE = Bound(0)
 FRACTION = Bound(0, 1)
 COUNT = Bound(1, integer=True)
 NON_NEGATIVE_COUNT = Bound(0, integer=True)
+SEED_LIMIT = 2**64
+SEED = Bound(0, SEED_LIMIT - 1, integer=True)
+"""Every seed a user gives: what both numpy (>= 0) and torch (< 2**64) accept."""
+
+
+def seed64(seed: int) -> int:
+    """A seed derived from a user's (``seed * 100_000 + round``, ...) folded into what torch accepts; a seed
+    already in range is itself, so every run seeded before stays as it was."""
+    return seed % SEED_LIMIT
 
 
 def flag_label(name: str) -> str:

@@ -70,7 +70,8 @@ def tsne_2d(latents: npt.ArrayLike, seed: int = 0) -> npt.NDArray[np.float64]:
 
     z = _unit(np.asarray(latents, dtype=np.float64))
     perplexity = float(min(30.0, max(2.0, (len(z) - 1) / 3)))
-    tsne = TSNE(n_components=2, perplexity=perplexity, metric="cosine", init="pca", random_state=seed)
+    state = seed % 2**32  # scikit-learn takes 32-bit seeds; a smaller one is itself
+    tsne = TSNE(n_components=2, perplexity=perplexity, metric="cosine", init="pca", random_state=state)
     return np.asarray(tsne.fit_transform(z), dtype=np.float64)
 
 

@@ -9,8 +9,15 @@ from typing import Any
 import click
 
 from forgevla_cli import __version__
-from forgevla_cli.cli.common import AppState, fail
-from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, os_error_line
+from forgevla_cli.cli.common import AppState, fail, terminate_as_interrupt
+from forgevla_cli.errors import (
+    EXIT_FAILURE,
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    ForgevlaError,
+    Terminated,
+    os_error_line,
+)
 
 EPILOG = """\b
 Files are written with the umask's mode (0644 under umask 022);
@@ -66,9 +73,11 @@ class ForgevlaGroup(click.Group):
             sys.exit(EXIT_FAILURE)
         except OSError as err:  # the file system said no (not a folder, permission, disk full, a symlink loop)
             fail(ForgevlaError(os_error_line(err)))
-        except KeyboardInterrupt:
-            click.echo("interrupted; finished work is kept and a re-run resumes", err=True)
-            sys.exit(130)
+        except KeyboardInterrupt as err:
+            terminated = isinstance(err, Terminated)
+            what = "terminated (SIGTERM)" if terminated else "interrupted"
+            click.echo(f"{what}; finished work is kept and a re-run resumes", err=True)
+            sys.exit(EXIT_TERMINATED if terminated else EXIT_INTERRUPTED)
 
 
 @click.group(cls=ForgevlaGroup, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
@@ -102,3 +111,4 @@ def main(ctx: click.Context, debug: bool, quiet: bool) -> None:
       forgevla evaluate expert --suite tabletop-reach --episodes-per-task 20
     """
     ctx.obj = AppState(debug=debug, quiet=quiet)
+    ctx.call_on_close(terminate_as_interrupt())

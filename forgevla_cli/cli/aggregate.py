@@ -65,7 +65,8 @@ file); the report goes beside it as global-NNNN.json.
 @click.option(
     "--server-lr",
     type=bounded(BOUNDS["server_lr"]),
-    help="Server learning rate [default: 1 sgd and fedavgm, 0.1 fedadam, 0.01 fedyogi].",
+    help="Server learning rate [default: 1 sgd and fedavgm, 0.1 fedadam, 0.01 fedyogi; at most 10 for sgd and "
+    "fedavgm, 1 for fedadam and fedyogi].",
 )
 @click.option("--server-momentum", type=bounded(BOUNDS["server_momentum"]), default=DEFAULTS.server_momentum,
               show_default=True, help="FedAvgM's momentum.")  # fmt: skip

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import click
 
-from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError
+from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, Terminated
 
 
 @dataclass
@@ -54,6 +54,38 @@ def fail(err: ForgevlaError) -> None:
         traceback.print_exception(err)
     error_line(str(err))
     sys.exit(getattr(err, "exit_code", EXIT_FAILURE))
+
+
+def terminate_as_interrupt() -> Callable[[], None]:
+    """Make SIGTERM raise :class:`~forgevla_cli.errors.Terminated` in this (main) process, as Ctrl-C raises
+    KeyboardInterrupt, so that a stopped run cleans up as an interrupted one does; returns what restores
+    the previous handler. A forked worker that inherited the handler dies of the signal as before (a
+    process pool ends its workers with SIGTERM). Nothing changes where another handler is installed."""
+    import os
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is not signal.SIG_DFL:
+        return lambda: None
+    main_pid = os.getpid()
+
+    def on_term(signum: int, frame: object) -> None:
+        if os.getpid() != main_pid:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, on_term)
+
+    def restore() -> None:
+        if signal.getsignal(signal.SIGTERM) is on_term:
+            signal.signal(signal.SIGTERM, previous)
+
+    return restore
 
 
 def progress_enabled() -> bool:

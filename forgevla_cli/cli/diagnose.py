@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info
-from forgevla_cli.cli.options import default_workers, json_option, workers_option
+from forgevla_cli.cli.options import SEED_TYPE, default_workers, json_option, workers_option
 
 EXAMPLE = """\b
 Examples:
@@ -26,7 +26,7 @@ With --out DIR: diagnose.json, distances.png (cosine distances between the task 
 @click.option("--out", "-o", type=click.Path(file_okay=False, path_type=Path), help="Write the report and figures.")
 @click.option("--max-points", type=click.IntRange(min=10), default=1500, show_default=True, help="For the t-SNE.")
 @click.option("--no-tsne", is_flag=True, help="Skip the t-SNE figure (the slow part).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=SEED_TYPE, default=0, show_default=True)
 @workers_option("Torch threads")
 @json_option
 def diagnose_command(

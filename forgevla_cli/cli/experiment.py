@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, state
-from forgevla_cli.cli.options import json_option
+from forgevla_cli.cli.options import SEED_TYPE, json_option
 
 EXAMPLE = """\b
 Examples:
@@ -80,7 +80,7 @@ def experiment_command() -> None:
 )
 @click.option(
     "--seed",
-    type=click.IntRange(min=0),
+    type=SEED_TYPE,
     help="Run only this one of the config's seeds, in OUT/seed-N/ (one process per seed side by side; "
     "then the command without --seed writes the grid's report).",
 )

@@ -7,11 +7,11 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info
-from forgevla_cli.cli.options import FiniteFloatRange, default_workers, json_option, workers_option
+from forgevla_cli.cli.options import SEED_TYPE, FiniteFloatRange, default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
-from forgevla_cli.models.backbones import parse_backbone
+from forgevla_cli.models.backbones import check_instructions, parse_backbone
 
 DEFAULT_PRETRAIN_EPOCHS = 20
 """The recipe's warm start (pipelines/experiments/RESULTS.md): it carries most of the federation's success."""
@@ -73,7 +73,7 @@ Examples:
     help="Classifier the sites annotate with (its sha256 goes in) [default: [annotate] classifier].",
 )
 @click.option("--random-bank", is_flag=True, help="Random orthonormal bank rows instead of the seed set's latents.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initial weights.")
+@click.option("--seed", type=SEED_TYPE, default=0, show_default=True, help="Seeds the initial weights.")
 @click.option(
     "--pretrain-epochs",
     type=click.IntRange(min=0),
@@ -132,6 +132,8 @@ def init_command(
     names = read_instructions(instructions) if instructions else open_dataset(seed_set).instructions
     if not names:
         raise UsageError(f"{seed_set}: holds no instruction list; pass --instructions FILE")
+    policy_backbone = parse_backbone(backbone, lora_rank, lora_targets)
+    check_instructions(list(names), policy_backbone, str(instructions or seed_set))
     clf = classifier or load_config().get("annotate", "classifier")
     if clf is not None and not Path(clf).is_file():
         raise UsageError(f"{clf}: no such classifier file")
@@ -139,7 +141,7 @@ def init_command(
     ckpt = init_checkpoint(
         list(names),
         seed_set,
-        parse_backbone(backbone, lora_rank, lora_targets),
+        policy_backbone,
         list(cameras) or None,
         clf_sha,
         random_bank,

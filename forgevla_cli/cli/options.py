@@ -13,7 +13,7 @@ from forgevla_cli.config import load_config, parse_image_size
 from forgevla_cli.logs.episode import BOUNDS as INGEST
 from forgevla_cli.logs.episode import ExtractOptions, extract_options_from
 from forgevla_cli.logs.mapping import check_camera_names
-from forgevla_cli.validate import Bound
+from forgevla_cli.validate import SEED, Bound
 
 
 class FiniteFloatRange(click.FloatRange):
@@ -38,6 +38,9 @@ def bounded(bound: Bound) -> click.ParamType:
         )
     return FiniteFloatRange(bound.low, bound.high, min_open=bound.low_open, max_open=bound.high_open)
 
+
+SEED_TYPE = bounded(SEED)
+"""The type of every command's ``--seed``: an integer in 0..2**64-1, what numpy and torch both accept."""
 
 json_option = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 

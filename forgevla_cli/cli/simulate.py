@@ -8,6 +8,7 @@ import click
 
 from forgevla_cli.cli.common import echo_json, error_line, info, progress
 from forgevla_cli.cli.options import (
+    SEED_TYPE,
     FiniteFloatRange,
     default_workers,
     json_option,
@@ -55,7 +56,7 @@ Re-running resumes: episodes already written are kept.
     show_default=True,
     help="image+object-state also logs the privileged object positions (a simulation-only aid).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds every episode reproducibly.")
+@click.option("--seed", type=SEED_TYPE, default=0, show_default=True, help="Seeds every episode reproducibly.")
 @render_quality_option
 @click.option(
     "--noise",

@@ -9,6 +9,7 @@ import click
 
 from forgevla_cli.cli.common import echo_json, format_confusion, info, progress
 from forgevla_cli.cli.options import (
+    SEED_TYPE,
     FiniteFloatRange,
     config_extract_options,
     default_workers,
@@ -18,7 +19,7 @@ from forgevla_cli.cli.options import (
 from forgevla_cli.dataset.labels import read_instructions
 from forgevla_cli.errors import UsageError
 from forgevla_cli.fsutil import atomic_write_json
-from forgevla_cli.models.backbones import parse_backbone
+from forgevla_cli.models.backbones import check_instructions, parse_backbone
 
 EXAMPLE = """\b
 Examples:
@@ -70,7 +71,7 @@ Writes OUT (load it with forgevla annotate --classifier OUT) and OUT with .json:
 @click.option("--frames", type=click.IntRange(min=1), default=4, show_default=True, help="Frames shown per window.")
 @click.option("--reference-frame", is_flag=True, help="Also show every window the episode's first frame.")
 @click.option("--camera", help="Camera to classify from [default: the seed set's first].")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds selection, splits and training.")
+@click.option("--seed", type=SEED_TYPE, default=0, show_default=True, help="Seeds selection, splits and training.")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path), help="Write PNG figures here.")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @workers_option("Torch threads and seed-log ingestion")
@@ -133,7 +134,10 @@ def train_classifier_command(
         reference=reference_frame,
     )
     names = read_instructions(instructions) if instructions else None
+    if names is not None:  # before the seed set is read: the instruction set is fixed here
+        check_instructions(names, options.backbone, str(instructions))
     seed_set = load_seed(list(seed_paths), names, labels, config_extract_options(), camera, workers)
+    check_instructions(seed_set.instructions, options.backbone, str(instructions or labels or seed_paths[0]))
     info(f"seed set: {len(seed_set.episodes)} episodes of {len(seed_set.instructions)} instructions")
     with progress("train", "epochs") as bar:
 

@@ -16,6 +16,7 @@ from forgevla_cli.validate import (
     NON_NEGATIVE,
     NON_NEGATIVE_COUNT,
     POSITIVE,
+    SEED,
     Bound,
     check_value,
     is_name,
@@ -247,9 +248,15 @@ def _policy(value: dict[str, Any], path: Path) -> dict[str, Any]:
 def load_experiment(path: Path) -> ExperimentConfig:
     """Parse and check CONFIG.toml; unknown keys and impossible grids are one clear error."""
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
     except OSError as err:
         raise UsageError(f"{path}: cannot read: {err.strerror or err}") from err
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise UsageError(f"{path}: not UTF-8 text (byte {err.start}); TOML files are UTF-8") from err
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise UsageError(f"{path}: not valid TOML: {err}") from err
     values: dict[str, Any] = {}
@@ -279,6 +286,7 @@ def load_experiment(path: Path) -> ExperimentConfig:
         raise UsageError(f'{path}: needs suite = "NAME" (see `forgevla suites`)')
     _check_types(values, path)
     _check_seeds(values, path)
+    _check_lists(values, path)
     cfg = ExperimentConfig(**values)
     check(cfg, path)
     return cfg
@@ -366,14 +374,49 @@ def _check_seeds(values: dict[str, Any], path: Path) -> None:
         seeds = values["seeds"]
         if "seed" in values:
             raise UsageError(f"{path}: give seed = N or seeds = [...], not both")
-        if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-            raise UsageError(f"{path}: seeds = {list(seeds)!r} should be a list of distinct integers >= 0")
+        if not seeds or len(set(seeds)) != len(seeds) or not all(SEED.holds(s) for s in seeds):
+            raise UsageError(f"{path}: seeds = {list(seeds)!r} should be a list of distinct integers >= 0 and < 2**64")
         values["seed"] = seeds[0]
-    elif values.get("seed", 0) < 0:
-        raise UsageError(f"{path}: seed = {values['seed']} should be an integer >= 0")
+    elif not SEED.holds(values.get("seed", 0)):
+        raise UsageError(f"{path}: seed = {values['seed']} should be an integer >= 0 and < 2**64")
     if values.get("vary", "all") not in VARY:
         raise UsageError(f"{path}: vary = {values['vary']!r} should be one of {', '.join(map(repr, VARY))}")
 
+
+def _check_lists(values: dict[str, Any], path: Path) -> None:
+    """The list keys' items in range and distinct: a bad mu or K is refused here, naming the file and the
+    key, not minutes later by a step that names a flag the user never gave."""
+    from forgevla_cli.training.options import BOUNDS as LOCAL_BOUNDS
+
+    where = {"tasks": "", "methods": "[methods] run", "fedprox_mu": "[methods] fedprox_mu", "ks": "[evaluate] ks"}
+    for name, label in where.items():
+        items = values.get(name)
+        if items is not None and len(set(items)) != len(items):
+            raise UsageError(f"{path}: {label or name} = {list(items)!r}: an item is given twice")
+    mus = values.get("fedprox_mu", ExperimentConfig.fedprox_mu)
+    bad = [mu for mu in mus if not LOCAL_BOUNDS["prox_mu"].holds(mu)]
+    if bad:
+        raise UsageError(
+            f"{path}: [methods] fedprox_mu = {list(mus)!r}: each must be {LOCAL_BOUNDS['prox_mu'].describe()}, "
+            f"not {bad[0]!r}"
+        )
+    if "fedprox" in values.get("methods", BASE_METHODS) and not mus:
+        raise UsageError(f"{path}: [methods] fedprox_mu = []: the fedprox method needs at least one mu")
+    ks = values.get("ks", ExperimentConfig.ks)
+    n = values.get("eval_episodes_per_task", ExperimentConfig.eval_episodes_per_task)
+    bad = [k for k in ks if k < 1 or ("ks" in values and values.get("rollouts", True) and k > n)]
+    if bad or not ks:
+        raise UsageError(
+            f"{path}: [evaluate] ks = {list(ks)!r}: each K must be an integer in 1..{n} (Pass@K needs K of the "
+            f"episodes_per_task = {n} rollouts)"
+        )
+    for name, bound in RANGES.items():
+        if name in values:
+            check_value(values[name], bound, f"{path}: {name}")
+
+
+RANGES = {"episodes_per_task": COUNT, "held_out_per_task": COUNT, "tsne_points": COUNT}
+"""The counts of the data and the diagnostics that no other check bounds."""
 
 ITEM_TYPES = {"tasks": int, "seeds": int, "methods": str, "fedprox_mu": float, "ks": int}
 KIND_NAMES = {int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
@@ -456,7 +499,14 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     holders = max(len([c for c in partition(m, cfg.clients, cfg.tasks_per_client) if t in c]) for t in range(m))
     if min(split_counts(pool, holders)) < 1:
         raise UsageError(f"{path}: {pool} client episodes per task cannot be split over {holders} clients")
-    names = [m.name for m in cfg.grid()]
+    grid = cfg.grid()
+    if not grid:
+        raise UsageError(f"{path}: [methods] run = []: the grid has no row (no method, sweep or variant)")
+    for row in grid:
+        if row.server_lr is not None:  # a sweep's or a variant's: within its optimiser's range
+            prefix = f"{path}: row {row.name}: "
+            aggregate_options({"server_opt": row.server_opt, "server_lr": row.server_lr}, prefix.__add__)
+    names = [m.name for m in grid]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise UsageError(f"{path}: two rows of the grid are named {', '.join(twice)}; rename the variant")

@@ -348,6 +348,7 @@ class Experiment:
     def _options(self, method: Method, seed: int, r: int) -> Any:
         """The local training options of global round ``r`` (0-based) for ``method``."""
         from forgevla_cli.training.options import round_options
+        from forgevla_cli.validate import seed64
 
         c = self.cfg
         return round_options(
@@ -358,7 +359,7 @@ class Experiment:
                 "epochs": c.local_epochs,
                 "alpha_cp": method.alpha_cp,
                 "prox_mu": method.prox_mu,
-                "seed": seed,
+                "seed": seed64(seed),  # derived from the config's seed: folded into torch's range
                 **c.round_schedule(r),
             }
         )

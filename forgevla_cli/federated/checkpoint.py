@@ -206,10 +206,20 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> str:
 
 def publish_checkpoint(target: Path, checkpoint: dict[str, Any], report: dict[str, Any]) -> str:
     """The round's report, then its checkpoint (which marks the round done: a kill in between leaves no
-    checkpoint without its report, and a re-run rewrites the report). Returns the checkpoint's sha256."""
+    checkpoint without its report, and a re-run rewrites the report). A checkpoint that is not published
+    (refused, disk full, interrupted) takes its report with it. Returns the checkpoint's sha256."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(target.with_suffix(".json"), report)
-    return save_checkpoint(target, checkpoint)
+    report_path = target.with_suffix(".json")
+    if target.exists():  # before the report: an existing round's report stays its own
+        raise CheckpointError(f"{target}: exists; refusing to overwrite")
+    try:
+        atomic_write_json(report_path, report)
+        return save_checkpoint(target, checkpoint)
+    except BaseException:
+        if not target.exists():
+            with contextlib.suppress(OSError):
+                report_path.unlink(missing_ok=True)
+        raise
 
 
 def fresh_checkpoint(

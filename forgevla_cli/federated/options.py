@@ -62,6 +62,18 @@ BOUNDS: dict[str, Bound] = {
 }
 """The range of each option: the flags, the experiment config and the Flower run config check these."""
 
+SERVER_LR_BOUNDS: dict[str, Bound] = {
+    "sgd": Bound(0, 10, low_open=True),
+    "fedavgm": Bound(0, 10, low_open=True),
+    "fedadam": Bound(0, 1, low_open=True),
+    "fedyogi": Bound(0, 1, low_open=True),
+}
+"""The server learning rate each optimiser accepts. sgd and FedAvgM step along the aggregate itself (lr 1:
+the clients' mean step): beyond 10 times it a round extrapolates further than any sweep found useful
+(pipelines/experiments: 3 beat 10). FedAdam and FedYogi normalise each coordinate, so lr is the weight
+change per coordinate and round (FedAdam's first step is +-lr everywhere): 1 already moves every weight by
+more than its initial scale (Flower's defaults: 0.1 and 0.01)."""
+
 
 def aggregate_options(settings: Mapping[str, Any], label: Callable[[str], str] = flag_label) -> AggregateOptions:
     """AggregateOptions from a settings mapping (None: the default), each value checked against
@@ -75,6 +87,12 @@ def aggregate_options(settings: Mapping[str, Any], label: Callable[[str], str] =
             f"(known: {', '.join(SERVER_OPTIMIZERS)})"
         )
     check_bounds(options, BOUNDS, label)
+    if options.server_lr is not None:
+        bound = SERVER_LR_BOUNDS[options.server_opt]
+        if not bound.holds(options.server_lr):
+            raise UsageError(
+                f"{label('server_lr')} of {options.server_opt} must be {bound.describe()}, not {options.server_lr!r}"
+            )
     if options.population_samples is not None and options.participation_prob is None:
         raise UsageError(f"{label('population_samples')} needs {label('participation_prob')}")
     return options

@@ -11,7 +11,7 @@ from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.aggregate import NothingValid, aggregate
-from forgevla_cli.federated.checkpoint import next_checkpoint_path, publish_checkpoint
+from forgevla_cli.federated.checkpoint import GLOBAL_RE, next_checkpoint_path, publish_checkpoint
 from forgevla_cli.federated.options import AggregateOptions
 from forgevla_cli.federated.update import UpdateError, gather
 from forgevla_cli.fsutil import FolderBusy, folder_lock
@@ -94,6 +94,19 @@ def seed_set_refine(
     return refine
 
 
+def check_target(target: Path, round_index: int) -> None:
+    """Refuse an output named ``global-NNNN.pt`` for another round than the next one: the folder's highest
+    number is what sites and the next step take as the current round, so a wrong number stalls the
+    federation. Any other name is a checkpoint only whoever names it uses (a trial aggregation)."""
+    found = GLOBAL_RE.fullmatch(target.name)
+    if found is not None and int(found.group(1)) != round_index + 1:
+        expected = next_checkpoint_path(target, round_index).name
+        raise UsageError(
+            f"{target}: this step writes round {round_index + 1}, so a global-NNNN.pt name must be {expected} "
+            "(sites and the next step read the round from the name)"
+        )
+
+
 def server_step(
     global_path: Path,
     checkpoint: dict[str, Any],
@@ -117,6 +130,7 @@ def server_step(
         :class:`~forgevla_cli.federated.aggregate.NothingValid` when the metadata or the value checks leave
         nothing, ``UsageError`` when the folder is busy or the target exists."""
     target = target or next_checkpoint_path(global_path, int(checkpoint["round"]))
+    check_target(target, int(checkpoint["round"]))
     try:
         with folder_lock(target.parent, SERVER_LOCK):
             return _step(global_path, checkpoint, base_sha256, list(updates), options, target, skip_invalid,

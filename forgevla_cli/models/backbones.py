@@ -41,6 +41,46 @@ def byte_tokens(texts: list[str], max_len: int) -> tuple[torch.Tensor, torch.Ten
     return ids, ids != TEXT_PAD
 
 
+TOKENIZER_FILES = ("tokenizer.json", "tokenizer_config.json")
+HF_BYTE_TEXT = 64
+"""Tokens of an instruction an ``hf`` backbone without a saved tokenizer reads as bytes."""
+
+
+def text_byte_limit(config: dict[str, Any]) -> int | None:
+    """How many UTF-8 bytes of an instruction (after ``strip().lower()``) a backbone reads: the compact
+    one ``max_text`` tokens less begin and end (62), an ``hf`` one without a tokenizer 62 too; None where a
+    tokenizer reads the whole text as it is."""
+    if config.get("kind") == "compact":
+        return int(config.get("max_text", COMPACT_DEFAULTS["max_text"])) - 2
+    if config.get("kind") == "hf" and not any((Path(str(config.get("path"))) / n).is_file() for n in TOKENIZER_FILES):
+        return HF_BYTE_TEXT - 2
+    return None
+
+
+def check_instructions(instructions: list[str], config: dict[str, Any], source: str) -> None:
+    """Refuse an instruction set the backbone cannot tell apart: one longer than it reads (it would be cut
+    without a word) or two that read the same after its normalisation (case, surrounding spaces), each
+    one line naming ``source`` (the file or dataset they came from) and giving the length."""
+    limit = text_byte_limit(config)
+    seen: dict[Any, int] = {}
+    for i, text in enumerate(instructions):
+        key: Any = text
+        if limit is not None:
+            key = text.strip().lower().encode("utf-8")
+            if len(key) > limit:
+                raise UsageError(
+                    f"{source}: instruction {i + 1} is {len(key)} bytes ({text[:40]!r}...); the {config.get('kind')} "
+                    f"backbone reads {limit} (after strip() and lower()) and would cut it: shorten it"
+                )
+        if key in seen:
+            j = seen[key]
+            raise UsageError(
+                f"{source}: instructions {j + 1} and {i + 1} ({instructions[j]!r}, {text!r}) read the same to the "
+                f"{config.get('kind')} backbone (it lower-cases and strips them): make them differ"
+            )
+        seen[key] = i
+
+
 class Backbone(nn.Module):
     """What every backbone provides (see the module docstring)."""
 
@@ -228,7 +268,7 @@ class HFBackbone(Backbone):
         self.register_buffer("pixel_std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
         self.vocab_size = int(text_cfg.vocab_size)
         self.tokenizer: Any = None
-        if any((folder / n).is_file() for n in ("tokenizer.json", "tokenizer_config.json")):
+        if any((folder / n).is_file() for n in TOKENIZER_FILES):
             from transformers import AutoTokenizer
 
             self.tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
@@ -263,7 +303,7 @@ class HFBackbone(Backbone):
         if self.tokenizer is not None:
             enc = self.tokenizer(text, padding=True, return_tensors="pt")
             return enc["input_ids"], enc["attention_mask"].bool()
-        ids, mask = byte_tokens(text, 64)
+        ids, mask = byte_tokens(text, HF_BYTE_TEXT)
         return ids % self.vocab_size, mask  # no tokenizer saved: bytes mapped into the vocabulary
 
     def encode(

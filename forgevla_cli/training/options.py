@@ -9,7 +9,16 @@ from typing import Any
 
 from forgevla_cli.config import options_from
 from forgevla_cli.errors import UsageError
-from forgevla_cli.validate import COUNT, NON_NEGATIVE, NON_NEGATIVE_COUNT, POSITIVE, Bound, check_bounds, flag_label
+from forgevla_cli.validate import (
+    COUNT,
+    NON_NEGATIVE,
+    NON_NEGATIVE_COUNT,
+    POSITIVE,
+    SEED,
+    Bound,
+    check_bounds,
+    flag_label,
+)
 
 COMPACT_LR_ENCODER = 1e-3
 HF_LR_ENCODER = 1e-5  # LoRA on a pretrained VLM
@@ -53,7 +62,7 @@ BOUNDS: dict[str, Bound] = {
     "tau": POSITIVE,
     "prox_mu": NON_NEGATIVE,
     "shift": NON_NEGATIVE_COUNT,
-    "seed": Bound(integer=True),
+    "seed": SEED,
     "round_decay": Bound(0, 1, low_open=True),
     "cosine_start": Bound(0, 1),
     "cosine_end": Bound(0, 1),

@@ -56,6 +56,63 @@ CASES: dict[str, tuple[Args, int, str]] = {
         "not a finite number",
     ),
     "ingest --rate 0": (lambda f, t: ["ingest", f / "seed", "--out", t / "e", "--rate", "0"], EXIT_USAGE, "--rate"),
+    # server learning rates within what cannot publish absurd weights, per optimiser
+    "aggregate fedadam --server-lr 1e30": (
+        lambda f, t: _agg(f, t, "--server-opt", "fedadam", "--server-lr", "1e30"),
+        EXIT_USAGE,
+        "--server-lr of fedadam must be a finite number in (0, 1], not 1e+30",
+    ),
+    "aggregate fedyogi --server-lr 2": (
+        lambda f, t: _agg(f, t, "--server-opt", "fedyogi", "--server-lr", "2"),
+        EXIT_USAGE,
+        "--server-lr of fedyogi must be a finite number in (0, 1]",
+    ),
+    "aggregate sgd --server-lr 11": (
+        lambda f, t: _agg(f, t, "--server-lr", "11"),
+        EXIT_USAGE,
+        "--server-lr of sgd must be a finite number in (0, 10], not 11.0",
+    ),
+    "aggregate fedavgm --server-lr 1e6": (
+        lambda f, t: _agg(f, t, "--server-opt", "fedavgm", "--server-lr", "1e6"),
+        EXIT_USAGE,
+        "--server-lr of fedavgm must be a finite number in (0, 10]",
+    ),
+    # seeds: what numpy (>= 0) and torch (< 2**64) take, on every command that has one
+    **{
+        f"{name} --seed {seed}": (
+            lambda f, t, args=args, seed=seed: [*args(f, t), "--seed", str(seed)],
+            EXIT_USAGE,
+            f"Invalid value for '--seed': {seed} is not in the range 0<=x<=18446744073709551615",
+        )
+        for name, args in {
+            "init": lambda f, t: ["init", "--seed-set", f / "seed", "--out", t / "g.pt"],
+            "local-round": _round,
+            "simulate": lambda f, t: ["simulate", "--suite", "tabletop-reach", "-n", "1", "--out", t / "s"],
+            "evaluate": lambda f, t: ["evaluate", _g(f), "--suite", "tabletop-reach"],
+            "train-classifier": lambda f, t: ["train-classifier", f / "seed", "--out", t / "c.pt"],
+            "diagnose": lambda f, t: ["diagnose", _g(f), f / "seed", "--out", t / "d"],
+            "experiment": lambda f, t: ["experiment", t / "file", "--out", t / "x"],
+        }.items()
+        for seed in (-5, 2**64)
+    },
+    # instructions the compact backbone cannot tell apart: cut at 62 bytes, or equal once lower-cased
+    "init long instruction": (
+        lambda f, t: ["init", "--instructions", t / "long.txt", "--seed-set", f / "seed", "--out", t / "g.pt"],
+        EXIT_USAGE,
+        "long.txt: instruction 2 is 73 bytes ('pick up the red cube from the table and '...); the compact backbone "
+        "reads 62 (after strip() and lower()) and would cut it: shorten it",
+    ),
+    "init instructions differing in case": (
+        lambda f, t: ["init", "--instructions", t / "case.txt", "--seed-set", f / "seed", "--out", t / "g.pt"],
+        EXIT_USAGE,
+        "case.txt: instructions 1 and 3 ('Touch the red cube', 'touch the RED cube') read the same to the compact "
+        "backbone",
+    ),
+    "train-classifier long instruction": (
+        lambda f, t: ["train-classifier", f / "seed", "--instructions", t / "long.txt", "--out", t / "c.pt"],
+        EXIT_USAGE,
+        "long.txt: instruction 2 is 73 bytes",
+    ),
     # names never become paths; templates are plain substitution
     "local-round --client ../../x": (
         lambda f, t: [*_round(f, t), "--client", "../../x", "--out", t / "U" / "{client}.pt"],
@@ -177,6 +234,9 @@ def _scene(tmp: Path, basic_log: Callable[..., Path]) -> None:
     """What the cases point at: a log, a regular file, a symlink loop, a pickle."""
     shutil.copy(basic_log("ros1"), tmp / "log.bag")
     (tmp / "file").write_text("a regular file\n")
+    long = "pick up the red cube from the table and place it gently on the blue plate"
+    (tmp / "long.txt").write_text(f"touch the red cube\n{long}\n")
+    (tmp / "case.txt").write_text("Touch the red cube\ntouch the green cube\ntouch the RED cube\n")
     (tmp / "loop-a").symlink_to(tmp / "loop-b")
     (tmp / "loop-b").symlink_to(tmp / "loop-a")
     torch.save({"format": {"name": "forgevla-update", "version": 1}, "x": Evil()}, tmp / "evil.pt")
@@ -409,3 +469,14 @@ def test_local_round_refuses_a_damaged_stored_frame_in_one_line(fed: Path, tmp_p
     assert proc.returncode == EXIT_FAILURE, proc.stderr
     assert len(lines) == 1 and lines[0].startswith(f"ERROR: {data}: episode "), proc.stderr
     assert not (tmp_path / "u.pt").exists()
+
+
+def test_the_largest_seed_runs(fed: Path, tmp_path: Path) -> None:
+    """2**64 - 1 is a seed like any other: torch and numpy both take it, on the commands that seed them."""
+    top = str(2**64 - 1)
+    code, _, err = run(*_round(fed, tmp_path), "--seed", top)
+    assert code == 0, err
+    code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "g.pt", "--pretrain-epochs", "0",
+                       "--instructions", fed / "tasks.txt", "--seed", top, "-j", "1")  # fmt: skip
+    assert code == 0, err
+    assert load_checkpoint(tmp_path / "g.pt")["round"] == 0

@@ -479,3 +479,46 @@ def test_shipped_configs_load() -> None:
     for path in configs:
         cfg = load_experiment(path)
         assert cfg.grid(), path
+
+
+def test_config_ranges_are_checked_at_load(tmp_path: Path) -> None:
+    """Every range of the config is checked when it is read, each one line naming the file and the key:
+    nothing waits for the step that would fail on it (and name a flag the user never gave)."""
+    from forgevla_cli.errors import UsageError
+    from forgevla_cli.experiment.config import load_experiment
+
+    config = tmp_path / "exp.toml"
+    base = TINY.format(rollouts="true")
+    run_line = 'run = ["centralized", "fedavg", "forgevla"]'
+    for old, new, message in (
+        (run_line, 'run = ["fedprox"]\nfedprox_mu = [-0.1]',
+         "[methods] fedprox_mu = [-0.1]: each must be a finite number >= 0, not -0.1"),
+        (run_line, 'run = ["fedprox"]\nfedprox_mu = []', "the fedprox method needs at least one mu"),
+        (run_line, 'run = ["fedprox"]\nfedprox_mu = [0.1, 0.1]', "fedprox_mu = [0.1, 0.1]: an item is given twice"),
+        (run_line, "run = []", "[methods] run = []: the grid has no row"),
+        (run_line, 'run = ["fedavg", "fedavg"]', "an item is given twice"),
+        (run_line, 'run = []\nserver_lrs = { fedadam = [5] }',
+         "row fedadam-lr5: server_lr of fedadam must be a finite number in (0, 1], not 5.0"),
+        (run_line, 'run = []\nserver_lrs = { fedavg = [20] }', "row fedavg-lr20: server_lr of sgd must be"),
+        ("ks = [1]", "ks = [0]", "[evaluate] ks = [0]: each K must be an integer in 1..1"),
+        ("ks = [1]", "ks = [1, 3]", "[evaluate] ks = [1, 3]: each K must be an integer in 1..1"),
+        ("ks = [1]", "ks = []", "[evaluate] ks = []"),
+        ("seeds = [3, 4]", "seeds = [3, 18446744073709551616]", "distinct integers >= 0 and < 2**64"),
+        ("seeds = [3, 4]", "seeds = [-5]", "distinct integers >= 0 and < 2**64"),
+        ("seeds = [3, 4]", "seed = -5", "seed = -5 should be an integer >= 0 and < 2**64"),
+        ("tasks = [0, 1]", "tasks = [0, 0]", "tasks = [0, 0]: an item is given twice"),
+        ("episodes_per_task = 2", "episodes_per_task = 0", "episodes_per_task must be an integer >= 1, not 0"),
+        ("held_out_per_task = 1", "held_out_per_task = 0", "held_out_per_task must be an integer >= 1, not 0"),
+    ):  # fmt: skip
+        assert old in base
+        config.write_text(base.replace(old, new, 1))
+        with pytest.raises(UsageError) as err:
+            load_experiment(config)
+        assert str(err.value).startswith(f"{config}: ") and message in str(err.value), (new, str(err.value))
+    config.write_bytes(base.encode().replace(b"tabletop-reach", b"tabletop-r\xe9ach"))
+    code, _, err = run("experiment", config, "--out", tmp_path / "x")
+    assert code == 2 and err.strip() == f"ERROR: {config}: not UTF-8 text (byte 19); TOML files are UTF-8", err
+    assert not (tmp_path / "x").exists()
+    # the largest seed torch takes is a valid one; seeds derived from it stay in torch's range
+    config.write_text(base.replace("seeds = [3, 4]", "seed = 18446744073709551615"))
+    assert load_experiment(config).seed == 2**64 - 1

@@ -99,3 +99,105 @@ def test_checkpoint_hash_is_kept_beside_it_and_redone_when_the_file_changes(tmp_
     torch.save({"x": torch.arange(6)}, path)  # replaced behind our back: other size and mtime
     os.utime(path, ns=(1, 1))
     assert checkpoint_sha256(path) == file_sha256(path) != digest
+
+
+# -- publishing the round: a write that cannot finish leaves nothing a later run trusts ---------------
+
+
+def _server_copy(fed: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    glob = tmp_path / "global"
+    shutil.copytree(fed / "global", glob)
+    return glob
+
+
+def _aggregate(fed: Path, glob: Path, *extra: str, fsize: int | None = None) -> Any:
+    """``forgevla aggregate`` in a real process, its files limited to ``fsize`` bytes (RLIMIT_FSIZE: a
+    write past it fails with EFBIG, as a full disk fails one with ENOSPC)."""
+    import os
+    import resource
+    import subprocess
+    import sys
+
+    def limit() -> None:
+        if fsize is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
+
+    cmd = [sys.executable, "-m", "forgevla_cli", "aggregate", str(fed / "updates" / "a.pt"),
+           str(fed / "updates" / "b.pt"), "--global", str(glob), *extra]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "FORGEVLA_TORCH_THREADS": "1"}
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, preexec_fn=limit)
+
+
+def test_a_full_disk_while_publishing_is_one_line_and_leaves_no_report(fed: Path, tmp_path: Path) -> None:
+    """The checkpoint cannot be written (its size past the file-size limit): one line naming it, neither
+    the checkpoint nor its report nor a temp file stays, and the same command without the limit then
+    publishes both."""
+    glob = _server_copy(fed, tmp_path)
+    size = (glob / "global-0000.pt").stat().st_size
+    assert size > 256 * 1024  # the report (a few kB) fits under half of it; the checkpoint does not
+    before = sorted(p.name for p in glob.iterdir())
+    done = _aggregate(fed, glob, fsize=size // 2)
+    assert done.returncode == 1, done.stderr
+    target = glob / "global-0001.pt"
+    assert done.stderr.strip() == f"ERROR: {target}: cannot write (File too large); nothing written"
+    assert sorted(p.name for p in glob.iterdir()) == before
+    again = _aggregate(fed, glob)
+    assert again.returncode == 0, again.stderr
+    assert target.is_file() and target.with_suffix(".json").is_file()
+
+
+def test_a_killed_step_is_repaired_by_a_rerun(fed: Path, tmp_path: Path) -> None:
+    """A kill between the report and the checkpoint leaves the report alone (and a kill during the
+    checkpoint its temp file): the re-run removes the temp file, rewrites the report and publishes."""
+    import json
+
+    glob = _server_copy(fed, tmp_path)
+    (glob / "global-0001.json").write_text('{"round": 1, "stale": true}\n')
+    (glob / ".global-0001.pt.k1ll3d00.tmp").write_bytes(b"PK\x03\x04 half a checkpoint")
+    done = _aggregate(fed, glob, "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads((glob / "global-0001.json").read_text())
+    assert "stale" not in report and report["round"] == 1 and report["out"] == str(glob / "global-0001.pt")
+    assert sorted(p.name for p in glob.iterdir()) == [
+        "global-0000.pt", "global-0000.pt.sha256", "global-0001.json", "global-0001.pt", "global-0001.pt.sha256"
+    ]  # fmt: skip
+
+
+def test_a_refused_result_leaves_neither_report_nor_checkpoint(fed: Path, tmp_path: Path) -> None:
+    """A server step whose result holds a NaN (here its seed-set training diverged) is refused: the
+    report written before the checkpoint goes with it, a stale report of a killed run too."""
+    from forgevla_cli.federated.checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint
+    from forgevla_cli.federated.options import aggregate_options
+    from forgevla_cli.jobs.aggregate import server_step
+
+    glob = _server_copy(fed, tmp_path)
+    path = glob / "global-0000.pt"
+    (glob / "global-0001.json").write_text("{}\n")
+
+    def diverged(result: dict[str, Any], report: dict[str, Any]) -> None:
+        name = result["trainable"][0]
+        result["params"] = {**result["params"], name: torch.full_like(result["params"][name], float("nan"))}
+
+    updates = [fed / "updates" / "a.pt", fed / "updates" / "b.pt"]
+    with pytest.raises(CheckpointError, match="holds NaN or infinity"):
+        server_step(path, load_checkpoint(path), checkpoint_sha256(path), updates, aggregate_options({}),
+                    refine=diverged)  # fmt: skip
+    assert sorted(p.name for p in glob.iterdir()) == ["global-0000.pt", "global-0000.pt.sha256"]
+
+
+def test_out_must_name_the_next_round(fed: Path, tmp_path: Path) -> None:
+    """``--out global-0005.pt`` after round 0 would hold round 1 under the number 5 (the next plain step
+    would then write global-0005's successor as 0002 and stall): refused; the right name and any other
+    name are accepted."""
+    glob = _server_copy(fed, tmp_path)
+    done = _aggregate(fed, glob, "--out", str(glob / "global-0005.pt"))
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == (
+        f"ERROR: {glob / 'global-0005.pt'}: this step writes round 1, so a global-NNNN.pt name must be "
+        "global-0001.pt (sites and the next step read the round from the name)"
+    )
+    assert sorted(p.name for p in glob.iterdir()) == ["global-0000.pt", "global-0000.pt.sha256"]
+    assert _aggregate(fed, glob, "--out", str(tmp_path / "trial.pt")).returncode == 0
+    assert _aggregate(fed, glob, "--out", str(glob / "global-0001.pt")).returncode == 0

@@ -170,3 +170,30 @@ def test_a_damaged_server_state_is_one_clear_error(tmp_path: Path, change: Any, 
 def test_bad_server_options_are_refused(settings: dict[str, Any]) -> None:
     with pytest.raises(UsageError):
         aggregate_options(settings)
+
+
+@pytest.mark.parametrize(
+    ("kind", "highest"), [("sgd", 10.0), ("fedavgm", 10.0), ("fedadam", 1.0), ("fedyogi", 1.0)]
+)  # fmt: skip
+def test_server_learning_rates_are_bounded_per_optimiser(kind: str, highest: float) -> None:
+    """Up to ``highest`` is accepted; beyond it (``fedadam --server-lr 1e30`` moved every weight by 1e30)
+    is one line naming the flag and the optimiser."""
+    assert aggregate_options({"server_opt": kind, "server_lr": highest}).server_lr == highest
+    for lr in (highest * 1.01, 1e30):
+        with pytest.raises(UsageError, match=rf"--server-lr of {kind} must be a finite number in \(0, {highest:g}\]"):
+            aggregate_options({"server_opt": kind, "server_lr": lr})
+
+
+def test_a_first_fedadam_step_moves_each_weight_by_about_the_learning_rate(tmp_path: Path) -> None:
+    """Why FedAdam's bound is 1: its first step moves every coordinate by a good part of lr (0.74 lr at
+    the defaults' bias correction, less where an update is near tau), whatever the updates' scale."""
+    ckpt = _checkpoint()
+    path = tmp_path / "global-0000.pt"
+    sha = save_checkpoint(path, ckpt)
+    files, _ = _round_updates(tmp_path, ckpt, sha, 0)
+    ups = gather(files, ckpt, sha).valid
+    lr = 0.5
+    result, _, _ = aggregate(ckpt, sha, ups, aggregate_options({"server_opt": "fedadam", "server_lr": lr}))
+    for name in SHAPES:
+        step = (result["params"][name].double() - ckpt["params"][name].double()).abs()
+        assert bool((step > 0.4 * lr).all()) and bool((step <= lr).all()), step
