@@ -16,6 +16,7 @@ listed with its ``problem`` (its messages are still counted) while every other t
 
 from __future__ import annotations
 
+import functools
 import heapq
 import os
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -124,10 +125,6 @@ class MessageLog(Protocol):
     storage: str
     topics: dict[str, Topic]
 
-    def log_times(self) -> Iterator[tuple[str, int]]:
-        """Yield ``(topic, log_time_ns)`` for every message, without deserialising it."""
-        ...
-
     def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
         """Yield ``(topic, log_time_ns, serialised bytes)``; :meth:`deserialize` decodes one later."""
         ...
@@ -215,8 +212,10 @@ def _typestore_for(typs: dict[str, Any]) -> Any:
     return store
 
 
+@functools.lru_cache(maxsize=1024)
 def parse_definition(fmt: str, text: str, msgtype: str) -> dict[str, Any]:
-    """The types of one message definition (``msg`` text or ``idl``), by rosbags' parsers."""
+    """The types of one message definition (``msg`` text or ``idl``), by rosbags' parsers (cached:
+    logs of one recorder repeat the same definitions; the result is only read)."""
     from rosbags.typesys import get_types_from_idl, get_types_from_msg
 
     if fmt == "msg":
@@ -232,6 +231,8 @@ def parse_definition(fmt: str, text: str, msgtype: str) -> dict[str, Any]:
 
 def _undefined(fielddefs: Mapping[str, Any], msgtype: str) -> str | None:
     """The first type ``msgtype`` needs that ``fielddefs`` lacks (itself included), or None."""
+    from rosbags.interfaces import Nodetype
+
     seen: set[str] = set()
     todo = [msgtype]
     while todo:
@@ -243,9 +244,9 @@ def _undefined(fielddefs: Mapping[str, Any], msgtype: str) -> str | None:
         if entry is None:
             return name
         for _field, desc in entry[1]:
-            while desc[0] in (3, 4):  # ARRAY, SEQUENCE: (element, length)
+            while desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE):  # (element, length)
                 desc = desc[1][0]
-            if desc[0] == 2:  # NAME
+            if desc[0] == Nodetype.NAME:
                 todo.append(desc[1])
     return None
 
@@ -413,16 +414,16 @@ class RosbagsLog:
             return f"stored as {con.msgtype}, but metadata.yaml says {have}"
         return None
 
-    def _messages(self, wanted: set[str] | None) -> Iterator[tuple[str, int, bytes]]:
+    def _messages(self, wanted: set[str]) -> Iterator[tuple[str, int, bytes]]:
         if self._ros1:
-            cons = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
+            cons = [c for c in self._reader.connections if c.topic in wanted]
             if cons:
                 for con, log_ns, raw in self._reader.messages(connections=cons):
                     yield con.topic, log_ns, raw
             return
         streams = []
         for st, ids in self._sources:
-            cons = [c for c in st.connections if wanted is None or ids[c.id] in wanted]
+            cons = [c for c in st.connections if ids[c.id] in wanted]
             if cons:
                 streams.append(self._storage_messages(st, cons, ids))
         if len(streams) == 1:
@@ -438,10 +439,6 @@ class RosbagsLog:
         else:
             for con, log_ns, raw in st.messages(cons):
                 yield ids[con.id], log_ns, decompress(raw)
-
-    def log_times(self) -> Iterator[tuple[str, int]]:
-        for topic, log_ns, _raw in self._messages(None):
-            yield topic, log_ns
 
     def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
         return self._messages(set(topics))
@@ -506,10 +503,6 @@ class McapLog:
             topic: Topic(topic, normalize_msgtype(msgtypes[topic]), declared[topic], problems.get(topic))
             for topic in msgtypes
         }
-
-    def log_times(self) -> Iterator[tuple[str, int]]:
-        for _schema, channel, message in self._reader.iter_messages(log_time_order=True):
-            yield channel.topic, message.log_time
 
     def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
         for _schema, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
