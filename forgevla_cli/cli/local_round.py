@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info, progress
-from forgevla_cli.cli.options import bounded, default_workers, json_option, workers_option
+from forgevla_cli.cli.options import SEED_TYPE, bounded, default_workers, json_option, workers_option
 from forgevla_cli.config import load_config
 from forgevla_cli.errors import UsageError
 from forgevla_cli.training.options import BOUNDS, COMPACT_LR_ENCODER, DEFAULTS, HF_LR_ENCODER, SCHEDULES
@@ -65,7 +65,9 @@ Reads the global checkpoint from --global (a file, or a folder: its latest globa
 @click.option(
     "--prox-mu", type=bounded(BOUNDS["prox_mu"]), default=DEFAULTS.prox_mu, show_default=True, help="FedProx term."
 )
-@click.option("--seed", type=int, default=DEFAULTS.seed, show_default=True, help="Seeds batches and augmentation.")
+@click.option(
+    "--seed", type=SEED_TYPE, default=DEFAULTS.seed, show_default=True, help="Seeds batches and augmentation."
+)
 @click.option(
     "--lr-schedule",
     type=click.Choice(SCHEDULES),
