@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from forgevla_cli.cli.common import echo_json, info, progress
-from forgevla_cli.cli.options import default_workers, json_option, render_quality_option, workers_option
+from forgevla_cli.cli.options import SEED_TYPE, default_workers, json_option, render_quality_option, workers_option
 from forgevla_cli.errors import EXIT_OK
 from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.jobs.evaluate import EXPERT, EvalOptions, RolloutOutcome, evaluate, evaluate_offline
@@ -28,7 +28,7 @@ Examples:
 @click.option("--suite", default=None, help="Task suite to roll out in (see `forgevla suites`).")
 @click.option("--tasks", default=None, metavar="LIST", help="Task indices, e.g. 0,3,5 [default: all].")
 @click.option("--episodes-per-task", "-n", type=click.IntRange(min=1), default=10, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the evaluation episodes.")
+@click.option("--seed", type=SEED_TYPE, default=0, show_default=True, help="Seeds the evaluation episodes.")
 @render_quality_option
 @click.option("--k", "ks", type=click.IntRange(min=1), multiple=True, help="Pass@K values [default: 1, 3, 5].")
 @click.option("--video", "video_dir", type=click.Path(path_type=Path), help="Save an MP4 of one episode per task.")
