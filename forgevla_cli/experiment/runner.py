@@ -390,6 +390,8 @@ class Experiment:
             update, _ = local_round(ckpt, sha, self.data(name, ckpt), options, name, None, None, carried)
             if carried is not None:
                 save_carried(folder / "sites" / f"{name}.optimizer.pt", carried, r)
+                for note in carried.notes():
+                    self.log(f"{method.name} round {r + 1}: note: {name}'s optimiser state: {note}")
             save_update(file, update)
 
         def left_out(rejected: list[tuple[str, str]]) -> None:
@@ -405,6 +407,8 @@ class Experiment:
             done = server_step(path, ckpt, sha, files, options, skip_invalid=True, on_rejected=left_out, refine=refine)
         except (NothingValid, NoValidUpdate) as err:
             raise UsageError(f"{method.name} round {r + 1}: no valid update") from err
+        for note in done.report.get("server_refine", {}).get("state_notes", []):
+            self.log(f"{method.name} round {r + 1}: note: {note}")
         loss = _mean_metric(done.report, "task_loss")
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
@@ -447,6 +451,8 @@ class Experiment:
         metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options, None, carried)
         if carried is not None:
             save_carried(folder / "sites" / "all.optimizer.pt", carried, r)
+            for note in carried.notes():
+                self.log(f"{method.name} round {r + 1}: note: the optimiser state: {note}")
         result = {**ckpt, "round": r + 1, "params": stored_params(model), **lineage(ckpt, sha)}
         target = next_checkpoint_path(path, r)
         report = {

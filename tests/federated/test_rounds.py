@@ -401,7 +401,8 @@ def test_a_server_seed_step_run_again_publishes_the_same_bytes(fed: Path, tmp_pa
 
     glob = tmp_path / "global"
     shutil.copytree(fed / "global", glob)
-    seed_step = ("--seed-set", fed / "seed", "--server-epochs", "1")
+    # with FedAdam's moments too (kept in the checkpoint): both server states start the rerun where they were
+    seed_step = ("--seed-set", fed / "seed", "--server-epochs", "1", "--server-opt", "fedadam")
     code, _, err = run("aggregate", fed / "updates" / "a.pt", fed / "updates" / "b.pt", "--global", glob, *seed_step)
     assert code == 0, err
     updates = []
@@ -414,6 +415,7 @@ def test_a_server_seed_step_run_again_publishes_the_same_bytes(fed: Path, tmp_pa
     code, _, err = run("aggregate", *updates, "--global", glob, *seed_step)
     assert code == 0 and "note:" not in err, err
     first = file_sha256(glob / "global-0002.pt")
+    assert load_checkpoint(glob / "global-0002.pt")["server_state"]["step"] == 2
     saved = torch.load(glob / REFINE_STATE, weights_only=True)
     assert (saved["round"], saved["client"], saved["origin_sha256"]) == (
         1,
