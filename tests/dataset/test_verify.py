@@ -30,8 +30,8 @@ from forgevla_cli.dataset.verify import episode_sha256, frames_problem, image_he
 from forgevla_cli.logs.writers import open_log_writer
 from tests.cli.test_cli import run
 from tests.conftest import CAMERA, MS, T0, write_basic_log
+from tests.fuzz.corpus import as_lerobot
 
-FORGEVLA_INFO = ("format", "format_version", "cameras", "action_dim", "state_dim", "instructions", "ingest")
 CAM = fmt.IMAGE_PREFIX + "camera_front"
 
 
@@ -43,23 +43,6 @@ def tree_sha256(root: Path) -> str:
         if p.is_file():
             h.update(hashlib.sha256(p.read_bytes()).digest())
     return h.hexdigest()
-
-
-def as_lerobot(ours: Path, out: Path) -> Path:
-    """A forgevla dataset as another LeRobot v3.0 writer leaves it: LeRobot's fields only (no log times, no
-    cameras/dims/sources of forgevla's)."""
-    shutil.copytree(ours, out)
-    info = json.loads((out / fmt.INFO).read_text())
-    for key in FORGEVLA_INFO:
-        info.pop(key)
-    info["features"].pop(fmt.LOG_TIME)
-    (out / fmt.INFO).write_text(json.dumps(info, indent=2))
-    for path in sorted((out / "data").glob("*/*.parquet")):
-        pq.write_table(pq.read_table(path).drop_columns([fmt.LOG_TIME]), path)
-    episodes = out / fmt.EPISODES
-    table = pq.read_table(episodes)
-    pq.write_table(table.drop_columns([name for name, _ in fmt.FORGEVLA_EPISODE_FIELDS]), episodes)
-    return out
 
 
 def ingest_logs(logs: list[Path], out: Path) -> Path:

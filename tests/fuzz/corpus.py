@@ -1,10 +1,12 @@
 """Real files for the fuzz harness, made by forgevla's own writers and commands: logs of every format
 (ROS1 bag, ROS2 sqlite3 and mcap bags, HDF5 demos), a labels file, a ``forgevla.toml``, a dataset of
-annotated triplets, a classifier, a round-0 global checkpoint and a site's update."""
+annotated triplets, the same dataset as another LeRobot v3.0 writer leaves it, a classifier, a round-0
+global checkpoint, a site's update and its optimiser state."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -26,6 +28,31 @@ TOML = (
     '\n[federation]\nglobal = "global"\nclient = "a"\n'
 )
 QUICK_ROUND = ("--max-steps", "1", "--batch-size", "4", "-j", "1")
+VERSION = "2"
+"""Written into the ``done`` file: a corpus of another version (other seed files) is built again."""
+FORGEVLA_INFO = ("format", "format_version", "cameras", "action_dim", "state_dim", "instructions", "ingest")
+"""forgevla's own fields of info.json, beside LeRobot's."""
+
+
+def as_lerobot(ours: Path, out: Path) -> Path:
+    """A forgevla dataset as another LeRobot v3.0 writer leaves it: LeRobot's fields only (no log times,
+    none of forgevla's cameras, dimensions, sources or labels), which forgevla reads as LeRobot's."""
+    import pyarrow.parquet as pq
+
+    from forgevla_cli.dataset import format as fmt
+
+    shutil.copytree(ours, out)
+    info = json.loads((out / fmt.INFO).read_text())
+    for key in FORGEVLA_INFO:
+        info.pop(key, None)
+    info["features"].pop(fmt.LOG_TIME, None)
+    (out / fmt.INFO).write_text(json.dumps(info, indent=2))
+    for path in sorted((out / "data").glob("*/*.parquet")):
+        pq.write_table(pq.read_table(path).drop_columns([fmt.LOG_TIME]), path)
+    episodes = out / fmt.EPISODES
+    table = pq.read_table(episodes)
+    pq.write_table(table.drop_columns([name for name, _ in fmt.FORGEVLA_EPISODE_FIELDS]), episodes)
+    return out
 
 
 def write_log(path: Path, storage: str, task: int, frames: int = 12, seed: int = 0) -> Path:
@@ -59,8 +86,11 @@ def write_hdf5(path: Path, demos: int = 2, length: int = 6) -> Path:
 def build(root: Path, run: object) -> Path:
     """Every seed file under ``root`` (``run(*args, cwd=)`` runs the forgevla CLI and returns
     ``(code, stdout, stderr)``); returns ``root``. Built once and reused: a ``done`` file marks it."""
-    if (root / "done").exists():
+    done = root / "done"
+    if done.exists() and done.read_text() == VERSION:
         return root
+    if root.exists():
+        shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     logs = root / "logs"
     logs.mkdir(exist_ok=True)
@@ -82,10 +112,13 @@ def build(root: Path, run: object) -> Path:
         ("init", "--seed-set", "triplets", "--out", "global/global-0000.pt", "--chunk", "2", "-j", "1",
          "--pretrain-epochs", "0"),
         ("local-round", "triplets", "--global", "global", "--out", "update.pt", "--client", "a", *QUICK_ROUND),
+        ("local-round", "triplets", "--global", "global", "--out", "update-carried.pt", "--client", "a",
+         "--optimizer-state", "optimizer.pt", *QUICK_ROUND),
     ]  # fmt: skip
     for args in steps:
         code, _, err = run("-q", *args, cwd=root)  # type: ignore[operator]
         if code != 0:
             raise RuntimeError(f"building the fuzz corpus: forgevla {' '.join(args)}: {err.strip()}")
-    (root / "done").write_text("")
+    as_lerobot(root / "triplets", root / "lerobot")
+    done.write_text(VERSION)
     return root

@@ -51,7 +51,8 @@ MEMORY_HEADROOM = 3 << 30
 """A child may map this much beyond the parent's address space (a 4 GiB allocation from a forged length
 field fails as MemoryError, which counts as a traceback, rather than taking the machine)."""
 
-Mutator = Callable[[bytes, random.Random], bytes]
+Mutator = Callable[[bytes, random.Random], bytes | None]
+"""A seed file's bytes -> the mutated bytes, or None for the file left out (a missing file)."""
 
 
 # -- byte-level mutations ---------------------------------------------------------------------------------
@@ -203,9 +204,197 @@ def torch_fields(data: bytes, rng: random.Random) -> bytes:
     return out.getvalue()
 
 
+def missing(data: bytes, rng: random.Random) -> None:
+    """The file left out (a copy that lost it, a folder put together by hand)."""
+    return None
+
+
+# -- LeRobot datasets: info.json values, parquet columns and cells ---------------------------------------
+ODD_FPS: list[Any] = [0, -10, 1e300, 1e-9, float("nan"), "10", None, True, 10_001, 0.5, 29.97]
+ODD_SHAPES: list[Any] = [[20], [1], [0], [], [16, 16, 3], [64, 64, 3], [32, 32, 4], [32, 32, 1], [-1], "x", None]
+
+
+def lerobot_info_values(data: bytes, rng: random.Random) -> bytes:
+    """A value of a LeRobot info.json that a reader must check against the data: the frame rate, a
+    feature's shape or dtype, a feature added or removed, the version, the data path template."""
+    info = json.loads(data)
+    feats = info.setdefault("features", {})
+    names = sorted(feats)
+    how = rng.choice(["fps", "shape", "dtype", "add", "remove", "version", "data_path", "video"])
+    if how == "fps":
+        info["fps"] = rng.choice(ODD_FPS)
+    elif how == "shape" and names:
+        feats[rng.choice(names)]["shape"] = rng.choice(ODD_SHAPES)
+    elif how == "dtype" and names:
+        feats[rng.choice(names)]["dtype"] = rng.choice(["float64", "int64", "string", "image", "video", "bool", 3])
+    elif how == "add":
+        name = rng.choice(["observation.velocity", "observation.images.wrist", "action", "observation.state"])
+        feats[name] = {"dtype": rng.choice(["float32", "image"]), "shape": rng.choice(ODD_SHAPES[:7]), "names": None}
+    elif how == "remove" and names:
+        del feats[rng.choice(names)]
+    elif how == "version":
+        info["codebase_version"] = rng.choice(["v2.1", "v3.1", "v30", "", None])
+    elif how == "data_path":
+        info["data_path"] = rng.choice(["../{chunk_index}/{file_index}.parquet", "data/{episode_index}.parquet",
+                                        "/etc/{chunk_index}{file_index}.parquet", "data/x.parquet"])  # fmt: skip
+    else:  # a camera said to be a video, with no video file
+        cams = [n for n in names if n.startswith("observation.images.")]
+        if cams:
+            feats[rng.choice(cams)]["dtype"] = "video"
+        info["video_path"] = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    return json.dumps(info).encode()
+
+
+def _odd_cell(kind: Any, rng: random.Random, pa: Any) -> Any:
+    """A value of an Arrow type that a reader must not trust: out of range, non-finite, empty, null."""
+    if pa.types.is_integer(kind):
+        return rng.choice([-1, 0, 2**62, 7, 999_999, None])
+    if pa.types.is_floating(kind):
+        return rng.choice([float("nan"), float("inf"), -float("inf"), -1.0, 1e30, None])
+    if pa.types.is_fixed_size_list(kind) or pa.types.is_list(kind):
+        width = kind.list_size if pa.types.is_fixed_size_list(kind) else 2
+        if pa.types.is_string(kind.value_type):
+            return rng.choice([[], ["not a task"], None, ["(no instruction)"] * 2])
+        return [rng.choice([float("nan"), float("inf"), 0.0, 1e38]) for _ in range(width)]
+    if pa.types.is_struct(kind):  # an image: {bytes, path}
+        return {"bytes": rng.choice(_ODD_FRAMES)(rng), "path": rng.choice([None, "/etc/passwd"])}
+    if pa.types.is_string(kind):
+        return rng.choice(["", "x" * 300, "../../etc/passwd", None])
+    if pa.types.is_binary(kind):
+        return rng.choice(_ODD_FRAMES)(rng)
+    return None
+
+
+def _image(codec: str, size: int, channels: int = 3) -> bytes:
+    import cv2
+    import numpy as np
+
+    ok, buf = cv2.imencode(codec, np.full((size, size, channels) if channels > 1 else (size, size), 90, np.uint8))
+    assert ok
+    return bytes(buf.tobytes())
+
+
+_ODD_FRAMES: list[Callable[[random.Random], bytes | None]] = [
+    lambda rng: b"",
+    lambda rng: None,
+    lambda rng: rng.randbytes(64),
+    lambda rng: _image(".png", 32),  # the other codec
+    lambda rng: _image(".jpg", 64),  # another size
+    lambda rng: _image(".png", 32, 4),  # RGBA
+    lambda rng: _image(".jpg", 32, 1),  # grey
+    lambda rng: _image(".jpg", 32)[:-40],  # cut short
+    lambda rng: b"\xff\xd8\xff\xc0\x00\x11\x08\xff\xff\xff\xff\x03" + rng.randbytes(40),  # a forged header
+]
+"""Frames a data file may hold in place of the camera's: empty, absent, noise, another codec, size or
+channel count, truncated, a header that claims 65535 x 65535."""
+
+
+def parquet_fields(data: bytes, rng: random.Random) -> bytes:
+    """A parquet table (a dataset's data file, episodes table or tasks table) with one column dropped,
+    retyped or its rows reordered, one row dropped or doubled, one cell given an odd value of its type
+    (NaN, infinity, out of range, null, another frame), or the frame times sent backwards."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(io.BytesIO(data))
+    names = table.column_names
+    how = rng.choice(["drop", "retype", "rows", "cell", "cell", "cell", "time", "shuffle"])
+    n = table.num_rows
+    if how == "drop" and names:
+        table = table.drop_columns([rng.choice(names)])
+    elif how == "retype" and names:
+        i = rng.randrange(len(names))
+        values = [None if v is None else str(v)[:20] for v in table.column(i).to_pylist()]
+        table = table.set_column(i, names[i], pa.array(values, pa.string()))
+    elif how == "rows" and n:
+        k = rng.randrange(n)
+        keep = [i for i in range(n) if i != k] if rng.random() < 0.5 else [*range(n), k]
+        table = table.take(pa.array(keep, pa.int64()))
+    elif how == "time" and "timestamp" in names and n > 1:
+        values = table.column("timestamp").to_pylist()
+        k = rng.randrange(1, n)
+        values[k] = rng.choice([values[k - 1] - 1.0, -values[k], float("nan"), 1e300])
+        i = names.index("timestamp")
+        table = table.set_column(i, table.schema.field(i), pa.array(values, table.schema.field(i).type))
+    elif how == "shuffle" and n > 1:
+        order = list(range(n))
+        rng.shuffle(order)
+        table = table.take(pa.array(order, pa.int64()))
+    elif n and names:
+        i = rng.randrange(len(names))
+        field_ = table.schema.field(i)
+        values = table.column(i).to_pylist()
+        values[rng.randrange(n)] = _odd_cell(field_.type, rng, pa)
+        try:
+            array = pa.array(values, field_.type)
+        except (pa.ArrowException, ValueError, TypeError, OverflowError):
+            array = pa.array([None] * n, field_.type)  # the odd value does not fit the type: nulls instead
+        table = table.set_column(i, field_, array)
+    out = io.BytesIO()
+    pq.write_table(table, out)
+    return out.getvalue()
+
+
+# -- a site's optimiser state (``local-round --optimizer-state``) ----------------------------------------
+def optimizer_fields(data: bytes, rng: random.Random) -> bytes:
+    """A site optimiser-state file with one value an attacker at the site (or a mix-up) would set: the
+    round, the client or federation it names, an AdamW hyper-parameter (maximize, amsgrad, lr, betas,
+    ...), a step count, a moment's shape or finiteness, an entry added or removed. Keys are found by name,
+    so the mutations follow the file's layout as it changes."""
+    import torch
+
+    payload = torch.load(io.BytesIO(data), weights_only=True)
+    paths = list(_paths(payload))
+    groups = [p for p in paths if isinstance(_get(payload, p), dict) and "lr" in _get(payload, p)]
+    entries = [p for p in paths if isinstance(_get(payload, p), dict) and "exp_avg" in _get(payload, p)]
+    ids = [p for p in paths if isinstance(p[-1], str) and any(w in p[-1] for w in ("client", "sha256", "federation"))]
+    rounds = [p for p in paths if p[-1] == "round"]
+    choices = [c for c, ok in (("group", groups), ("entry", entries), ("id", ids), ("round", rounds)) if ok]
+    how = rng.choice(choices) if choices else "other"
+    if how == "group":
+        group = _get(payload, rng.choice(groups))
+        key, value = rng.choice([
+            ("maximize", True), ("amsgrad", True), ("lr", 1e30), ("lr", -1.0), ("lr", float("nan")),
+            ("betas", (1.5, 0.9)), ("betas", (0.9,)), ("weight_decay", -1.0), ("eps", 0.0), ("foreach", "x"),
+            ("capturable", True), ("differentiable", True), ("fused", True), ("params", [10**6]),
+        ])  # fmt: skip
+        group[key] = value
+    elif how == "entry":
+        entry = _get(payload, rng.choice(entries))
+        key = rng.choice(["step", "step", "exp_avg", "exp_avg_sq", "max_exp_avg_sq", "drop"])
+        if key == "step":
+            entry["step"] = rng.choice([torch.tensor(-1.0), torch.tensor(float("nan")), torch.tensor(1e30), -1, "x"])
+        elif key == "drop":
+            del entry[rng.choice(sorted(entry))]
+        else:
+            moment = entry.get("exp_avg", torch.zeros(3))
+            entry[key] = rng.choice([
+                moment.flatten()[:-1] if moment.numel() > 1 else torch.zeros(2, 2), moment * float("nan"),
+                moment + float("inf"), -moment.abs() - 1, moment.to(torch.int64), moment.to(torch.float64),
+            ])  # fmt: skip
+    elif how == "id":
+        path = rng.choice(ids)
+        _get(payload, path[:-1])[path[-1]] = rng.choice(["b", "", "../a", "0" * 64, 5, None])
+    elif how == "round":
+        path = rng.choice(rounds)
+        old = _get(payload, path)
+        step = old if isinstance(old, int) else 0
+        _get(payload, path[:-1])[path[-1]] = rng.choice([step - 1, step + 1, step + 5, -1, 2**40, "0", None])
+    else:
+        return torch_fields(data, rng)
+    out = io.BytesIO()
+    torch.save(payload, out)
+    return out.getvalue()
+
+
 JSON = {**BYTES, "fields": json_fields}
 TOML = {"truncate": truncate, "bit-flips": bit_flips, "byte-run": byte_run, "fields": toml_fields}
 TORCH = {**BYTES, "fields": torch_fields}
+LEROBOT_INFO = {**JSON, "values": lerobot_info_values, "values-2": lerobot_info_values, "missing": missing}
+PARQUET = {**BYTES, "fields": parquet_fields, "fields-2": parquet_fields, "fields-3": parquet_fields,
+           "missing": missing}  # fmt: skip
+OPTIMIZER = {**TORCH, "optimizer": optimizer_fields, "optimizer-2": optimizer_fields, "optimizer-3": optimizer_fields,
+             "missing": missing}  # fmt: skip
 
 
 # -- cases: which file, which command --------------------------------------------------------------------
@@ -228,8 +417,19 @@ SERVER_OUTS = ("global/global-0001.pt", "global/global-0001.pt.sha256", "global/
 HDF5 = "put_the_bowl_on_the_plate_demo.hdf5"
 HDF5_MAP = ("--camera", "agentview_rgb", "--state", "joint_states")
 TRIPLETS = ("triplets/meta/info.json", "triplets/meta/episodes/chunk-000/file-000.parquet", *(
-    f"triplets/data/chunk-000/file-{i:03d}.parquet" for i in range(4)))  # fmt: skip
+    f"triplets/data/chunk-000/file-{i:03d}.parquet" for i in range(4)), "triplets/meta/tasks.parquet")  # fmt: skip
 ROUND = ("local-round", "triplets", "--global", "global", "--out", "out/u.pt", "--client", "a", *corpus.QUICK_ROUND)
+LEROBOT = ("lerobot/meta/info.json", "lerobot/meta/tasks.parquet", "lerobot/meta/episodes/chunk-000/file-000.parquet",
+           *(f"lerobot/data/chunk-000/file-{i:03d}.parquet" for i in range(4)))  # fmt: skip
+LEROBOT_INGEST = ("ingest", "lerobot", "--out", "out")
+CARRIED = ("local-round", "triplets", "--global", "global", "--out", "out/u.pt", "--client", "a",
+           "--optimizer-state", "optimizer.pt", *corpus.QUICK_ROUND)  # fmt: skip
+
+
+def _lerobot(target: str, mutators: dict[str, Mutator], kind: str) -> Case:
+    """The LeRobot dataset with ``target`` mutated, ingested."""
+    return Case(kind, target, mutators, LEROBOT_INGEST, tuple(f for f in LEROBOT if f != target))
+
 
 # fmt: off
 CASES: list[Case] = [
@@ -266,6 +466,13 @@ CASES: list[Case] = [
     Case("toml", "forgevla.toml", TOML, ("annotate", "one.mcap", "--out", "out", "-j", "1"), ("one.mcap", "c.pt")),
     Case("toml", "forgevla.toml", TOML, ("aggregate", "update.pt"),
          ("update.pt", "global/global-0000.pt", "global/global-0000.pt.sha256"), SERVER_OUTS),
+    _lerobot(LEROBOT[0], LEROBOT_INFO, "lerobot-info"),
+    _lerobot(LEROBOT[3], PARQUET, "lerobot-data"),
+    _lerobot(LEROBOT[4], PARQUET, "lerobot-data"),
+    _lerobot(LEROBOT[2], PARQUET, "lerobot-episodes"),
+    _lerobot(LEROBOT[1], PARQUET, "lerobot-tasks"),
+    Case("optimizer-state", "optimizer.pt", OPTIMIZER, CARRIED, (*TRIPLETS, "global/global-0000.pt"),
+         ("out", "global/global-0000.pt.sha256")),
 ]
 # fmt: on
 
@@ -412,7 +619,7 @@ class Stats:
         return sum(n for c, n in self.by_class.items() if c not in (*GOOD, "known"))
 
 
-def prepare(seeds: Path, work: Path, case: Case, data: bytes) -> None:
+def prepare(seeds: Path, work: Path, case: Case, data: bytes | None) -> None:
     """A fresh working folder: the case's files copied from the seeds, the mutated target written."""
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
@@ -420,7 +627,8 @@ def prepare(seeds: Path, work: Path, case: Case, data: bytes) -> None:
         (work / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(seeds / rel, work / rel)
     (work / case.target).parent.mkdir(parents=True, exist_ok=True)
-    (work / case.target).write_bytes(data)
+    if data is not None:  # None: the target left out
+        (work / case.target).write_bytes(data)
 
 
 def fuzz(
@@ -432,16 +640,19 @@ def fuzz(
     timeout: float = 20.0,
     keep: Path | None = None,
     on_input: Callable[[int, Case, str, str], None] | None = None,
+    cases: list[Case] | None = None,
 ) -> Stats:
-    """Mutate and run inputs round-robin over :data:`CASES` until ``inputs`` ran or ``seconds`` passed.
-    Bad inputs are copied to ``keep`` (when given) with a ``.txt`` saying what happened."""
+    """Mutate and run inputs round-robin over ``cases`` (:data:`CASES` unless given) until ``inputs`` ran or
+    ``seconds`` passed. Bad inputs are copied to ``keep`` (when given) with a ``.txt`` saying what
+    happened."""
+    cases = cases or CASES
     rng = random.Random(seed)
     stats = Stats()
-    originals = {c.target: (seeds / c.target).read_bytes() for c in CASES}
+    originals = {c.target: (seeds / c.target).read_bytes() for c in cases}
     started = time.monotonic()
     n = 0
     while (inputs is None or n < inputs) and (seconds is None or time.monotonic() - started < seconds):
-        case = CASES[n % len(CASES)]
+        case = cases[n % len(cases)]
         name = rng.choice(sorted(case.mutators))
         data = case.mutators[name](originals[case.target], rng)
         work = scratch / "work"
@@ -456,7 +667,7 @@ def fuzz(
         if outcome not in GOOD and keep is not None:
             keep.mkdir(parents=True, exist_ok=True)
             saved = keep / f"{n:05d}-{case.kind}-{name}-{Path(case.target).name}"
-            saved.write_bytes(data)
+            saved.write_bytes(b"" if data is None else data)  # an empty file saved for one left out
             saved.with_suffix(saved.suffix + ".txt").write_text(f"forgevla -q {' '.join(case.args)}\n{detail}\n")
             stats.findings[-1].saved = str(saved)
         if on_input is not None:
