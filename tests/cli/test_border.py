@@ -480,3 +480,33 @@ def test_the_largest_seed_runs(fed: Path, tmp_path: Path) -> None:
                        "--instructions", fed / "tasks.txt", "--seed", top, "-j", "1")  # fmt: skip
     assert code == 0, err
     assert load_checkpoint(tmp_path / "g.pt")["round"] == 0
+
+
+@pytest.mark.parametrize("command", ["local-round", "init"])
+def test_a_full_disk_is_one_line_naming_the_file(fed: Path, tmp_path: Path, command: str) -> None:
+    """A site's optimiser state (written first, then its update) and a round-0 checkpoint, their files
+    limited to 64 kB (RLIMIT_FSIZE: EFBIG, as a full disk gives ENOSPC), in a real process: one line
+    naming the file, no traceback, nothing half-written. torch.save makes "unexpected pos" of it alone."""
+    import resource
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    out.mkdir()
+    if command == "local-round":
+        args = [*_round(fed, out), "--optimizer-state", out / "site.optimizer.pt"]
+        first = out / "site.optimizer.pt"
+    else:
+        args = ["init", "--instructions", fed / "tasks.txt", "--seed-set", fed / "seed", "--out", out / "g.pt",
+                "--pretrain-epochs", "0", "-j", "1"]  # fmt: skip
+        first = out / "g.pt"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (65536, 65536))
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "FORGEVLA_TORCH_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-m", "forgevla_cli", "-q", *map(str, args)], env=env, capture_output=True,
+                          text=True, timeout=300, preexec_fn=limit)  # fmt: skip
+    assert done.returncode == EXIT_FAILURE, done.stderr
+    assert done.stderr.strip() == f"ERROR: {first}: cannot write (File too large); nothing written"
+    assert list(out.iterdir()) == []
