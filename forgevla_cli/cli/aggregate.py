@@ -28,7 +28,9 @@ Examples:
   forgevla aggregate updates/*.pt --participation-prob 0.5 --population-samples 120000
 
 The output defaults to the next global-NNNN.pt beside the global checkpoint (never over an existing
-file); the report goes beside it as global-NNNN.json.
+file); the report goes beside it as global-NNNN.json. An --out named global-NNNN.pt must carry the next
+round's number (sites and the next step read the round from it); any other name is a trial checkpoint
+that only whoever names it uses. A step that does not publish its checkpoint leaves no report.
 """
 
 

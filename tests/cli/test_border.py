@@ -510,3 +510,33 @@ def test_a_full_disk_is_one_line_naming_the_file(fed: Path, tmp_path: Path, comm
     assert done.returncode == EXIT_FAILURE, done.stderr
     assert done.stderr.strip() == f"ERROR: {first}: cannot write (File too large); nothing written"
     assert list(out.iterdir()) == []
+
+
+def test_instruction_limits_per_backbone_and_the_bundled_lists_fit(tmp_path: Path) -> None:
+    """The compact backbone and an hf one without a tokenizer read 62 bytes of an instruction (64 tokens
+    less begin and end), lower-cased; a saved tokenizer reads it all, as written. Every instruction list
+    forgevla ships (the samples, each suite's, LIBERO-Goal's) fits and stays distinct."""
+    from forgevla_cli.dataset.labels import read_instructions
+    from forgevla_cli.errors import UsageError
+    from forgevla_cli.models.backbones import check_instructions, parse_backbone, text_byte_limit
+    from forgevla_cli.sim.suites import SUITES, get_suite
+
+    compact = parse_backbone("compact")
+    bare, tokenized = tmp_path / "bare", tmp_path / "tok"
+    bare.mkdir()
+    tokenized.mkdir()
+    (tokenized / "tokenizer.json").write_text("{}")
+    assert text_byte_limit(compact) == text_byte_limit(parse_backbone(f"hf:{bare}")) == 62
+    assert text_byte_limit(parse_backbone(f"hf:{tokenized}")) is None
+    fits, cut = "x" * 62, "é" * 32  # 64 bytes in 32 characters
+    check_instructions([fits, "Pick", "picks"], compact, "list")
+    with pytest.raises(UsageError, match=r"^list: instruction 1 is 64 bytes"):
+        check_instructions([cut], compact, "list")
+    with pytest.raises(UsageError, match=r"^list: instructions 1 and 2 \('Pick', ' pick'\) read the same"):
+        check_instructions(["Pick", " pick"], compact, "list")
+    check_instructions([cut, "Pick", "pick"], parse_backbone(f"hf:{tokenized}"), "list")  # the tokenizer tells
+    root = Path(__file__).resolve().parents[2]
+    check_instructions(read_instructions(root / "samples" / "instructions.txt"), compact, "samples")
+    for name in SUITES:
+        check_instructions([t.instruction for t in get_suite(name).tasks], compact, name)
+    assert "libero-goal" in SUITES
