@@ -193,3 +193,23 @@ def test_rgb_compressed_frames_keep_their_bytes() -> None:
     msg = SimpleNamespace(format="jpeg", data=np.frombuffer(data, np.uint8))
     prep = ImagePreparer(COMPRESSED_IMAGE, None, False)
     assert prep(msg).data == data and prep(msg).data == data
+
+
+def test_ingest_cli_names_the_skipped_topics(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from forgevla_cli.cli import main
+
+    bag = _ros1_bag_with_broken_definitions(tmp_path / "broken.bag")
+    args = ["ingest", str(bag), "--out", str(tmp_path / "out"), "--camera", CAMERA, "--action", "/action"]
+    result = CliRunner().invoke(main, [*args, "--no-state"])
+    assert result.exit_code == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("WARNING: ")]
+    assert len(warnings) == 2 and "/empty" in warnings[0] and "/garbled" in warnings[1]
+    result = CliRunner().invoke(
+        main,
+        ["ingest", str(bag), "--out", str(tmp_path / "o2"), "--camera", CAMERA, "--action", "/garbled", "--no-state"],
+    )
+    assert result.exit_code == 1
+    errors = [line for line in result.stderr.splitlines() if line.startswith("ERROR: ")]
+    assert len(errors) == 1 and "/garbled: cannot decode" in errors[0]
