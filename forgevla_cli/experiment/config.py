@@ -502,10 +502,11 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
     grid = cfg.grid()
     if not grid:
         raise UsageError(f"{path}: [methods] run = []: the grid has no row (no method, sweep or variant)")
-    for row in grid:
-        if row.server_lr is not None:  # a sweep's or a variant's: within its optimiser's range
+    for row in grid:  # each row's server lr (its own, else the config's) within its optimiser's range
+        lr = row.server_lr if row.server_lr is not None else cfg.server_lr
+        if lr is not None and not row.centralized:
             prefix = f"{path}: row {row.name}: "
-            aggregate_options({"server_opt": row.server_opt, "server_lr": row.server_lr}, prefix.__add__)
+            aggregate_options({"server_opt": row.server_opt, "server_lr": lr}, prefix.__add__)
     names = [m.name for m in grid]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:

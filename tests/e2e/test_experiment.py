@@ -515,6 +515,14 @@ def test_config_ranges_are_checked_at_load(tmp_path: Path) -> None:
         with pytest.raises(UsageError) as err:
             load_experiment(config)
         assert str(err.value).startswith(f"{config}: ") and message in str(err.value), (new, str(err.value))
+    # the config's server_lr, fine for sgd, is FedAdam's too in a fedadam row
+    config.write_text(
+        base.replace("batch_size = 8", "batch_size = 8\nserver_lr = 5").replace(run_line, 'run = ["fedadam"]')
+    )
+    with pytest.raises(
+        UsageError, match=r"row fedadam: server_lr of fedadam must be a finite number in \(0, 1\], not 5"
+    ):
+        load_experiment(config)
     config.write_bytes(base.encode().replace(b"tabletop-reach", b"tabletop-r\xe9ach"))
     code, _, err = run("experiment", config, "--out", tmp_path / "x")
     assert code == 2 and err.strip() == f"ERROR: {config}: not UTF-8 text (byte 19); TOML files are UTF-8", err
