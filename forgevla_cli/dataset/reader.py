@@ -269,14 +269,15 @@ class Dataset:
     def _frames_problem(self, images: dict[str, list[bytes]]) -> str | None:
         """Whether each camera's stored frames are what info.json declares: size and, in forgevla's layouts,
         codec (another writer declares none: its frames need only agree with each other); another writer's
-        declared channels too, since LeRobot's reader returns the channels a frame has."""
+        declared channels too, since LeRobot's reader returns the channels a frame has (a video's frames
+        are decoded to RGB: only their size is checked)."""
         for cam, frames in images.items():
             c = self.info["cameras"][cam]
-            if c.get("video"):
-                continue  # decoded from the video file and stored as PNG here: nothing declared to contradict
             codec = None if self.layout == "lerobot" else c["codec"]
             channels = None
-            if self.layout == "lerobot":
+            if c.get("video"):  # decoded from the video file and kept as RGB PNG: its size is checked
+                codec = "png"
+            elif self.layout == "lerobot":
                 shape = self.info["features"][fmt.IMAGE_PREFIX + cam].get("shape")
                 channels = int(shape[2])
             problem = frames_problem(cam, frames, codec, int(c["height"]), int(c["width"]), channels)
