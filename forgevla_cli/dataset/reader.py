@@ -82,6 +82,10 @@ def fixed_vectors(table: pa.Table, name: str, width: int | None = None) -> npt.N
         width = col.type.list_size
     if col.null_count:
         raise DatasetError(f"column {name!r} has an empty (null) vector")
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        lengths = set(pc.list_value_length(col).to_pylist())
+        if width is not None and lengths - {width}:
+            raise DatasetError(f"column {name!r} holds vectors of {sorted(lengths)} items, the metadata says {width}")
     with np.errstate(over="ignore"):  # a float64 beyond float32's range is infinite, then refused as such
         values = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
     if width is None or values.size != len(col) * width:

@@ -380,3 +380,16 @@ def test_every_later_command_reads_an_archive_the_verified_ingest_wrote(made: Pa
     assert stats[fmt.ACTION]["count"] == [13]
     mask = pc.equal(pq.read_table(archive / fmt.data_file(1)).column("episode_index"), 1)
     assert pc.all(mask).as_py()
+
+
+def test_ragged_or_wider_vectors_are_refused_not_reshaped() -> None:
+    from forgevla_cli.dataset.reader import fixed_vectors
+    from forgevla_cli.errors import DatasetError
+
+    ragged = pa.table({"a": pa.array([[1.0] * 15, [2.0] * 17], pa.list_(pa.float32()))})
+    with pytest.raises(DatasetError, match=r"holds vectors of \[15, 17\] items, the metadata says 16"):
+        fixed_vectors(ragged, "a", 16)
+    wide = pa.table({"a": pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(32, np.float32)), 16)})
+    with pytest.raises(DatasetError, match="holds 16-D vectors, the metadata declares 20"):
+        fixed_vectors(wide, "a", 20)
+    assert fixed_vectors(wide, "a", 16).shape == (2, 16)
