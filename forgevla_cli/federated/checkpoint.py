@@ -200,7 +200,8 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> str:
         hashing = _Hashing(f)
         torch.save(checkpoint, hashing)  # type: ignore[arg-type]
     digest = hashing.digest.hexdigest()
-    atomic_write_json(_sidecar(path), {"sha256": digest, "stat": _stamp(path)})
+    with contextlib.suppress(OSError):  # only a cache: a disk full after the checkpoint leaves it published
+        atomic_write_json(_sidecar(path), {"sha256": digest, "stat": _stamp(path)})
     return digest
 
 

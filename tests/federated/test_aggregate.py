@@ -201,3 +201,17 @@ def test_out_must_name_the_next_round(fed: Path, tmp_path: Path) -> None:
     assert sorted(p.name for p in glob.iterdir()) == ["global-0000.pt", "global-0000.pt.sha256"]
     assert _aggregate(fed, glob, "--out", str(tmp_path / "trial.pt")).returncode == 0
     assert _aggregate(fed, glob, "--out", str(glob / "global-0001.pt")).returncode == 0
+
+
+def test_a_sidecar_that_cannot_be_written_leaves_the_round_published(fed: Path, tmp_path: Path) -> None:
+    """The sha256 sidecar is a cache written after the checkpoint: when it cannot be written (here a
+    folder holds its name) the round stays published, report and all, and the hash is computed on use."""
+    from forgevla_cli.federated.checkpoint import checkpoint_sha256
+
+    glob = _server_copy(fed, tmp_path)
+    (glob / "global-0001.pt.sha256").mkdir()
+    done = _aggregate(fed, glob)
+    assert done.returncode == 0, done.stderr
+    target = glob / "global-0001.pt"
+    assert target.with_suffix(".json").is_file()
+    assert checkpoint_sha256(target) == file_sha256(target)
