@@ -368,6 +368,17 @@ class DatasetWriter:
                 "frame_index / fps: ingest at one --rate)"
             )
 
+    def check(self, source: str, staged: Sequence[StagedEpisode], first: StagedEpisode | None = None) -> None:
+        """The :class:`DatasetError` :meth:`commit` would raise for these episodes, raised with nothing
+        written; ``first`` is the episode that will describe a dataset not yet holding any."""
+        if not staged:
+            return
+        info = self.info if self.info is not None else self._new_info(first or staged[0])
+        for ep in staged:
+            self._check(info, source, ep)
+            if self.fixed_instructions is not None and ep.task not in self.fixed_instructions:
+                raise DatasetError(f"{source}: task {ep.task!r} is not in the dataset's instruction list")
+
     def commit(self, source: str, sha256: str, staged: Sequence[StagedEpisode]) -> list[int]:
         """Move one source's staged episodes into place and record them in the manifest (all or none)."""
         (result,) = self.commit_many([(source, sha256, staged)])

@@ -268,6 +268,17 @@ def _ingest_datasets(
                 _unstage(works)
                 yield from (w.outcome for w in works if w.outcome is not None)
                 return
+    first = next((w.staged[0] for w in works if w.staged), None)
+    for work in works:  # what the archive would refuse (other cameras, dimensions, rate), before any commit
+        try:
+            writer.check(work.source, work.staged, first)
+        except ForgevlaError as err:
+            _unstage([work])
+            work.outcome = FileOutcome(work.name, "failed", error=str(err), error_code=err.exit_code)
+            if not keep_going:
+                _unstage(works)
+                yield from (w.outcome for w in works if w.outcome is not None)
+                return
     for work in works:
         if work.outcome is not None:
             yield work.outcome

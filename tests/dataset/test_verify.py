@@ -393,3 +393,16 @@ def test_ragged_or_wider_vectors_are_refused_not_reshaped() -> None:
     with pytest.raises(DatasetError, match="holds 16-D vectors, the metadata declares 20"):
         fixed_vectors(wide, "a", 20)
     assert fixed_vectors(wide, "a", 16).shape == (2, 16)
+
+
+def test_a_dataset_the_archive_cannot_take_is_refused_before_any_commit(
+    made: Path, archive: Path, tmp_path: Path
+) -> None:
+    small = tmp_path / "small"
+    code, _, err = run("-q", "ingest", made / "ours-23-logs", "--out", small, "--image-size", "16", "-j", "1")
+    assert code == 0, err
+    # lerobot-23 alone would go in; beside a dataset of another frame size, neither does
+    before = tree_sha256(archive)
+    code, _, err = run("-q", "ingest", made / "lerobot-23", small, "--out", archive)
+    assert code == 1 and len(err.splitlines()) == 1 and "camera camera_front is 16x16" in err, err
+    assert tree_sha256(archive) == before
