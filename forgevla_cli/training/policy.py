@@ -207,6 +207,15 @@ def _step_value(step: Any) -> float | None:
     return None
 
 
+def _described(value: Any) -> str:
+    """A value from a file in a few words on one line (a tensor by its value or its shape)."""
+    if isinstance(value, torch.Tensor):
+        if value.numel() == 1 and value.layout == torch.strided and value.device.type == "cpu":
+            return repr(value.reshape(()).item())
+        return f"a tensor of shape {list(value.shape)}"
+    return repr(value)[:80]
+
+
 def optimizer_state_problem(state: Any) -> str | None:
     """What makes ``state`` (an AdamW ``state_dict``, as a carried state file holds it) unusable, or
     None: parameter groups of parameter indices and plain values, and for each parameter a step count
@@ -236,7 +245,7 @@ def optimizer_state_problem(state: Any) -> str | None:
             return f"parameter {index}: its state is not a table"
         step = _step_value(entry.get("step"))
         if step is None or not math.isfinite(step) or step < 0 or step != math.floor(step):
-            return f"parameter {index}: step must be a non-negative whole number, not {entry.get('step')!r}"
+            return f"parameter {index}: step must be a non-negative whole number, not {_described(entry.get('step'))}"
         tensors = [entry.get(key) for key in MOMENTS]
         for key, t in zip(MOMENTS, tensors, strict=True):
             if not isinstance(t, torch.Tensor) or t.layout != torch.strided or not t.is_floating_point():
