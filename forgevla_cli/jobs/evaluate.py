@@ -147,7 +147,7 @@ def _policy(source: str, suite_name: str) -> Any:
 def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
     """One evaluation episode (in a worker); a simulator crash or a non-finite action stops the
     evaluation (in-process, the simulator is deterministic: a rerun would fail the same way)."""
-    from forgevla_cli.sim.rollout import ActionError, run_episode
+    from forgevla_cli.sim.rollout import ActionError, raise_interrupt, run_episode
     from forgevla_cli.sim.suites import get_suite
 
     suite = get_suite(options.suite)
@@ -185,6 +185,7 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
         raise
     except Exception as err:
         _CACHE.pop("env_key", None)
+        raise_interrupt(err)
         line = traceback.format_exc(limit=-1).strip().splitlines()[-1]
         raise SimulatorError(
             f"{suite.name}: {episode_label(options, task_index, j)}: the simulator failed: "
@@ -258,8 +259,10 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
 
 
 def episode_timeout(options: EvalOptions) -> float:
-    """The backstop on one episode in a worker process: its start (a LIBERO worker's limit), every step
-    at :data:`STEP_LIMIT_S`, for each run it may take (the first and its restarts)."""
+    """The backstop on one episode in a worker process: its start (a LIBERO worker's limit; a robosuite
+    pool process started from the fork server and its tabletop scene built took 2.8 s, measured
+    2026-12-21 on this 2-core machine at load 2.4), every step at :data:`STEP_LIMIT_S`, for each run it
+    may take (the first and its restarts)."""
     from forgevla_cli.sim.libero.client import STARTUP_LIMIT
     from forgevla_cli.sim.suites import get_suite
 

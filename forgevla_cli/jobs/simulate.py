@@ -186,11 +186,14 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
     except ForgevlaError as err:
         outcome.status, outcome.error = "failed", str(err)
     except Exception as err:  # a simulator crash fails this episode, not the run
+        from forgevla_cli.sim.rollout import raise_interrupt
+
         global _ENV, _LIBERO
         _ENV = None
         if _LIBERO is not None:
             _LIBERO.close()
             _LIBERO = None
+        raise_interrupt(err)  # Ctrl-C inside the simulator's compiled code: the run stops, not the episode
         outcome.status = "failed"
         outcome.error = f"{type(err).__name__}: {err} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})"
     return outcome, None

@@ -80,6 +80,19 @@ class ActionError(SimulatorError):
     holding NaN or infinity (MuJoCo would warn, reset its state and go on)."""
 
 
+def raise_interrupt(err: BaseException) -> None:
+    """Raise the Ctrl-C (or SIGTERM) that ``err`` stands for, if any: one that lands in numba-compiled
+    code (robosuite's controllers) comes out as a SystemError caused by the KeyboardInterrupt, which
+    must stop the run as an interruption, never count as a simulator failure."""
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            raise cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+
+
 def checked_chunk(chunk: Any, action_dim: int, step: int) -> FloatArray:
     """The policy's chunk as ``k x action_dim`` float32, or :class:`ActionError` naming the step whose
     action is not finite (a finite value out of [-1, 1] is clipped by the caller, as before)."""

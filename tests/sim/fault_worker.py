@@ -4,12 +4,17 @@ run by path with any Python that has numpy (it imports only forgevla_cli.sim.wir
 - ``garbage``: says it is ready, then answers the first request with bytes that are not the protocol;
 - ``silent``: never says it is ready (a start that hangs);
 - ``mute``: says it is ready, then never answers (a worker that hangs on its first request);
-- ``exit``: dies at once with a last word on stderr (a venv that cannot import its simulator).
+- ``exit``: dies at once with a last word on stderr (a venv that cannot import its simulator);
+- ``die``: starts and builds its task, then is killed (SIGKILL, as the OOM killer does) at the next
+  request, every time it is started;
+- ``hang``: starts and builds its task, then never answers the next request.
 
 Usage: ``python fault_worker.py MODE [ignored...]`` (the LIBERO client appends its worker's path)."""
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -29,10 +34,17 @@ def main() -> None:
         time.sleep(600)
         return
     write_message(out, {"ok": True, "ready": True})
-    read_message(stdin)
+    first, _ = read_message(stdin)
     if mode == "garbage":
         out.write(b"\x00\x01 Traceback (most recent call last): this is not the protocol\n")
         out.flush()
+    if mode in ("die", "hang"):
+        write_message(out, {"ok": True, "task": first.get("task"), "name": "made", "init_states": 50})
+        read_message(stdin)
+        if mode == "die":
+            sys.stderr.write("killed while stepping\n")
+            sys.stderr.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
     time.sleep(600)
 
 

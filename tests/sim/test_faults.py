@@ -73,6 +73,16 @@ def _fake_libero_venv(tmp_path: Path, mode: str) -> Path:
         ("exit", r"libero worker: start: the worker stopped \(stream ended; exit 1\): .*No module named 'libero'"),
         ("silent", r"libero worker: start: no reply in 2 s; killed"),
         ("mute", r"libero worker: not started within 2 s \(libero worker: make: no reply in"),
+        (
+            "die",
+            r"libero worker: reset: the worker stopped \(stream ended; exit -9\): killed while stepping "
+            r"\(worker restarts used up: 2 allowed in a run\)$",
+        ),
+        (
+            "hang",
+            r"libero worker: reset: no reply in 1 s; killed \(pid \d+\) "
+            r"\(worker restarts used up: 2 allowed in a run\)$",
+        ),
     ],
 )
 def test_evaluate_on_a_broken_worker_is_one_line_and_no_report(
@@ -84,6 +94,7 @@ def test_evaluate_on_a_broken_worker_is_one_line_and_no_report(
 
     monkeypatch.setenv("FORGEVLA_LIBERO_VENV", str(_fake_libero_venv(tmp_path, mode)))
     monkeypatch.setattr(client, "STARTUP_LIMIT", 2.0)  # a minute in use; short here
+    monkeypatch.setattr(client, "CALL_TIMEOUT", 1.0)  # 30 s in use
     out = tmp_path / "eval.json"
     started = time.monotonic()
     code, stdout, err = run("evaluate", "expert", "--suite", "libero-goal", "--tasks", "7", "-n", "2", "-j", "1",
@@ -211,3 +222,20 @@ def test_report_names_restarts_and_budget(tmp_path: Path) -> None:
     assert code == 0, err
     report = json.loads(stdout)
     assert report["restarts"] == [] and report["restart_budget"] == 2 and "failed_episodes" not in report
+
+
+def test_an_interrupt_inside_compiled_code_stays_an_interrupt() -> None:
+    """Ctrl-C landing in numba code (robosuite's controllers) surfaces as a SystemError caused by it."""
+    from forgevla_cli.sim.rollout import raise_interrupt
+
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise SystemError(
+                "CPUDispatcher(<function opspace_matrices>) returned a result with an exception set"
+            ) from (interrupt)
+    except SystemError as err:
+        with pytest.raises(KeyboardInterrupt):
+            raise_interrupt(err)
+    raise_interrupt(RuntimeError("mjWARN_BADQACC: simulation unstable"))  # a real failure is left to the caller

@@ -151,10 +151,13 @@ class LiberoEnv:
                     fast=self.fast_render,
                     timeout=timeout,
                 )[0]
-            except WorkerHung as err:
-                if not starting:
+            except WorkerCrashed as err:
+                if not starting or not err.restartable:
                     raise
-                raise WorkerCrashed(f"libero worker: not started within {self.startup:g} s ({err})") from None
+                # a worker that dies or hangs building its first task would do it again: never restarted
+                if isinstance(err, WorkerHung):
+                    raise WorkerCrashed(f"libero worker: not started within {self.startup:g} s ({err})") from None
+                raise WorkerCrashed(f"libero worker: did not start ({err})") from None
             self.task = task
         return self.info
 
