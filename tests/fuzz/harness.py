@@ -196,7 +196,8 @@ def torch_fields(data: bytes, rng: random.Random) -> bytes:
     parent, key = _get(payload, path[:-1]), path[-1]
     value = parent[key]
     if isinstance(value, torch.Tensor) and value.numel() and rng.random() < 0.5:
-        parent[key] = rng.choice([value.flatten()[:-1], value.to(torch.float64), value * float("nan"), value[:0]])
+        empty = value[:0] if value.dim() else torch.zeros(0)  # a 0-d tensor (a step count) has no slice
+        parent[key] = rng.choice([value.flatten()[:-1], value.to(torch.float64), value * float("nan"), empty])
     else:
         mutate_tree(payload, rng, odd)
     out = io.BytesIO()

@@ -169,3 +169,11 @@ def test_a_hostile_optimizer_state_is_refused_in_one_line_or_trains(seeds: Path,
     if got == "ok":  # a run that used the file published a finite update
         update = torch.load(tmp_path / "work" / "out" / "u.pt", weights_only=True)
         assert all(bool(torch.isfinite(t).all()) for t in update["delta"].values())
+
+
+def test_torch_mutations_handle_0d_tensors_and_any_layout() -> None:
+    rng = random.Random(1)
+    data = saved({"format": {"name": "x"}, "step": torch.tensor(3.0), "state": {"0": {"exp_avg": torch.ones(2)}}})
+    for _ in range(40):
+        for mutate in (harness.torch_fields, harness.optimizer_fields):
+            torch.load(io.BytesIO(mutate(data, rng)), weights_only=True)  # always a loadable file
