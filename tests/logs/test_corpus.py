@@ -200,3 +200,16 @@ def test_truncated_real_logs_are_refused_in_one_line(tmp_path: Path, key: str) -
     with pytest.raises(LogError) as err:
         inspect_log(log)
     assert "\n" not in str(err.value) and str(target) in str(err.value)
+
+
+def test_a_split_bag_with_a_short_file_is_an_error(tmp_path: Path) -> None:
+    """One file of a split bag swapped for another (a partial copy): the per-topic counts no longer
+    match metadata.yaml, and the bag is refused, not read short (with --keep-going: one warning each)."""
+    bag = shutil.copytree(CORPUS / "rosbag2/mcap/wbag", tmp_path / "wbag")
+    shutil.copy(bag / "wbag_4.mcap", bag / "wbag_2.mcap")
+    with pytest.raises(LogError, match=r"messages read differ from what the log declares: AAA: \d+ messages read"):
+        inspect_log(LogFile(bag, "ros2-mcap"))
+    report = inspect_log(LogFile(bag, "ros2-mcap"), keep_going=True)
+    differ = [t for t in report["topics"] if t["count"] != t["declared"]]
+    assert any(t["count"] < t["declared"] for t in differ)
+    assert len(report["warnings"]) == len(differ)
