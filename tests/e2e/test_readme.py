@@ -163,3 +163,12 @@ def test_quickstart_lerobot_snippet_reads_the_triplets(
     lines = [line for line in proc.stdout.splitlines() if "torch.Size([3, 128, 128])" in line]
     assert lines == [f"{first} torch.Size([3, 128, 128]) 10 tasks"], proc.stdout[-2000:]
     assert first != fmt.NO_TASK
+
+
+def test_an_unmarked_block_in_the_quick_start_is_refused() -> None:
+    marked = f"{SECTION}\n<!-- doctest -->\n```sh\nforgevla inspect logs/\n```\n"
+    assert [b.body for b in quickstart_blocks(marked + "\n## Commands\n```sh\nls\n```\n")] == [
+        "forgevla inspect logs/\n"
+    ]
+    with pytest.raises(AssertionError, match="2 fenced blocks in the quick start, 1 with a doctest marker"):
+        quickstart_blocks(marked + "```sh\nforgevla annotate episodes/\n```\n")
