@@ -27,9 +27,6 @@ RESTARTS = 2
 """Worker restarts allowed in one evaluation (a worker killed or hung mid-episode; one that cannot start
 or breaks the protocol is never restarted). More means the machine or the simulator is not sound: the
 run stops rather than score what is left."""
-STEP_LIMIT_S = 2.0
-"""Seconds per control step at most, for the backstop on a worker process's episode (a tabletop step
-with a policy and a frame takes a few ms, a LIBERO step at high render quality ~0.3 s)."""
 
 
 @dataclass(frozen=True)
@@ -259,16 +256,12 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
 
 
 def episode_timeout(options: EvalOptions) -> float:
-    """The backstop on one episode in a worker process: its start (a LIBERO worker's limit; a robosuite
-    pool process started from the fork server and its tabletop scene built took 2.8 s, measured
-    2026-12-21 on this 2-core machine at load 2.4), every step at :data:`STEP_LIMIT_S`, for each run it
-    may take (the first and its restarts)."""
-    from forgevla_cli.sim.libero.client import STARTUP_LIMIT
+    """The backstop on one episode in a worker process, over the run's longest horizon and restarts."""
     from forgevla_cli.sim.suites import get_suite
+    from forgevla_cli.sim.workers import episode_limit
 
     suite = get_suite(options.suite)
-    horizon = max(suite.task(t).horizon for t in options.tasks)
-    return (1 + max(options.restarts, 0)) * (STARTUP_LIMIT + horizon * STEP_LIMIT_S)
+    return episode_limit(max(suite.task(t).horizon for t in options.tasks), 1 + max(options.restarts, 0))
 
 
 def summarize(

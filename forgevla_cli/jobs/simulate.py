@@ -391,8 +391,11 @@ def _run(
     """Episodes in order, inline or in worker processes (each builds its environment once). A LIBERO
     worker builds a new simulation for each task (~6 s): its episodes go task by task."""
     from forgevla_cli.sim.suites import get_suite
-    from forgevla_cli.sim.workers import run_ordered
+    from forgevla_cli.sim.workers import episode_limit, run_ordered
 
-    if get_suite(options.suite).backend == "libero":
+    suite = get_suite(options.suite)
+    if suite.backend == "libero":
         todo = sorted(todo, key=lambda e: (e[1], e[0]))
-    return run_ordered(_episode, [(options, k, t, s, staging) for k, t, s in todo], workers)
+    # a worker process that dies or hangs stops the run (finished episodes are kept; a re-run resumes)
+    limit = episode_limit(max(t.horizon for t in suite.tasks))
+    return run_ordered(_episode, [(options, k, t, s, staging) for k, t, s in todo], workers, timeout=limit)

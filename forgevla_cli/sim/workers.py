@@ -17,9 +17,25 @@ from forgevla_cli.errors import SimulatorError
 
 T = TypeVar("T")
 
+STEP_LIMIT_S = 2.0
+"""Seconds per control step at most, for the backstop on a worker process's episode (a tabletop step
+with a policy and a frame takes a few ms, a LIBERO step at high render quality ~0.3 s)."""
+
+
+def episode_limit(horizon: int, runs: int = 1) -> float:
+    """The backstop on one episode in a worker process: its start (a LIBERO worker's limit; a robosuite
+    pool process started from the fork server and its tabletop scene built took 2.8 s, measured
+    2026-12-21 on this 2-core machine at load 2.4), every step at :data:`STEP_LIMIT_S`, for each of the
+    ``runs`` it may take (the first and its restarts)."""
+    from forgevla_cli.sim.libero.client import STARTUP_LIMIT
+
+    return max(runs, 1) * (STARTUP_LIMIT + horizon * STEP_LIMIT_S)
+
+
 LostHandler = Callable[[int, str], None]
-"""Told that job ``index`` was lost with its worker (``reason``): returning reruns it and the jobs after
-it in a new pool; raising (a :class:`~forgevla_cli.errors.SimulatorError`) stops the run."""
+"""Told that job ``index`` (the first whose result had not come) was lost with a worker (``reason``):
+returning reruns it and the jobs after it in a new pool; raising (a
+:class:`~forgevla_cli.errors.SimulatorError`) stops the run."""
 
 
 def preload() -> None:
@@ -76,7 +92,7 @@ def run_ordered(
                 try:
                     result = fut.result(timeout=timeout)
                 except BrokenProcessPool as err:
-                    lost = f"a simulation worker process died ({err})"
+                    lost = f"a simulation worker process died, running this job or one beside it ({err})"
                     break
                 except FutureTimeout:
                     lost = f"no result from its simulation worker process in {timeout:g} s; the workers were killed"

@@ -126,7 +126,8 @@ def test_a_pool_process_that_dies_or_hangs_loses_its_job_to_the_caller(tmp_path:
     marker = str(tmp_path / "died")
     jobs = [(marker, k) for k in range(4)]
     assert list(run_ordered(_die_once, jobs, 2, on_lost=lambda i, why: lost.append((i, why)))) == [0, 10, 20, 30]
-    assert [i for i, _ in lost] == [1] and "a simulation worker process died" in lost[0][1]
+    # the first job without a result is named: job 1, or job 0 when its result had not come back yet
+    assert len(lost) == 1 and lost[0][0] in (0, 1) and "a simulation worker process died" in lost[0][1]
     os.remove(marker)
     with pytest.raises(SimulatorError, match="a simulation worker process died"):
         list(run_ordered(_die_once, jobs, 2))  # no handler: the run stops
