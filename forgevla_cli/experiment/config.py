@@ -506,7 +506,8 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
         lr = row.server_lr if row.server_lr is not None else cfg.server_lr
         if lr is not None and not row.centralized:
             prefix = f"{path}: row {row.name}: "
-            aggregate_options({"server_opt": row.server_opt, "server_lr": lr}, prefix.__add__)
+            settings = {"server_opt": row.server_opt, "server_lr": lr, "server_momentum": cfg.server_momentum}
+            aggregate_options(settings, prefix.__add__)
     names = [m.name for m in grid]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:

@@ -73,6 +73,9 @@ the clients' mean step): beyond 10 times it a round extrapolates further than an
 (pipelines/experiments: 3 beat 10). FedAdam and FedYogi normalise each coordinate, so lr is the weight
 change per coordinate and round (FedAdam's first step is +-lr everywhere): 1 already moves every weight by
 more than its initial scale (Flower's defaults: 0.1 and 0.01)."""
+FEDAVGM_STEADY_MAX = 100.0
+"""FedAvgM's momentum sums the aggregates: a steady round steps lr / (1 - momentum) times the aggregate
+(10 at the defaults, lr 1 and momentum 0.9); beyond 100 times, momentum alone publishes absurd weights."""
 
 
 def aggregate_options(settings: Mapping[str, Any], label: Callable[[str], str] = flag_label) -> AggregateOptions:
@@ -92,6 +95,14 @@ def aggregate_options(settings: Mapping[str, Any], label: Callable[[str], str] =
         if not bound.holds(options.server_lr):
             raise UsageError(
                 f"{label('server_lr')} of {options.server_opt} must be {bound.describe()}, not {options.server_lr!r}"
+            )
+    if options.server_opt == "fedavgm":
+        lr = options.server_lr if options.server_lr is not None else DEFAULT_SERVER_LR["fedavgm"]
+        steady = lr / (1 - options.server_momentum)
+        if steady > FEDAVGM_STEADY_MAX * (1 + 1e-9):  # 10 / (1 - 0.9) is 100.00000000000001
+            raise UsageError(
+                f"{label('server_lr')} / (1 - {label('server_momentum')}) of fedavgm, its steady step in aggregates, "
+                f"must be at most {FEDAVGM_STEADY_MAX:g}, not {steady:g}"
             )
     if options.population_samples is not None and options.participation_prob is None:
         raise UsageError(f"{label('population_samples')} needs {label('participation_prob')}")

@@ -197,3 +197,12 @@ def test_a_first_fedadam_step_moves_each_weight_by_about_the_learning_rate(tmp_p
     for name in SHAPES:
         step = (result["params"][name].double() - ckpt["params"][name].double()).abs()
         assert bool((step > 0.4 * lr).all()) and bool((step <= lr).all()), step
+
+
+def test_fedavgm_momentum_cannot_multiply_the_step_past_100() -> None:
+    """FedAvgM's steady step is lr / (1 - momentum) aggregates: lr 1 at momentum 0.99 (100) is accepted,
+    at 0.999 (1000) refused, as lr 10 at 0.95 (200) is."""
+    assert aggregate_options({"server_opt": "fedavgm", "server_momentum": 0.99}).server_momentum == 0.99
+    for settings in ({"server_momentum": 0.999}, {"server_lr": 10.0, "server_momentum": 0.95}):
+        with pytest.raises(UsageError, match=r"--server-lr / \(1 - --server-momentum\) of fedavgm, its steady step"):
+            aggregate_options({"server_opt": "fedavgm", **settings})
