@@ -55,3 +55,26 @@ def test_sigterm_handler_is_the_commands_only(tmp_path: Path) -> None:
     before = signal.getsignal(signal.SIGTERM)
     assert run("--version")[0] == 0
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def _sleep() -> None:
+    time.sleep(60)
+
+
+def test_a_forked_worker_dies_of_sigterm_as_before() -> None:
+    """A worker forked while the handler is installed (ingest's pool) inherits it, but ends as SIGTERM
+    asks (a pool's terminate(), a signal to the process group) instead of raising in its task."""
+    import multiprocessing
+
+    from forgevla_cli.cli.common import terminate_as_interrupt
+
+    restore = terminate_as_interrupt()
+    try:
+        child = multiprocessing.get_context("fork").Process(target=_sleep)
+        child.start()
+    finally:
+        restore()
+    time.sleep(0.5)
+    os.kill(child.pid, signal.SIGTERM)  # type: ignore[arg-type]
+    child.join(30)
+    assert child.exitcode == -signal.SIGTERM
