@@ -107,9 +107,9 @@ def checked_chunk(chunk: Any, action_dim: int, step: int) -> FloatArray:
     bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
     if bad.size:
         row = int(bad[0])
+        values = ", ".join(f"{x:.4g}" for x in a[row])
         raise ActionError(
-            f"step {step + row}: the policy's action holds NaN or infinity ({a[row].tolist()}); "
-            "stopped before the simulator"
+            f"step {step + row}: the policy's action holds NaN or infinity ([{values}]); stopped before the simulator"
         )
     return a
 
@@ -190,7 +190,9 @@ def run_episode(
             obs = Observation(
                 step, {suite.camera: frame} if frame is not None else {}, np.concatenate([pos, eef, quat]), objects
             )
-            queue = list(checked_chunk(policy.act(obs), suite.action_dim, step))
+            with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused by name just below
+                chunk = policy.act(obs)
+            queue = list(checked_chunk(chunk, suite.action_dim, step))
         action = np.clip(queue.pop(0), -1.0, 1.0)
         if record_every is not None:
             steps.append(

@@ -296,7 +296,8 @@ def run_policy_episode(
             if not queue:
                 if not frame.images:
                     raise WorkerCrashed("libero worker: no frame where the policy needed one")
-                chunk = policy.act(Observation(length, frame.images, frame.proprio))
+                with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused by name below
+                    chunk = policy.act(Observation(length, frame.images, frame.proprio))
                 queue = list(checked_chunk(chunk, 7, length))
             action = queue.pop(0)
             frame = env.step(action, render=keep_frames or not queue)
