@@ -38,6 +38,7 @@ from forgevla_cli.fsutil import (
     remove_empty_folders,
     remove_leftovers,
     temp_beside,
+    write_failure,
 )
 
 if TYPE_CHECKING:
@@ -201,10 +202,13 @@ def stage_existing(ds: Dataset, ep: EpisodeRecord, staging: Path, task: str | No
 def write_parquet(path: Path, table: pa.Table, row_group: int = fmt.ROW_GROUP, fsync: bool = True) -> None:
     """Write ``table`` to ``path`` and fsync it (images uncompressed: they are JPEG/PNG already)."""
     codecs = {n: "none" if n.startswith(fmt.IMAGE_PREFIX) else "zstd" for n in table.column_names}
-    pq.write_table(table, path, row_group_size=row_group, compression=codecs, use_dictionary=False)
-    if fsync:
-        with open(path, "rb") as f:
-            os.fsync(f.fileno())
+    try:
+        pq.write_table(table, path, row_group_size=row_group, compression=codecs, use_dictionary=False)
+        if fsync:
+            with open(path, "rb") as f:
+                os.fsync(f.fileno())
+    except OSError as err:  # pyarrow's names no file: a full disk is one line naming the one written
+        raise write_failure(path, err) from err
 
 
 def write_parquet_atomic(

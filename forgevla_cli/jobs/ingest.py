@@ -16,7 +16,7 @@ from typing import Any
 from forgevla_cli.dataset.reader import Dataset
 from forgevla_cli.dataset.verify import episode_sha256
 from forgevla_cli.dataset.writer import DatasetWriter, StagedEpisode, stage_episode, stage_existing
-from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError
+from forgevla_cli.errors import EXIT_FAILURE, ForgevlaError, UsageError, os_error_line
 from forgevla_cli.fsutil import check_output_paths, hash_files
 from forgevla_cli.logs.episode import ExtractOptions, ExtractResult
 from forgevla_cli.logs.extract import extract
@@ -108,8 +108,8 @@ def _work(log: LogFile, options: ExtractOptions, staging: Path, keep_going: bool
         return Extracted(result, staged)
     except ForgevlaError as err:
         return (str(err), err.exit_code)
-    except OSError as err:
-        return (f"{log.path}: {err.strerror or err}", EXIT_FAILURE)
+    except OSError as err:  # one naming its file (a full disk under the output) says which
+        return (os_error_line(err) if err.filename else f"{log.path}: {err.strerror or err}", EXIT_FAILURE)
     except Exception as err:
         detail = traceback.format_exc(limit=-3).strip().splitlines()[-3:]
         return (f"{log.path}: internal error: {type(err).__name__}: {err} ({' | '.join(detail)})", EXIT_FAILURE)

@@ -540,3 +540,26 @@ def test_instruction_limits_per_backbone_and_the_bundled_lists_fit(tmp_path: Pat
     for name in SUITES:
         check_instructions([t.instruction for t in get_suite(name).tasks], compact, name)
     assert "libero-goal" in SUITES
+
+
+def test_a_full_disk_during_ingest_names_the_output_file(tmp_path: Path, basic_log: Callable[..., Path]) -> None:
+    """pyarrow's write error names no file; it is one line naming the file written under the output (the
+    disk that is full), not the log being read, and the dataset is left as it was (here: none)."""
+    import resource
+    import subprocess
+    import sys
+
+    log = basic_log("ros1")
+    out = tmp_path / "episodes"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-m", "forgevla_cli", "-q", "ingest", str(log), "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=300, preexec_fn=limit)  # fmt: skip
+    assert done.returncode == EXIT_FAILURE, done.stderr
+    errors = [line for line in done.stderr.splitlines() if line.startswith("ERROR:")]
+    assert len(errors) == 1 and errors[0].startswith(f"ERROR: {out}/"), done.stderr
+    assert "cannot write (" in errors[0] and "File too large" in errors[0] and "Traceback" not in done.stderr
+    assert not out.exists()
