@@ -24,8 +24,8 @@ with a policy and a frame takes a few ms, a LIBERO step at high render quality ~
 
 def episode_limit(horizon: int, runs: int = 1) -> float:
     """The backstop on one episode in a worker process: its start (a LIBERO worker's limit; a robosuite
-    pool process started from the fork server and its tabletop scene built took 2.8 s, measured
-    2026-12-21 on this 2-core machine at load 2.4), every step at :data:`STEP_LIMIT_S`, for each of the
+    pool process started from the fork server and its tabletop scene built took 2.8 s at load 2.4 and
+    7.1 s at load 3.5, measured 2026-12-21 on this 2-core machine), every step at :data:`STEP_LIMIT_S`, for each of the
     ``runs`` it may take (the first and its restarts)."""
     from forgevla_cli.sim.libero.client import STARTUP_LIMIT
 

@@ -25,9 +25,10 @@ CAMERAS = ("agentview", "robot0_eye_in_hand")
 STARTUP_LIMIT = 60.0
 """Seconds from launching a worker to its first task built (its ready message, then ``make``: importing
 robosuite 1.4 and LIBERO, building the simulation and its render context). Measured 2026-12-21 on this
-2-core machine shared with other jobs (load 2.4): ready in 0.1 s, the first make 14.6 s from a cold
-file cache and 4.4 s warm, so a minute is four times the slowest start seen; past it the worker is
-killed and the run stops (a worker that cannot start would not start the next time either)."""
+2-core machine shared with other jobs (``LiberoEnv().worker.start()`` then ``make(7)``, timed): at load
+2.4 ready in 0.1 s, the first make 14.6 s from a cold file cache and 4.4 s warm; at load 3.5 ready in
+0.2-0.3 s, the first make 7.3-9.0 s. A minute is four times the slowest start seen; past it the worker
+is killed and the run stops (a worker that cannot start would not start the next time either)."""
 CALL_TIMEOUT = 30.0
 """Seconds for any later request: a reset (10 settle steps, the first frame) took 6.8 s at most in the
 same measurement (0.35 s warm), a task switch's make 2.2 s, a step about 0.1 s."""
