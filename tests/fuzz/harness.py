@@ -2,8 +2,10 @@
 
 Each input is a real seed file (see :mod:`tests.fuzz.corpus`) mutated one way (truncated, bits flipped,
 a run of bytes overwritten, a likely length field set to 0xFFFFFFFF; for JSON, TOML and torch files
-also a field deleted, swapped with another or given another type), copied with what its command needs
-into a fresh working folder and run through ``forgevla -q COMMAND ...`` in a forked child (the library
+also a field deleted, swapped with another or given another type; for a LeRobot dataset an info.json
+value the data must bear out, a parquet column or cell, the frame times, or the file left out; for a
+site's optimiser state its round, client, AdamW hyper-parameters, steps and moments), copied with what
+its command needs into a fresh working folder and run through ``forgevla -q COMMAND ...`` in a forked child (the library
 is imported once, in the parent, so a child costs only its command). The child has a time limit (a
 hang in C code is caught too) and a memory limit. Outcomes:
 
