@@ -184,6 +184,11 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
             staged.append(stage_episode(staging, ep))
         return outcome, staged
     except ForgevlaError as err:
+        from forgevla_cli.sim.remote import WorkerCrashed
+
+        if isinstance(err, WorkerCrashed) and not err.restartable:
+            # a LIBERO worker that cannot start or breaks the protocol would fail every episode the same way
+            raise WorkerCrashed(f"episode {index} (task {task_index}, seed {seed}): {err}") from None
         outcome.status, outcome.error = "failed", str(err)
     except Exception as err:  # a simulator crash fails this episode, not the run
         from forgevla_cli.sim.rollout import raise_interrupt

@@ -240,3 +240,14 @@ def test_an_interrupt_inside_compiled_code_stays_an_interrupt() -> None:
         with pytest.raises(KeyboardInterrupt):
             raise_interrupt(err)
     raise_interrupt(RuntimeError("mjWARN_BADQACC: simulation unstable"))  # a real failure is left to the caller
+
+
+def test_simulate_stops_on_a_worker_that_cannot_start(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every demonstration would fail the same way: one line, exit 1, no episode, no minute per episode."""
+    monkeypatch.setenv("FORGEVLA_LIBERO_VENV", str(_fake_libero_venv(tmp_path, "exit")))
+    code, _, err = run("simulate", "--suite", "libero-goal", "--tasks", "7", "-n", "3", "-j", "1",
+                       "--out", tmp_path / "demos")  # fmt: skip
+    assert code == 1, err
+    (line,) = err.splitlines()
+    assert line.startswith("ERROR: episode 0 (task 7, seed 0): libero worker: start: the worker stopped"), line
+    assert json.loads((tmp_path / "demos" / "labels.json").read_text())["episodes"] == []
