@@ -61,10 +61,13 @@ def load_format_file(
     if not isinstance(data, dict) or not isinstance(data.get("format"), dict):
         raise error(f"{path}: not a forgevla {what} (no format record)")
     found = data["format"]
-    if found.get("name") != fmt["name"]:
-        raise error(f"{path}: is a {found.get('name')!r} file, not a forgevla {what}")
-    if found.get("version") != fmt["version"]:
-        raise error(f"{path}: {what} format version {found.get('version')} is not supported")
+    name, version = found.get("name"), found.get("version")
+    if not isinstance(name, str) or name != fmt["name"]:  # a tensor here must never reach a comparison
+        shown = repr(name) if isinstance(name, str | int | None) else f"a {type(name).__name__}"
+        raise error(f"{path}: is a {shown} file, not a forgevla {what}")
+    if not isinstance(version, int) or isinstance(version, bool) or version != fmt["version"]:
+        shown = str(version) if isinstance(version, str | int | float | None) else f"a {type(version).__name__}"
+        raise error(f"{path}: {what} format version {shown} is not supported")
     missing = [k for k in required if k not in data]
     if missing:
         raise error(f"{path}: {what} lacks {', '.join(missing)}")

@@ -105,6 +105,14 @@ def _env(suite_name: str, high_quality: bool = False) -> Any:
 _LIBERO: Any = None
 
 
+def _drop_libero() -> None:
+    """Close this process's LIBERO worker, if any; the next episode starts a new one."""
+    global _LIBERO
+    if _LIBERO is not None:
+        _LIBERO.close()
+        _LIBERO = None
+
+
 def _libero_demo(options: SimulateOptions, index: int, task_index: int, seed: int, every: int, fmt: str) -> Any:
     """A LIBERO expert episode from a placement drawn with ``seed``, through this process's worker (both
     cameras, for logs, LIBERO's files and datasets alike)."""
@@ -187,17 +195,17 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
         from forgevla_cli.sim.remote import WorkerCrashed
 
         if isinstance(err, WorkerCrashed) and not err.restartable:
-            # a LIBERO worker that cannot start or breaks the protocol would fail every episode the same way
+            # a LIBERO worker that cannot start or breaks the protocol would fail every episode the same way;
+            # it is not kept for a later run in this process (which may name another venv)
+            _drop_libero()
             raise WorkerCrashed(f"episode {index} (task {task_index}, seed {seed}): {err}") from None
         outcome.status, outcome.error = "failed", str(err)
     except Exception as err:  # a simulator crash fails this episode, not the run
         from forgevla_cli.sim.rollout import raise_interrupt
 
-        global _ENV, _LIBERO
+        global _ENV
         _ENV = None
-        if _LIBERO is not None:
-            _LIBERO.close()
-            _LIBERO = None
+        _drop_libero()
         raise_interrupt(err)  # Ctrl-C inside the simulator's compiled code: the run stops, not the episode
         outcome.status = "failed"
         outcome.error = f"{type(err).__name__}: {err} ({traceback.format_exc(limit=-1).strip().splitlines()[-1]})"

@@ -137,7 +137,8 @@ def extract_hdf5(log: LogFile, options: ExtractOptions) -> ExtractResult:
             def vectors(specs: tuple[StreamSpec, ...], arrays: dict[str, Any] = arrays, length: int = length) -> Any:
                 cols = []
                 for s in specs:
-                    a = arrays[s.topic].reshape(length, -1).astype(np.float32)
+                    with np.errstate(over="ignore"):  # a value past float32 becomes inf, refused by name later
+                        a = arrays[s.topic].reshape(length, -1).astype(np.float32)
                     if s.field:
                         lo, _, hi = s.field.strip("[]").partition(":")
                         a = a[:, int(lo) if lo else None : int(hi) if hi else None]

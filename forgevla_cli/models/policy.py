@@ -138,10 +138,25 @@ def check_policy_overrides(overrides: dict[str, Any], backbone: dict[str, Any]) 
             raise UsageError(f"unknown policy key {key!r} (known: {known})")
 
 
+POLICY_SIZES = ("state_dim", "action_dim", "chunk", "decoder_hidden", "execute")
+"""The model config's sizes, each a positive integer (checked before a model is built from them)."""
+
+
 def build_policy(config: dict[str, Any]) -> VLAPolicy:
+    """The VLA policy a model config describes; a config that lacks a size or holds a wrong one (a damaged
+    or foreign checkpoint) is one :class:`UsageError`, never a KeyError from deep inside."""
     if config.get("kind") != "vla":
         raise UsageError(f"unknown policy kind {config.get('kind')!r} (this version reads 'vla')")
-    backbone = build_backbone(dict(config["backbone"]))
+    for key in POLICY_SIZES:
+        value = config.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or not 0 < value <= 1_000_000:
+            raise UsageError(f"model config {key} must be a positive integer, not {value!r}")
+    if not isinstance(config.get("backbone"), dict):
+        raise UsageError("model config backbone must be a table")
+    try:
+        backbone = build_backbone(dict(config["backbone"]))
+    except (KeyError, TypeError, ValueError) as err:
+        raise UsageError(f"model config backbone is malformed ({type(err).__name__}: {err})") from err
     return VLAPolicy(
         backbone,
         model_state_dim(config),

@@ -431,3 +431,30 @@ def test_a_server_seed_step_run_again_publishes_the_same_bytes(fed: Path, tmp_pa
         code, _, err = run("aggregate", *updates, "--global", glob, *seed_step)
         assert code == 0, err
         assert file_sha256(glob / "global-0002.pt") == first
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["format version an empty tensor", "format name a tensor", "config without state_dim", "chunk a float"],
+)
+def test_tampered_checkpoint_fields_are_one_line(fed: Path, tmp_path: Path, case: str) -> None:
+    """A checkpoint whose format record or model config another tool (or a bit flip) changed is refused in
+    one line by the command that reads it, never a traceback."""
+    glob = tmp_path / "global"
+    glob.mkdir()
+    ckpt = torch.load(fed / "global" / "global-0000.pt", weights_only=True)
+    if case == "format version an empty tensor":
+        ckpt["format"]["version"] = torch.zeros(0)
+    elif case == "format name a tensor":
+        ckpt["format"]["name"] = torch.zeros(2)
+    elif case == "config without state_dim":
+        del ckpt["config"]["state_dim"]
+    else:
+        ckpt["config"]["chunk"] = 8.5
+    torch.save(ckpt, glob / "global-0000.pt")
+    code, _, err = run(
+        "local-round", fed / "site-a", "--global", glob, "--out", tmp_path / "u.pt", "--client", "a", *QUICK,
+    )  # fmt: skip
+    lines = err.strip().splitlines()
+    assert code != 0 and lines and lines[-1].startswith("ERROR:") and "Traceback" not in err, err
+    assert not (tmp_path / "u.pt").exists()
