@@ -9,7 +9,7 @@ import click
 
 from forgevla_cli.cli.common import echo_json, info, progress
 from forgevla_cli.cli.options import SEED_TYPE, default_workers, json_option, render_quality_option, workers_option
-from forgevla_cli.errors import EXIT_OK
+from forgevla_cli.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_TERMINATED, Terminated
 from forgevla_cli.fsutil import atomic_write_json
 from forgevla_cli.jobs.evaluate import EXPERT, EvalOptions, RolloutOutcome, evaluate, evaluate_offline
 from forgevla_cli.sim.suites import get_suite
@@ -108,10 +108,10 @@ def evaluate_command(
                 checkpoint, options, workers=default_workers(workers), on_episode=on_episode, on_restart=on_restart
             )
     except KeyboardInterrupt as err:  # episodes are scored together: none is kept for a re-run
-        terminated = type(err).__name__ == "Terminated"
+        terminated = isinstance(err, Terminated)
         what = "terminated (SIGTERM)" if terminated else "interrupted"
         click.echo(f"{what}; nothing is kept: {out} is not written, and a re-run starts the evaluation over", err=True)
-        sys.exit(143 if terminated else 130)
+        sys.exit(EXIT_TERMINATED if terminated else EXIT_INTERRUPTED)
     atomic_write_json(out, report)
     if as_json:
         echo_json(report)
