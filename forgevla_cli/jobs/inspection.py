@@ -15,7 +15,7 @@ from forgevla_cli.dataset.reader import is_dataset, open_dataset
 from forgevla_cli.errors import ForgevlaError, LogError
 from forgevla_cli.logs import hdf5
 from forgevla_cli.logs.messages import IMAGE, IMAGE_TYPES, normalize_msgtype
-from forgevla_cli.logs.readers import HDF5, LogFile, count_differences, describe, discover, open_message_log
+from forgevla_cli.logs.readers import HDF5, LogFile, checked_counts, describe, discover, open_message_log
 
 NS = 1e9
 
@@ -62,15 +62,10 @@ def inspect_log(log: LogFile, keep_going: bool = False) -> dict[str, Any]:
                 times[topic].append(log_ns)
                 if topic not in firsts:
                     firsts[topic] = raw
-            differences = count_differences(reader.topics, {t: len(v) for t, v in times.items()}, reader.topics)
-            if differences and not keep_going:
-                raise LogError(
-                    log.path,
-                    "messages read differ from what the log declares: "
-                    + "; ".join(differences)
-                    + " (--keep-going shows the log with a warning)",
-                )
-            warnings += [f"{log.path}: messages read differ from what the log declares: {d}" for d in differences]
+            read = {t: len(v) for t, v in times.items()}
+            warnings += checked_counts(
+                log.path, reader.topics, read, reader.topics, keep_going, "shows the log with a warning"
+            )
             topics = []
             for name, info in sorted(reader.topics.items()):
                 msgtype = normalize_msgtype(info.msgtype)

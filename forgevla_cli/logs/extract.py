@@ -26,7 +26,7 @@ from forgevla_cli.logs.messages import (
     normalize_msgtype,
     vector_getter,
 )
-from forgevla_cli.logs.readers import HDF5, LogFile, count_differences, open_message_log
+from forgevla_cli.logs.readers import HDF5, LogFile, checked_counts, open_message_log
 
 NS = 1_000_000_000
 
@@ -119,15 +119,10 @@ def extract_messages(log: LogFile, options: ExtractOptions, keep_going: bool = F
                         stamp = value
                 raws[topic].append(raw)
                 stamps_by_topic[topic].append(stamp)
-            differences = count_differences(reader.topics, {t: len(r) for t, r in raws.items()}, raws)
-            if differences and not keep_going:
-                raise LogError(
-                    path,
-                    "messages read differ from what the log declares: "
-                    + "; ".join(differences)
-                    + " (--keep-going ingests what was read, with a warning)",
-                )
-            warnings += [f"{path}: messages read differ from what the log declares: {d}" for d in differences]
+            read = {t: len(r) for t, r in raws.items()}
+            warnings += checked_counts(
+                path, reader.topics, read, raws, keep_going, "ingests what was read, with a warning"
+            )
             for topic, group in streams.items():
                 for stream in group:
                     stream.stamps = stamps_by_topic[topic]

@@ -138,13 +138,21 @@ class MessageLog(Protocol):
         ...
 
 
-def count_differences(topics: Mapping[str, Topic], read: Mapping[str, int], names: Iterable[str]) -> list[str]:
-    """One phrase per topic of ``names`` whose messages read differ from what the log declares."""
-    return [
+def checked_counts(
+    path: Path, topics: Mapping[str, Topic], read: Mapping[str, int], names: Iterable[str], keep_going: bool, then: str
+) -> list[str]:
+    """Compare the messages read of each topic of ``names`` with what the log declares: a difference is a
+    :class:`LogError` (``then`` says what ``--keep-going`` would do), or with ``keep_going`` one warning
+    line each, returned."""
+    differences = [
         f"{name}: {read.get(name, 0)} messages read, {topics[name].count} declared"
         for name in sorted(names)
         if read.get(name, 0) != topics[name].count
     ]
+    said = "messages read differ from what the log declares"
+    if differences and not keep_going:
+        raise LogError(path, f"{said}: " + "; ".join(differences) + f" (--keep-going {then})")
+    return [f"{path}: {said}: {d}" for d in differences]
 
 
 def normalize_msgtype(msgtype: str) -> str:
@@ -337,7 +345,22 @@ def _zstd_decompress() -> Callable[[bytes], bytes]:
 # ---------------------------------------------------------------- readers
 
 
-class RosbagsLog:
+class _TypedLog:
+    """What both readers share: a topic's type name in the log's typestore, refused for a topic whose
+    type cannot be used."""
+
+    path: Path
+    topics: dict[str, Topic]
+    _typenames: dict[str, str]
+
+    def _typename(self, topic: str) -> str:
+        info = self.topics[topic]
+        if info.problem:
+            raise LogError(self.path, f"{topic}: cannot decode: {info.problem}")
+        return self._typenames[topic]
+
+
+class RosbagsLog(_TypedLog):
     """ROS1 bags and ROS2 bags through rosbags' ``rosbag1.Reader`` / ``rosbag2.Reader``.
 
     A rosbag2 folder is read storage file by storage file through the storage plugin's connections,
@@ -443,12 +466,6 @@ class RosbagsLog:
     def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
         return self._messages(set(topics))
 
-    def _typename(self, topic: str) -> str:
-        info = self.topics[topic]
-        if info.problem:
-            raise LogError(self.path, f"{topic}: cannot decode: {info.problem}")
-        return self._typenames[topic]
-
     def deserialize(self, topic: str, raw: bytes) -> Any:
         msgtype = self._typename(topic)
         if self._ros1:
@@ -459,7 +476,7 @@ class RosbagsLog:
         return _header_decoder(self._typestore, self._typename(topic), self._ros1)
 
 
-class McapLog:
+class McapLog(_TypedLog):
     """MCAP files of a non-ROS2 profile, via ``mcap`` and a typestore built from the file's schemas."""
 
     def __init__(self, path: Path, stack: ExitStack) -> None:
@@ -507,12 +524,6 @@ class McapLog:
     def raw_messages(self, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]]:
         for _schema, channel, message in self._reader.iter_messages(topics=list(topics), log_time_order=True):
             yield channel.topic, message.log_time, message.data
-
-    def _typename(self, topic: str) -> str:
-        info = self.topics[topic]
-        if info.problem:
-            raise LogError(self.path, f"{topic}: cannot decode: {info.problem}")
-        return self._typenames[topic]
 
     def deserialize(self, topic: str, raw: bytes) -> Any:
         msgtype = self._typename(topic)
