@@ -25,17 +25,20 @@ Examples:
   forgevla aggregate updates/*.pt --server-opt fedadam --server-lr 0.05   # state kept in the checkpoint
   forgevla aggregate updates/*.pt --seed-set seed-triplets/   # + 2 epochs on the public seed set (the recipe)
   forgevla aggregate updates/*.pt --skip-invalid --max-update-norm 50
+  forgevla aggregate --seed-set seed-triplets/ --global server-alone/   # no sites: the server-alone control
   forgevla aggregate updates/*.pt --participation-prob 0.5 --population-samples 120000
 
 The output defaults to the next global-NNNN.pt beside the global checkpoint (never over an existing
 file); the report goes beside it as global-NNNN.json. An --out named global-NNNN.pt must carry the next
 round's number (sites and the next step read the round from it); any other name is a trial checkpoint
 that only whoever names it uses. A step that does not publish its checkpoint leaves no report.
+With --seed-set and no UPDATE, the round is the server's seed step alone (the control a site compares
+the federation with: what the public seed set gives without any site).
 """
 
 
 @click.command("aggregate", epilog=EXAMPLE)
-@click.argument("updates", metavar="UPDATE...", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("updates", metavar="[UPDATE]...", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--global", "global_path", type=click.Path(path_type=Path), help="Global checkpoint (file or folder).")
 @click.option("--out", "-o", type=click.Path(path_type=Path), help="Checkpoint to write [default: the next one].")
 @click.option("--strategy", type=click.Choice(STRATEGIES), default=DEFAULTS.strategy, show_default=True)
@@ -144,6 +147,10 @@ def aggregate_command(
             "server_tau": server_tau,
         }
     )
+    if not updates and seed_set is None:
+        raise UsageError("no UPDATE file given (a round without sites, the server-alone control, needs --seed-set)")
+    if not updates and server_epochs == 0:
+        raise UsageError("no UPDATE file and --server-epochs 0: the round would change nothing")
     path, ckpt, sha = global_checkpoint(global_path, verify=True)
     if server_epochs and seed_set is None:
         raise UsageError("--server-epochs needs --seed-set DIR (the public seed set the server holds)")
@@ -172,6 +179,10 @@ def aggregate_command(
     report = done.report
     if as_json:
         echo_json(report)
+    elif not updates:
+        r = report["server_refine"]
+        info(f"round {report['round']} (server alone): {server_epochs} epoch(s) on {r['episodes']} seed-set "
+             f"episodes, task loss {r['task_loss']:.4f}, |step| {r['round_step_norm']:.4g} -> {done.path}")  # fmt: skip
     else:
         for c in report["clients"]:
             info(
@@ -186,8 +197,9 @@ def aggregate_command(
         )
         if "server_refine" in report:
             r = report["server_refine"]
+            after = _maybe(r["norm_ratio_after_seed_step"])
             info(f"  server seed step: {server_epochs} epoch(s) on {r['episodes']} episodes, task loss "
-                 f"{r['task_loss']:.4f}")  # fmt: skip
+                 f"{r['task_loss']:.4f}, |step| / |fedavg| after it {after}")  # fmt: skip
     for note in report.get("server_refine", {}).get("state_notes", []):
         info(f"note: {note}")
     if done.rejected:

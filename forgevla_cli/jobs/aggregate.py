@@ -154,6 +154,10 @@ def _step(
 ) -> Published:
     if target.exists():
         raise UsageError(f"{target}: exists; the server never writes over a checkpoint")
+    if not updates and not unread:
+        if refine is None:
+            raise NoValidUpdate("no update file given (a round without sites needs the server's --seed-set)")
+        return _server_alone(global_path, checkpoint, base_sha256, target, report_extra, refine)
     gathered = gather(updates, checkpoint, base_sha256)
 
     def refuse(rejected: Rejected) -> None:
@@ -171,7 +175,9 @@ def _step(
         raise
     refuse(screened)
     if refine is not None:
+        before = result["params"]
         refine(result, report)
+        report["server_refine"].update(seed_step_norms(checkpoint, before, result, report.get("fedavg_norm")))
     rejected = gathered.rejected + screened + unread
     report.update(
         {
@@ -183,3 +189,49 @@ def _step(
     )
     sha = publish_checkpoint(target, result, report)
     return Published(target, sha, report, rejected)
+
+
+def _norm(a: dict[str, Any], b: dict[str, Any], names: Sequence[str]) -> float:
+    """||a - b|| over the trainable tensors ``names`` (float64 sums: the figures compare across rounds)."""
+    total = 0.0
+    for name in names:
+        d = a[name].double() - b[name].double()
+        total += float((d * d).sum())
+    return total**0.5
+
+
+def seed_step_norms(
+    checkpoint: dict[str, Any], aggregated: dict[str, Any], result: dict[str, Any], fedavg_norm: float | None
+) -> dict[str, Any]:
+    """The seed step's size, and the round's whole step against FedAvg's: ``norm_ratio`` in the report is
+    measured before the server trains the aggregate; ``norm_ratio_after_seed_step`` is ||new - old|| /
+    ||FedAvg's step|| once it has (the step-size control compares FedAvg at that server rate)."""
+    names = list(checkpoint["trainable"])
+    seed_norm = _norm(result["params"], aggregated, names)
+    total = _norm(result["params"], checkpoint["params"], names)
+    out: dict[str, Any] = {"seed_step_norm": seed_norm, "round_step_norm": total}
+    out["norm_ratio_after_seed_step"] = total / fedavg_norm if fedavg_norm else None
+    return out
+
+
+def _server_alone(
+    global_path: Path,
+    checkpoint: dict[str, Any],
+    base_sha256: str,
+    target: Path,
+    report_extra: dict[str, Any],
+    refine: Refine,
+) -> Published:
+    """A round without sites: the next checkpoint is the current one after the server's seed step alone
+    (the server-alone control: what the public seed set gives without the federation). The bank and the
+    server optimiser's state stay as they are (no update moved them)."""
+    from forgevla_cli.federated.checkpoint import lineage
+
+    result = {**checkpoint, "round": int(checkpoint["round"]) + 1, **lineage(checkpoint, base_sha256)}
+    report: dict[str, Any] = {"round": result["round"], "strategy": "server-alone", "clients": []}
+    refine(result, report)
+    names = list(checkpoint["trainable"])
+    report["server_refine"]["round_step_norm"] = _norm(result["params"], checkpoint["params"], names)
+    report.update({"global": str(global_path), "out": str(target), **report_extra, "rejected": []})
+    sha = publish_checkpoint(target, result, report)
+    return Published(target, sha, report, [])

@@ -458,3 +458,42 @@ def test_tampered_checkpoint_fields_are_one_line(fed: Path, tmp_path: Path, case
     lines = err.strip().splitlines()
     assert code != 0 and lines and lines[-1].startswith("ERROR:") and "Traceback" not in err, err
     assert not (tmp_path / "u.pt").exists()
+
+
+def test_a_round_without_sites_is_the_server_alone(fed: Path, tmp_path: Path) -> None:
+    """No UPDATE with --seed-set: the next checkpoint is the current one after the seed step alone; the
+    bank is not moved; a federated round's report gives the step ratio before and after the seed step."""
+    from forgevla_cli.models.policy import policy_from_checkpoint
+    from forgevla_cli.training.policy import action_error, site_data
+
+    glob = tmp_path / "global"
+    shutil.copytree(fed / "global", glob)
+    code, out, err = run("aggregate", "--global", glob, "--seed-set", fed / "seed", "--server-epochs", "4", "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["strategy"] == "server-alone" and report["clients"] == [] and report["round"] == 1
+    assert report["server_refine"]["episodes"] == 4 and report["server_refine"]["round_step_norm"] > 0
+    before, after = load_checkpoint(glob / "global-0000.pt"), load_checkpoint(glob / "global-0001.pt")
+    assert torch.equal(before["bank"], after["bank"]) and after["round"] == 1
+    errors = []
+    for ckpt in (before, after):
+        model = policy_from_checkpoint(ckpt)
+        errors.append(action_error(model, site_data(ckpt, fed / "seed", model), TASKS))
+    assert errors[1] < errors[0], errors
+    # no update and no seed set, or a seed step of 0 epochs: nothing to do, said in one line
+    code, _, err = run("aggregate", "--global", glob)
+    assert code == 2 and "needs --seed-set" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run("aggregate", "--global", glob, "--seed-set", fed / "seed", "--server-epochs", "0")
+    assert code == 2 and "change nothing" in err and not (glob / "global-0002.pt").exists()
+    # a federated round: the ratio after the seed step is ||new - old|| / ||FedAvg's step||
+    updates = [fed / "updates" / "a.pt", fed / "updates" / "b.pt"]
+    code, out, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", tmp_path / "r.pt",
+                         "--seed-set", fed / "seed", "--json")  # fmt: skip
+    assert code == 0, err
+    rep = json.loads(out)
+    refine = rep["server_refine"]
+    assert refine["norm_ratio_after_seed_step"] == pytest.approx(refine["round_step_norm"] / rep["fedavg_norm"])
+    new = load_checkpoint(tmp_path / "r.pt")["params"]
+    names = list(before["trainable"])
+    total = sum(float(((new[k].double() - before["params"][k].double()) ** 2).sum()) for k in names) ** 0.5
+    assert refine["round_step_norm"] == pytest.approx(total, rel=1e-9)
