@@ -4,7 +4,8 @@ interval, and its paired difference from the first run on the seeds both ran.
 
 A row is a method by name, or ``BASE*``: per run, the best of BASE's server-lr sweep rows there (the tuned
 baseline of that run, its learning rate named in the cell). Differences pair runs by seed: the same seed's
-rollouts of one method in two runs, through the experiment's paired two-level bootstrap."""
+success of one method in two runs, through the experiment's paired t interval over seeds (none on one
+seed, and then no verdict)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from typing import Any
 from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment import stats
 from forgevla_cli.experiment.config import config_from_dict
-from forgevla_cli.experiment.summary import counts
+from forgevla_cli.experiment.summary import counts, paired
 
 IGNORED = {"workers", "methods", "fedprox_mu", "server_lrs", "variants", "seeds", "seed", "data_seed", "policy"}
 """Config keys that do not tell two runs apart (which rows ran, parallelism, which seeds)."""
@@ -64,18 +65,18 @@ def _counts(summary: dict[str, Any], method: str) -> dict[int, Any]:
 
 
 def _difference(a: dict[int, Any], b: dict[int, Any]) -> dict[str, Any] | None:
-    """mean success(b) - success(a) on the seeds both have, with the paired bootstrap's interval."""
+    """mean success(b) - success(a) on the seeds both have, with the paired t interval over them."""
     seeds = sorted(set(a) & set(b))
     xa, xb = [a[s] for s in seeds], [b[s] for s in seeds]
     if not seeds or any(
         len(x) != len(y) or [n for _, n in x] != [n for _, n in y] for x, y in zip(xa, xb, strict=True)
     ):
         return None  # other tasks or another number of rollouts: not the same measurement
-    mean = sum(stats.success_rate(y) - stats.success_rate(x) for x, y in zip(xa, xb, strict=True)) / len(seeds)
-    ci = stats.bootstrap_paired(xb, xa)
-    side = stats.side(ci, strict=True)
-    word = {True: "higher", False: "lower", None: "not resolved at 95%"}[side]
-    return {"seeds": seeds, "mean": mean, "ci": ci, "verdict": word}
+    d = paired([stats.success_rate(y) for y in xb], [stats.success_rate(x) for x in xa])
+    word = {True: "higher", False: "lower", None: "not resolved at 95%"}[d["side"]]
+    return {"seeds": seeds, "mean": d["mean"], "ci": d["ci"], "verdict": word} | (
+        {"reason": d["reason"]} if "reason" in d else {}
+    )
 
 
 def compare(summaries: list[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
@@ -115,8 +116,10 @@ def _cell(cell: dict[str, Any] | None, row: str) -> str:
     if row.endswith("*"):
         text += f" ({cell['method'].split('-lr')[-1]})"
     d = cell.get("vs_first")
-    if d:
+    if d and d["ci"]:
         text += f"; {100 * d['mean']:+.1f} [{100 * d['ci'][0]:+.0f}, {100 * d['ci'][1]:+.0f}] {d['verdict']}"
+    elif d:
+        text += f"; {100 * d['mean']:+.1f} (no interval: one seed) {d['verdict']}"
     return text
 
 
@@ -130,10 +133,10 @@ def compare_markdown(result: dict[str, Any], command: str) -> str:
     ]
     lines = [
         f"Written by `{command}` from each run's results.json. Success in % over seeds "
-        f"({', '.join(str(len(r['seeds'])) for r in result['runs'])} seeds) [95% interval]; from the second "
-        "column on, the paired difference from the first column on the same seeds [95%] and whether it is "
-        "higher, lower or not resolved at 95%. `BASE*`: the best server learning rate of BASE's sweep in that "
-        "run (named in brackets).",
+        f"({', '.join(str(len(r['seeds'])) for r in result['runs'])} seeds) [95% t interval over seeds]; from "
+        "the second column on, the paired difference from the first column on the same seeds [95%, paired t "
+        "over seeds] and whether it is higher, lower or not resolved at 95% (one seed: no interval, not "
+        "resolved). `BASE*`: the best server learning rate of BASE's sweep in that run (named in brackets).",
         "",
         "| method | " + " | ".join(heads) + " |",
         "|---|" + "---|" * len(heads),

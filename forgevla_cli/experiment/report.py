@@ -12,7 +12,7 @@ from typing import Any
 
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
 from forgevla_cli.experiment.runlog import logs_wall_s, wall_time
-from forgevla_cli.experiment.summary import PerSeed, claims, headline, summarize
+from forgevla_cli.experiment.summary import Partition, PerSeed, claims, federating, headline, summarize
 from forgevla_cli.fsutil import atomic_write_bytes, atomic_write_json
 
 FORMAT = 2
@@ -111,6 +111,15 @@ def _ci_pct(mean: float | None, ci: Any) -> str:
     return f"{100 * mean:.1f}" + ("" if ci is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]")
 
 
+def _success(r: dict[str, Any]) -> str:
+    """A method's success in percent with its t interval over seeds; on one seed, the Wilson interval of
+    its rollouts, labelled (it leaves out the seeds' spread): ``52.0 (rollouts only: [40.0, 63.3])``."""
+    if r.get("success_ci") is not None or r.get("success_rate") is None or not r.get("success_wilson"):
+        return _ci_pct(r.get("success_rate"), r.get("success_ci"))
+    lo, hi = r["success_wilson"]
+    return f"{100 * r['success_rate']:.1f} (rollouts only: [{100 * lo:.1f}, {100 * hi:.1f}])"
+
+
 def _ci_num(mean: float | None, ci: Any, digits: int = 4) -> str:
     if mean is None:
         return "-"
@@ -157,7 +166,7 @@ def _table_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: s
         ref = PAPER_LIBERO_GOAL.get(name)
         lines.append(
             f"| {name} | {r['params'] / 1e6:.2f} | {r['trainable_params'] / 1e6:.2f} | "
-            f"{_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
+            f"{_success(r)} | "
             + ((f"{ref:.1f} | " if ref is not None else "- | ") if paper else "")
             + " | ".join(_pct(pk.get(k)) for k in ks)
             + f" | {_ci_num(r.get('action_error'), r.get('action_error_ci'))}"
@@ -172,7 +181,7 @@ def _table_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: s
         for name in [n for n in ["fedavg", *prox, "forgevla"] if n in methods]:
             r = methods[name]
             lines.append(
-                f"| {name} | {r['prox_mu']:g} | {_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
+                f"| {name} | {r['prox_mu']:g} | {_success(r)} | "
                 f"{_ci_num(r.get('action_error'), r.get('action_error_ci'))} |"
             )
     abl = [n for n in ["fedavg", "cp-only", "ag-only", "forgevla"] if n in methods]
@@ -183,7 +192,7 @@ def _table_lines(cfg: ExperimentConfig, methods: dict[str, dict[str, Any]], h: s
             r = methods[name]
             lines.append(
                 f"| {'yes' if r['cp'] else ''} | {'yes' if r['ag'] else ''} | {name} | "
-                f"{_ci_pct(r.get('success_rate'), r.get('success_ci'))} | "
+                f"{_success(r)} | "
                 f"{_ci_num(r.get('action_error'), r.get('action_error_ci'))} | "
                 f"{_ci_num(r.get('margin'), r.get('margin_ci'), 2)} |"
             )
@@ -257,6 +266,66 @@ def _claim_lines(summary: dict[str, Any], h: str) -> list[str]:
     return lines
 
 
+def _points(d: dict[str, Any]) -> str:
+    """A success difference in points with its interval (or why it has none) and its verdict."""
+    if d["status"] != "run":
+        return d["status"]
+    if d.get("mean") is None:
+        return "not measured (no rollouts on a seed both ran)"
+    text = f"{100 * d['mean']:+.1f} pts"
+    if d["ci"] is None:
+        text += f" ({d.get('reason') or 'no interval'})"
+    else:
+        text += f" [{100 * d['ci'][0]:+.1f}, {100 * d['ci'][1]:+.1f}]"
+    return text + f" on {d['seeds']} seed(s): **{d['verdict']}**"
+
+
+def _site_range(spread: dict[str, Any] | None) -> str:
+    if not spread:
+        return "-"
+    return (
+        f"{100 * spread['min']:.1f} ({spread['min_site']}) to {100 * spread['max']:.1f} ({spread['max_site']}), "
+        f"{spread['sites']} sites"
+    )
+
+
+def _federating_lines(section: dict[str, Any] | None, h: str) -> list[str]:
+    """ "Does federating pay?": the controls' success, then each recommended row minus each control."""
+    if not section:
+        return []
+    lines = [
+        "",
+        f"{h} Does federating pay?",
+        "",
+        "Each federated row the report recommends (forgevla's best row; the best tuned baseline, picked as "
+        "above) minus what the server or a site reaches without federating, and forgevla minus the best tuned "
+        "baseline: success on the seeds both ran, paired t over seeds (95%); **holds**: the row is better. "
+        "Own tasks: the row's success on each site's own tasks (the partition), the mean over sites, against "
+        "local-only's sites on their own tasks. A control the grid has no row for: not run.",
+    ]
+    controls = section["controls"]
+    if controls:
+        lines += [
+            "",
+            "| Control | Success (%) | Own tasks (%) | Sites, all tasks: min to max of the means over seeds (%) "
+            "| Sites, own tasks (%) |",
+            "|---|---|---|---|---|",
+        ]
+        for name, c in controls.items():
+            sites = c.get("sites") or {}
+            lines.append(
+                f"| {name} | {_ci_pct(c['success_rate'], c['success_ci'])} | "
+                f"{_ci_pct(c.get('own_success_rate'), c.get('own_success_ci'))} | "
+                f"{_site_range(sites.get('all'))} | {_site_range(sites.get('own'))} |"
+            )
+    for row in section["rows"]:
+        lines += ["", f"- **{row['method']}** ({row['role']}):"]
+        for d in row["comparisons"]:
+            tasks = ", own tasks" if d["tasks"] == "own" else ""
+            lines.append(f"  - minus {d['against']} ({d['what']}{tasks}): {_points(d)}")
+    return lines
+
+
 def _run_line(run: dict[str, Any] | None) -> str:
     """The grid's wall time and machine, as one sentence."""
     if not run:
@@ -291,23 +360,32 @@ def _threads_text(per_invocation: list[int | None], last: int | None) -> str:
     return text + (f" ({unknown} not recorded)" if unknown else "")
 
 
-STATISTICS = (
-    "Intervals are 95%. Success: a two-level bootstrap ({samples} replicates, generator seed {rng}): each "
-    "replicate draws the seeds with replacement, then each task's rollouts within each drawn seed, and "
-    "takes the mean over seeds of the mean task success. Action error, task distance and margin: Student's t "
-    "interval over the per-seed values. A claim is a set of paired differences on the seeds both methods "
-    "ran (success: the same bootstrap with one draw of seeds for both methods; the rest: a t interval on the "
-    "per-seed differences). It **holds** when every difference's interval lies above 0 (for >=, at or above "
-    "0), **does not hold** when one lies entirely below 0, and is **not "
-    "resolved at 95%** otherwise; each interval is 95% on its own, without a correction for the several a "
-    "claim needs. With one seed the t intervals are undefined and the bootstrap covers only the rollouts."
-)
+def statistics_text() -> str:
+    """The report's paragraph on its intervals, the simulated coverage quoted from the figures the
+    coverage test pins (``stats.SIMULATED_COVERAGE``)."""
+    from forgevla_cli.experiment.stats import SIMULATED_COVERAGE
+
+    diff, one = SIMULATED_COVERAGE["difference"], SIMULATED_COVERAGE["method"]
+    return (
+        "Intervals are 95%. Every interval over seeds is Student's t with n - 1 degrees of freedom on the "
+        "per-seed values: success (a seed's success is the mean over tasks of each task's rollout success, so "
+        "its rollouts' noise is in it), action error, task distance and margin. A claim is a set of paired "
+        "differences on the seeds both methods ran, each a paired Student t over seeds, n-1 degrees of "
+        "freedom, on the per-seed differences; coverage simulated at n = 3 and 5 in "
+        f"tests/analysis/test_coverage.py: {100 * diff[3]:.1f}% and {100 * diff[5]:.1f}% (one method's "
+        f"success: {100 * one[3]:.1f}% and {100 * one[5]:.1f}%; the two-level bootstrap over seeds and "
+        "rollouts used before covered under 90% at n = 3). A claim **holds** when every difference's interval "
+        "lies above 0 (for >=, at or above 0), **does not hold** when one lies entirely below 0, and is **not "
+        "resolved at 95%** otherwise; each interval is 95% on its own, without a correction for the several a "
+        "claim needs. With one seed there is no interval over seeds: a success rate shows the Wilson interval "
+        'of its pooled rollouts, labelled "rollouts only" (it leaves out the seeds\' spread), and a '
+        "difference on one seed has no interval, so it decides no claim."
+    )
 
 
 def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) -> str:
     """RESULTS.md from a results.json summary alone (``level`` 2 for a section of a combined report)."""
     from forgevla_cli.experiment.config import VARY
-    from forgevla_cli.experiment.stats import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 
     cfg = config_from_dict(summary["config"])
     h1, h2 = "#" * level, "#" * (level + 1)
@@ -321,7 +399,12 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
         f"(seed-set fraction p = {cfg.seed_fraction:g}), {cfg.held_out_per_task} held-out per task; "
         f"rollouts: {cfg.eval_episodes_per_task} per task" + ("" if cfg.rollouts else " (not run)") + ".",
         "",
-        f"Seeds: {', '.join(map(str, seeds))} ({len(seeds)}){vary}. Cells: the mean over seeds [95% interval].",
+        f"Seeds: {', '.join(map(str, seeds))} ({len(seeds)}){vary}. "
+        + (
+            "Cells: the mean over seeds [95% t interval over seeds]."
+            if len(seeds) > 1
+            else "Cells: the one seed's figures; success with the Wilson interval of its rollouts only."
+        ),
         "",
         _run_line(summary.get("run")),
         "",
@@ -334,9 +417,10 @@ def markdown(summary: dict[str, Any], level: int = 1, title: str | None = None) 
     lines += _annotation_lines(summary, h2)
     lines += _per_seed_lines(summary, h2)
     lines += _claim_lines(summary, h2)
+    lines += _federating_lines(summary.get("federating"), h2)
     lines += [
         "",
-        STATISTICS.format(samples=BOOTSTRAP_SAMPLES, rng=BOOTSTRAP_SEED),
+        statistics_text(),
         "",
         "Action error: mean L1 of the predicted action chunk on held-out episodes, in normalised units. "
         "Task distance: mean cosine distance from each task's mean latent to the nearest other task's; "
@@ -418,10 +502,15 @@ def _annotation_lines(summary: dict[str, Any], h: str) -> list[str]:
     return lines
 
 
-def build_summary(cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] | None) -> dict[str, Any]:
+def build_summary(
+    cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] | None, partition: Partition | None = None
+) -> dict[str, Any]:
     """results.json: the config, each seed's raw per-method results (the source of every number), and what
-    is derived from them (the means with intervals, the claims, the headline, the server step)."""
+    is derived from them (the means with intervals, the claims, the headline, does federating pay, the
+    server step). ``partition``: each site's tasks, for the own-task comparison where local-only's
+    results do not name them."""
     methods = summarize(cfg, per_seed)
+    top = headline(cfg, per_seed, methods)
     return {
         "format": FORMAT,
         "config": asdict(cfg),
@@ -429,7 +518,8 @@ def build_summary(cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] 
         "vary": cfg.vary,
         "methods": methods,
         "claims": claims(cfg, per_seed, methods),
-        "headline": headline(cfg, per_seed, methods),
+        "headline": top,
+        "federating": federating(cfg, per_seed, methods, top, partition),
         "server_step": step_sizes(methods),
         "annotation": annotation(per_seed),
         "run": run,
@@ -437,12 +527,28 @@ def build_summary(cfg: ExperimentConfig, per_seed: PerSeed, run: dict[str, Any] 
     }
 
 
+def read_partition(folder: Path, seeds: list[int]) -> Partition | None:
+    """Each site's tasks from the partition.json a run wrote (in a seed's folder, or the folder itself
+    for a one-seed run; the partition depends on the config alone, so any seed's serves); None if none."""
+    from forgevla_cli.errors import ForgevlaError
+
+    for file in [folder / "partition.json", *(folder / f"seed-{s}" / "partition.json" for s in seeds)]:
+        if not file.exists():
+            continue
+        try:
+            data = json.loads(file.read_text())
+            return {str(c): sorted(int(t) for t, n in tasks.items() if int(n) > 0) for c, tasks in data.items()}
+        except (OSError, ValueError, TypeError, AttributeError) as err:
+            raise ForgevlaError(f"{file}: not a partition ({type(err).__name__}: {err})") from err
+    return None
+
+
 def write_report(
     cfg: ExperimentConfig, out: Path, per_seed: PerSeed, run: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """OUT/results.json, OUT/RESULTS.md (from the summary alone, as `forgevla experiment report` writes
     it) and OUT/plots/ (the means over seeds)."""
-    summary = build_summary(cfg, per_seed, run)
+    summary = build_summary(cfg, per_seed, run, read_partition(out, list(per_seed)))
     atomic_write_json(out / "results.json", summary)
     atomic_write_bytes(out / "RESULTS.md", markdown(summary).encode())
     _plots(cfg, out, summary["methods"])
@@ -469,7 +575,7 @@ def load_summary(path: Path) -> dict[str, Any]:
             per_seed = {cfg.seed: data["methods"]}
             log = file.parent / "experiment.log"
             run = wall_time(log.read_text()) if log.exists() else None
-        return build_summary(cfg, per_seed, run)
+        return build_summary(cfg, per_seed, run, read_partition(file.parent, list(per_seed)))
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:  # a file a run did not write
         raise ForgevlaError(f"{file}: not an experiment's results.json ({type(err).__name__}: {err})") from err
 
@@ -517,7 +623,7 @@ def partial_summary(folder: Path) -> dict[str, Any]:
         raise ForgevlaError(f"{folder}: no results.json, and no seed folder holds a finished row yet")
     logs = (folder / f"seed-{seed}" / "experiment.log" for seed in cfg.seed_list)
     run = {"wall_s": None, "seeds_wall_s": logs_wall_s(logs)}
-    summary = build_summary(cfg, per_seed, run)
+    summary = build_summary(cfg, per_seed, run, read_partition(folder, list(cfg.seed_list)))
     summary["partial"] = {str(s): sorted(per_seed.get(s, {})) for s in cfg.seed_list}
     return summary
 

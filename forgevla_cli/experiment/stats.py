@@ -1,19 +1,22 @@
-"""The experiment's statistics: intervals over seeds and rollouts, paired differences, claim verdicts.
+"""The experiment's statistics: intervals over seeds, paired differences, claim verdicts.
 
 Torch-free (numpy and scipy's t quantile only), so that a report can be regenerated from a results.json on
 any machine. The choices, as the report states them:
 
-- **Success rate**: a two-level bootstrap. A replicate draws the seeds with replacement, then, for each
-  drawn seed, every task's rollouts with replacement (``k`` successes of ``n`` rollouts resampled is a
-  Binomial(n, k / n) draw), and takes the mean over seeds of the mean over tasks (the success rate
-  `forgevla evaluate` reports). The 95% interval is the 2.5 / 97.5 percentiles of ``BOOTSTRAP_SAMPLES``
-  replicates drawn from a fixed generator seed, so a report is reproducible to the digit.
-- **Seed-level figures** (action error, margin, task distance): Student's t interval over the per-seed
-  values (with 3 seeds a percentile bootstrap could never leave [min, max] and would cover too little).
-- **A claim** is a set of paired differences on the seeds both methods ran: success differences through
-  the bootstrap above with the same seeds drawn for both methods, seed-level ones through a t interval
-  on the per-seed differences. Each interval is 95% on its own (no correction for the several
+- **Every interval over seeds is Student's t with n - 1 degrees of freedom** on the per-seed values: a
+  method's success rate (each seed's = the mean over tasks of each task's rollout success, as `forgevla
+  evaluate` reports it), action error, margin and task distance; a seed's value already carries its
+  rollouts' noise, so one t over the seeds covers the rollouts and the seed-to-seed spread together.
+- **A claim** is a set of paired differences on the seeds both methods ran: the t interval of the
+  per-seed differences ``a - b``. Each interval is 95% on its own (no correction for the several
   differences a claim needs).
+- **One seed**: no interval over seeds, so no verdict but "not resolved"; a success rate then carries the
+  Wilson interval of its pooled rollouts, labelled as covering the rollouts only.
+
+The intervals' coverage at few seeds is checked by simulation in ``tests/analysis/test_coverage.py``
+(seed effects and binomial rollouts with a known truth); the figures it measures are
+``SIMULATED_COVERAGE``, which the report quotes and the test pins. A two-level bootstrap over seeds and
+rollouts, used before, covered far too little at three seeds (the same test measures it).
 """
 
 from __future__ import annotations
@@ -25,19 +28,21 @@ from typing import Literal
 import numpy as np
 
 LEVEL = 0.95
-BOOTSTRAP_SAMPLES = 4000
-BOOTSTRAP_SEED = 20_240_615
-"""The bootstrap's generator seed: every interval of a report is drawn from it afresh (order-free)."""
+SIMULATED_COVERAGE = {"difference": {3: 0.9543, 5: 0.9495}, "method": {3: 0.953, 5: 0.9535}}
+"""The 95% t intervals' coverage of the truth as ``tests/analysis/test_coverage.py`` measures it, per
+number of seeds: of a paired difference and of one method's success (the test fails if these drift)."""
 
 Counts = Sequence[tuple[int, int]]
 """One seed's rollouts: per task (successes, episodes)."""
 Interval = tuple[float, float]
 Verdict = Literal["holds", "does not hold", "not resolved at 95%"]
+ONE_SEED = "one seed: no interval over seeds"
+"""Why a difference on one seed has no interval, and its claim no verdict."""
 
 
 def wilson(successes: int, n: int, level: float = LEVEL) -> Interval:
-    """The Wilson score interval of a binomial proportion (pooled rollouts: a cross-check that ignores
-    the seeds' spread, kept in results.json beside the bootstrap)."""
+    """The Wilson score interval of a binomial proportion: the pooled rollouts alone, blind to the
+    seeds' spread (a one-seed method's only interval, labelled as such; a cross-check otherwise)."""
     if n <= 0:
         return (0.0, 1.0)
     z = _normal_quantile(0.5 + level / 2)
@@ -53,16 +58,27 @@ def _normal_quantile(q: float) -> float:
     return float(ndtri(q))
 
 
-def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval | None:
-    """Mean +- t(n-1) x s / sqrt(n); None below two values (one seed says nothing about the seeds' spread)."""
+def t_bounds(values: np.ndarray, level: float = LEVEL) -> tuple[np.ndarray, np.ndarray]:
+    """Mean -+ t(n-1) x s / sqrt(n) over the last axis, for many sets of n values at once (the report's
+    interval, vectorised so the coverage test runs the same code on thousands of simulated grids)."""
     from scipy.special import stdtrit
 
-    n = len(values)
+    values = np.asarray(values, dtype=np.float64)
+    n = values.shape[-1]
     if n < 2:
+        raise ValueError("a t interval needs two values or more")
+    mean = values.mean(axis=-1)
+    half = float(stdtrit(n - 1, 0.5 + level / 2)) * values.std(axis=-1, ddof=1) / math.sqrt(n)
+    return mean - half, mean + half
+
+
+def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval | None:
+    """The t interval of the mean of per-seed values; None below two values (one seed says nothing about
+    the seeds' spread)."""
+    if len(values) < 2:
         return None
-    mean = float(np.mean(values))
-    half = float(stdtrit(n - 1, 0.5 + level / 2)) * float(np.std(values, ddof=1)) / math.sqrt(n)
-    return (mean - half, mean + half)
+    lo, hi = t_bounds(np.asarray(values, dtype=np.float64), level)
+    return (float(lo), float(hi))
 
 
 def success_rate(counts: Counts) -> float:
@@ -70,62 +86,8 @@ def success_rate(counts: Counts) -> float:
     return float(np.mean([k / n for k, n in counts])) if counts else float("nan")
 
 
-def _arrays(seeds: Sequence[Counts]) -> tuple[np.ndarray, np.ndarray]:
-    n = np.array([[e for _, e in c] for c in seeds], dtype=np.int64)
-    k = np.array([[s for s, _ in c] for c in seeds], dtype=np.int64)
-    return n, np.divide(k, n, out=np.zeros(k.shape), where=n > 0)
-
-
-def _replicates(seeds: Sequence[Counts], picks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Per replicate: the mean over the picked seeds of the resampled mean task success."""
-    n, p = _arrays(seeds)
-    draws = rng.binomial(n[picks], p[picks])  # (B, seeds, tasks)
-    return (draws / np.maximum(n[picks], 1)).mean(axis=2).mean(axis=1)
-
-
-def _picks(k: int, rng: np.random.Generator, samples: int) -> np.ndarray:
-    return rng.integers(0, k, size=(samples, k))
-
-
-def _percentiles(replicates: np.ndarray, level: float) -> Interval:
-    lo, hi = np.quantile(replicates, [(1 - level) / 2, (1 + level) / 2])
-    return (float(lo), float(hi))
-
-
-def _check_shapes(*groups: Sequence[Counts]) -> None:
-    shapes = {tuple(e for _, e in c) for g in groups for c in g}
-    if len(shapes) > 1 or not all(groups):
-        raise ValueError("every seed needs the same tasks with the same rollout counts")
-
-
-def bootstrap_success(
-    seeds: Sequence[Counts], samples: int = BOOTSTRAP_SAMPLES, level: float = LEVEL, rng_seed: int = BOOTSTRAP_SEED
-) -> Interval:
-    """The two-level bootstrap interval of the mean success over seeds (see the module's docstring)."""
-    _check_shapes(seeds)
-    rng = np.random.default_rng(rng_seed)
-    return _percentiles(_replicates(seeds, _picks(len(seeds), rng, samples), rng), level)
-
-
-def bootstrap_paired(
-    a: Sequence[Counts],
-    b: Sequence[Counts],
-    samples: int = BOOTSTRAP_SAMPLES,
-    level: float = LEVEL,
-    rng_seed: int = BOOTSTRAP_SEED,
-) -> Interval:
-    """The interval of mean success(a) - success(b), ``a[i]`` and ``b[i]`` from the same seed: each
-    replicate draws one set of seeds for both (the pairing), then each method's rollouts on its own."""
-    if len(a) != len(b):
-        raise ValueError("a paired comparison needs both methods on the same seeds")
-    _check_shapes(a, b)
-    rng = np.random.default_rng(rng_seed)
-    picks = _picks(len(a), rng, samples)
-    return _percentiles(_replicates(a, picks, rng) - _replicates(b, picks, rng), level)
-
-
 def paired_t(a: Sequence[float], b: Sequence[float], level: float = LEVEL) -> Interval | None:
-    """The t interval of the mean of a[i] - b[i] (a seed-level figure of two methods on the same seeds)."""
+    """The t interval of the mean of a[i] - b[i], two methods' figures on the same seeds."""
     if len(a) != len(b):
         raise ValueError("a paired comparison needs both methods on the same seeds")
     return t_interval([x - y for x, y in zip(a, b, strict=True)], level)

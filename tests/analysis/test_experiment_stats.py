@@ -4,7 +4,6 @@ from constructed per-seed results (no training: the numbers are chosen so the ve
 from __future__ import annotations
 
 import math
-from itertools import product
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,7 @@ import torch
 
 from forgevla_cli.experiment import stats
 from forgevla_cli.experiment.config import ExperimentConfig, config_from_dict
-from forgevla_cli.experiment.report import load_summary, markdown
+from forgevla_cli.experiment.report import build_summary, load_summary, markdown
 from forgevla_cli.experiment.runlog import round_seconds, wall_time
 from forgevla_cli.experiment.summary import claims, difference, headline, summarize
 
@@ -38,38 +37,24 @@ def test_t_interval_closed_form() -> None:
     assert stats.paired_t([3.0, 4.0, 5.0], [2.0, 2.0, 2.0]) == pytest.approx((2 - half, 2 + half), abs=1e-5)
 
 
-def test_bootstrap_of_a_constant_has_zero_width() -> None:
-    # every rollout of every seed a success (or every one a failure): no replicate can differ
-    assert stats.bootstrap_success([[(5, 5), (5, 5)]] * 3) == (1.0, 1.0)
-    assert stats.bootstrap_success([[(0, 5), (0, 5)]] * 3) == (0.0, 0.0)
-    assert stats.bootstrap_paired([[(5, 5)]] * 3, [[(0, 5)]] * 3) == (1.0, 1.0)
+def test_t_interval_against_scipy() -> None:
+    """The t interval (one set of values, and the vectorised bounds the coverage test runs) is scipy's
+    Student t interval with n - 1 degrees of freedom."""
+    from scipy import stats as sp
 
-
-def test_bootstrap_over_seeds_matches_exact_enumeration() -> None:
-    """With all-or-nothing tasks the rollout level is fixed, so the replicates are the seed resamples:
-    their distribution is that of the mean of 3 draws with replacement, enumerated exactly."""
-    seeds = [[(4, 4)], [(0, 4)], [(4, 4)]]  # success 1, 0, 1 on three seeds
-    exact: dict[float, float] = {}
-    for pick in product(range(3), repeat=3):
-        mean = round(float(np.mean([[1, 0, 1][i] for i in pick])), 6)
-        exact[mean] = exact.get(mean, 0) + 1 / 27
-    rng = np.random.default_rng(0)
-    reps = np.round(stats._replicates(seeds, stats._picks(3, rng, 40_000), rng), 6)
-    for value, p in exact.items():
-        assert np.mean(reps == value) == pytest.approx(p, abs=0.01), value
-    # P(mean = 0) = 1/27 > 2.5% and P(mean < 1) = 19/27 < 97.5%: the exact percentiles are 0 and 1
-    assert stats.bootstrap_success(seeds) == (0.0, 1.0)
-    assert stats.bootstrap_success(seeds) == stats.bootstrap_success(seeds)  # the fixed generator seed
-
-
-def test_bootstrap_covers_the_rollouts_of_one_seed() -> None:
-    """One seed, 50 rollouts at 50%: the rollout-level bootstrap is about the normal interval +- 13.9 pts."""
-    lo, hi = stats.bootstrap_success([[(25, 50)]])
-    assert lo == pytest.approx(0.5 - 0.139, abs=0.03) and hi == pytest.approx(0.5 + 0.139, abs=0.03)
-    with pytest.raises(ValueError, match="same tasks"):
-        stats.bootstrap_success([[(1, 5)], [(1, 4)]])
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 5, 10):
+        values = rng.normal(0.6, 0.1, n)
+        want = sp.t.interval(0.95, n - 1, loc=values.mean(), scale=sp.sem(values))
+        assert stats.t_interval(list(values)) == pytest.approx(want, abs=1e-12)
+    batch = rng.uniform(0, 1, (50, 3))
+    lo, hi = stats.t_bounds(batch)
+    for row, a, b in zip(batch, lo, hi, strict=True):
+        assert stats.t_interval(list(row)) == pytest.approx((a, b), abs=1e-12)
+    with pytest.raises(ValueError, match="two values"):
+        stats.t_bounds(np.zeros((4, 1)))
     with pytest.raises(ValueError, match="same seeds"):
-        stats.bootstrap_paired([[(1, 5)]], [[(1, 5)], [(2, 5)]])
+        stats.paired_t([0.1], [0.1, 0.2])
 
 
 def test_side_and_verdict_on_constructed_intervals() -> None:
@@ -131,8 +116,8 @@ def test_claims_from_paired_differences() -> None:
     methods = summarize(CFG, data)
     assert methods["fedavg"]["success_rate"] == 0.5 and methods["fedavg"]["seeds"] == [0, 1, 2]
     assert methods["forgevla"]["success_ci"] == (1.0, 1.0)  # every rollout succeeded on every seed
-    lo, hi = methods["fedavg"]["success_ci"]
-    assert lo < 0.5 < hi
+    assert methods["fedavg"]["success_ci"] == (0.5, 0.5)  # the same success on every seed: no spread
+    assert methods["fedavg"]["success_interval"] == "t over seeds"
     assert methods["fedavg"]["action_error_ci"] == (pytest.approx(0.2), pytest.approx(0.2))
     by = {c["claim"].split(" (")[0]: c for c in claims(CFG, data, methods)}
     order = by["centralized >= forgevla > fedavg > fedprox"]
@@ -140,7 +125,7 @@ def test_claims_from_paired_differences() -> None:
     assert [d["side"] for d in order["differences"]] == [True, True, True]
     assert order["verdict"] == "holds" and order["differences"][0]["ci"] == (0.0, 0.0)
     ablation = by["ablation: none < cp-only, ag-only < both"]
-    # cp-only below fedavg: wrong side; ag-only's tie with fedavg straddles 0 (its rollouts resampled)
+    # cp-only below fedavg: wrong side; ag-only ties fedavg on every seed (a zero-width interval at 0)
     assert [d["side"] for d in ablation["differences"]] == [False, None, True, True]
     assert ablation["verdict"] == "does not hold"
     margin = by["collapse: margin of fedavg, fedprox < centralized"]
@@ -167,8 +152,36 @@ def test_a_difference_on_one_seed_has_no_seed_interval() -> None:
     data = {0: per_seed()[0]}
     d = difference(CFG, data, "forgevla", "fedavg", "margin")
     assert d["ci"] is None and d["side"] is None and d["seeds"] == 1
-    s = difference(CFG, data, "forgevla", "fedavg", "success")  # the rollouts still give one
-    assert s["ci"] is not None and s["ci"][0] > 0
+    s = difference(CFG, data, "forgevla", "fedavg", "success")  # success neither: no verdict from one seed
+    assert s["ci"] is None and s["side"] is None and s["mean"] == pytest.approx(0.5)
+    assert s["reason"] == "one seed: no interval over seeds"
+    (claim,) = [c for c in claims(CFG, data, summarize(CFG, data)) if c["claim"].startswith("centralized")]
+    assert claim["verdict"] == "not resolved at 95%" and claim["reason"] == s["reason"]
+    one = summarize(CFG, data)["fedavg"]  # a success rate on one seed: its rollouts' Wilson interval, labelled
+    assert one["success_ci"] is None and one["success_wilson"] == pytest.approx(stats.wilson(10, 20))
+    assert one["success_interval"] == "one seed: Wilson interval of its rollouts only"
+    lo, hi = stats.wilson(10, 20)
+    assert f"| fedavg | 0.00 | 0.00 | 50.0 (rollouts only: [{100 * lo:.1f}, {100 * hi:.1f}]) |" in markdown(
+        build_summary(CFG, data, None)
+    )
+
+
+def test_success_intervals_are_t_over_the_per_seed_rates() -> None:
+    """A method's success interval is the t interval of its per-seed success (the mean over tasks), a
+    difference's the paired t of the per-seed differences: scipy's one-sample and paired t intervals."""
+    from scipy import stats as sp
+
+    data = per_seed()
+    data[1]["fedavg"] = result([7, 5], 0.2, base="fedavg")  # fedavg 0.5, 0.6, 0.5
+    data[2]["fedprox-0.1"] = result([2, 0], 0.3, base="fedprox-0.1", prox_mu=0.1)  # fedprox 0.0, 0.0, 0.1
+    methods = summarize(CFG, data)
+    rates = [0.5, 0.6, 0.5]
+    want = sp.t.interval(0.95, 2, loc=np.mean(rates), scale=sp.sem(rates))
+    assert methods["fedavg"]["success_ci"] == pytest.approx(want, abs=1e-12)
+    d = difference(CFG, data, "fedavg", "fedprox-0.1", "success")
+    ci = sp.ttest_rel(rates, [0.0, 0.0, 0.1]).confidence_interval(0.95)
+    assert d["ci"] == pytest.approx((ci.low, ci.high), abs=1e-12) and d["interval"] == "paired t over seeds"
+    assert d["mean"] == pytest.approx(0.5) and d["side"] is True  # [+0.25, +0.75]
 
 
 def test_a_claim_on_fewer_seeds_than_the_grid_says_so() -> None:
@@ -179,10 +192,10 @@ def test_a_claim_on_fewer_seeds_than_the_grid_says_so() -> None:
     data = per_seed()
     del data[1]["fedprox-0.1"], data[2]["fedprox-0.1"]
     text = markdown(build_summary(CFG, data, None))
-    assert "fedavg - fedprox-0.1 +50.0 pts [" in text and "] (on 1 of 3 seeds)" in text
+    assert "fedavg - fedprox-0.1 +50.0 pts (no interval: one seed of 3)" in text
     assert "forgevla - fedavg +50.0 pts [+" in text  # three seeds: no label
-    assert "centralized - fedprox-0.1 +2.0000 (no interval: one seed of 3)" in text  # the t claims too
-    assert text.count("(on 1 of 3 seeds)") == 1 and text.count("one seed of 3)") == 2
+    assert "centralized - fedprox-0.1 +2.0000 (no interval: one seed of 3)" in text  # the other measures too
+    assert text.count("one seed of 3)") == 3
     one = {0: data[0]}
     assert "of 1 seeds" not in markdown(build_summary(CFG, one, None))
 
@@ -452,7 +465,99 @@ def test_a_running_grid_reports_what_its_seeds_hold(tmp_path: Path) -> None:
     assert (grid / "RESULTS.md").read_text() == text and not (grid / "results.json").exists()
     assert "**Partial**" in text and "seed 1: fedavg, forgevla; seed 2: none yet" in text
     assert "forgevla - fedavg +50.0 pts [" in text and "(on 2 of 3 seeds)" in text
-    assert "fedavg - fedprox-0.1 +50.0 pts [" in text and "(on 1 of 3 seeds)" in text
+    assert "fedavg - fedprox-0.1 +50.0 pts (no interval: one seed of 3)" in text
     (grid / "seed-1" / "methods" / "fedavg" / "result.json").write_text('{"per_task": [')  # cut short
     with pytest.raises(ForgevlaError, match=r"seed-1/methods/fedavg/result.json: not a finished row"):
         load_summary(grid)
+
+
+def with_controls() -> dict[int, dict[str, dict[str, Any]]]:
+    """per_seed() with the control rows: the server alone, each site alone (two sites, one own task each,
+    both evaluated on both tasks), forgevla's data-free twin and FedAvg at forgevla's ratio (each better
+    or as good as the row it controls, so a pick that took them in would show)."""
+    data = per_seed()
+    for s, rows in data.items():
+        sites = [
+            {"client": "client-00", "tasks": [0], "per_task": [9, 1]},
+            {"client": "client-01", "tasks": [1], "per_task": [2, 8 - s]},
+        ]
+        local = result([9 + 2, 1 + 8 - s], 0.3, base="local-only", control="local-only")
+        for t in local["per_task"]:
+            t["episodes"] = 20  # per task, summed over the two sites
+        local["per_site"] = [
+            {"client": x["client"], "tasks": x["tasks"], "success_rate": sum(x["per_task"]) / 20,
+             "own_success_rate": x["per_task"][x["tasks"][0]] / 10}
+            for x in sites
+        ]  # fmt: skip
+        local["own_success_rate"] = sum(x["own_success_rate"] for x in local["per_site"]) / 2
+        rows["local-only"] = local
+        rows["server-alone"] = result([s + 2, s + 2], 0.3, base="server-alone", control="server-alone")
+        rows["forgevla-datafree"] = result([10, 10], 0.1, cp=True, ag=True, base="forgevla")
+        rows["fedavg-ratio"] = result([9, 9], 0.2, base="fedavg", server_lr=1.6)
+    return data
+
+
+def test_does_federating_pay() -> None:
+    """forgevla's row and the best tuned baseline minus the server alone, minus each site alone on all
+    tasks and on its own tasks (the partition from local-only's per_site), with paired t intervals over
+    seeds; the sites' spread; the control rows never picked as forgevla's row or the baseline."""
+    from scipy import stats as sp
+
+    summary = build_summary(CFG, with_controls(), None)
+    top = summary["headline"]
+    assert (top["a"], top["b"]) == ("forgevla", "fedavg-lr3")  # not forgevla-datafree, not fedavg-ratio
+    section = summary["federating"]
+    ours, theirs = section["rows"]
+    assert (ours["method"], ours["role"], theirs["method"]) == ("forgevla", "forgevla", "fedavg-lr3")
+    by = {(d["against"], d["tasks"]): d for d in ours["comparisons"]}
+    alone = by[("server-alone", "all")]  # forgevla 1.0 on every seed, the server alone 0.2, 0.3, 0.4
+    ci = sp.ttest_rel([1.0] * 3, [0.2, 0.3, 0.4]).confidence_interval(0.95)
+    assert alone["mean"] == pytest.approx(0.7) and alone["ci"] == pytest.approx((ci.low, ci.high))
+    assert alone["verdict"] == "holds" and alone["seeds"] == 3
+    local = by[("local-only", "all")]  # local-only per seed: (11/20 + (9 - s)/20) / 2
+    assert local["mean"] == pytest.approx(1 - np.mean([0.5, 0.475, 0.45])) and local["verdict"] == "holds"
+    own = by[("local-only", "own")]  # each site on its own task: (0.9 + (8 - s)/10) / 2
+    assert own["mean"] == pytest.approx(1 - 0.8) and own["verdict"] == "holds"
+    assert by[("fedavg-lr3", "all")]["mean"] == pytest.approx(top["mean"])
+    assert by[("forgevla-datafree", "all")]["verdict"] == "not resolved at 95%"  # a tie: 1.0 on both
+    assert by[("fedavg-ratio", "all")]["mean"] == pytest.approx(0.1)
+    base_own = {(d["against"], d["tasks"]): d for d in theirs["comparisons"]}[("local-only", "own")]
+    assert base_own["mean"] == pytest.approx(0.6 - 0.8) and base_own["verdict"] == "does not hold"
+    sites = section["controls"]["local-only"]["sites"]
+    assert sites["all"] == {"min": 0.45, "min_site": "client-01", "max": 0.5, "max_site": "client-00", "sites": 2}
+    assert sites["own"]["min"] == pytest.approx(0.7) and sites["own"]["max_site"] == "client-00"
+    assert section["controls"]["local-only"]["own_success_rate"] == pytest.approx(0.8)
+    text = markdown(summary)
+    assert "## Does federating pay?" in text and "- **forgevla** (forgevla):" in text
+    assert "  - minus server-alone (the server alone: its seed-set step each round, no site data): +70.0 pts [" in text
+    assert "  - minus local-only (each site alone, own tasks): +20.0 pts [" in text
+    assert "| local-only | 47.5 [" in text and "| 45.0 (client-01) to 50.0 (client-00), 2 sites |" in text
+
+
+def test_federating_controls_not_run_and_own_tasks_from_the_partition(tmp_path: Path) -> None:
+    """A grid without the control rows says "not run" for each; local-only without per-site tasks takes
+    them from the seed folder's partition.json, and without that says the own-task line is not computed."""
+    import json
+
+    from forgevla_cli.experiment.report import read_partition
+
+    text = markdown(build_summary(CFG, per_seed(), None))
+    assert "  - minus server-alone (the server alone: its seed-set step each round, no site data): not run" in text
+    assert "  - minus local-only (each site alone): not run" in text and text.count("): not run") == 4
+    data = with_controls()
+    for rows in data.values():
+        for site in rows["local-only"]["per_site"]:
+            del site["tasks"]
+    summary = build_summary(CFG, data, None)
+    own = next(d for d in summary["federating"]["rows"][0]["comparisons"] if d["tasks"] == "own")
+    assert own["status"].startswith("not computed") and "mean" not in own
+    (tmp_path / "seed-1").mkdir()
+    (tmp_path / "seed-1" / "partition.json").write_text(json.dumps({"client-00": {"0": 6}, "client-01": {"1": 6}}))
+    partition = read_partition(tmp_path, [0, 1])
+    assert partition == {"client-00": [0], "client-01": [1]}
+    rows = build_summary(CFG, data, None, partition)["federating"]["rows"]
+    own = next(d for d in rows[0]["comparisons"] if d["tasks"] == "own")
+    assert own["mean"] == pytest.approx(0.2) and own["verdict"] == "holds"
+    (tmp_path / "partition.json").write_text("[1, 2]")
+    with pytest.raises(Exception, match=r"partition.json: not a partition"):
+        read_partition(tmp_path, [0])
