@@ -72,7 +72,7 @@ def _difference(a: dict[int, Any], b: dict[int, Any]) -> dict[str, Any] | None:
         len(x) != len(y) or [n for _, n in x] != [n for _, n in y] for x, y in zip(xa, xb, strict=True)
     ):
         return None  # other tasks or another number of rollouts: not the same measurement
-    d = paired([stats.success_rate(y) for y in xb], [stats.success_rate(x) for x in xa])
+    d = paired([stats.success_rate(y) for y in xb], [stats.success_rate(x) for x in xa], within=stats.RATE_DIFFERENCE)
     word = {True: "higher", False: "lower", None: "not resolved at 95%"}[d["side"]]
     return {"seeds": seeds, "mean": d["mean"], "ci": d["ci"], "verdict": word} | (
         {"reason": d["reason"]} if "reason" in d else {}

@@ -365,16 +365,17 @@ def statistics_text() -> str:
     coverage test pins (``stats.SIMULATED_COVERAGE``)."""
     from forgevla_cli.experiment.stats import SIMULATED_COVERAGE
 
-    diff, one = SIMULATED_COVERAGE["difference"], SIMULATED_COVERAGE["method"]
+    diff, one, old = (SIMULATED_COVERAGE[k] for k in ("difference", "method", "bootstrap"))
     return (
         "Intervals are 95%. Every interval over seeds is Student's t with n - 1 degrees of freedom on the "
         "per-seed values: success (a seed's success is the mean over tasks of each task's rollout success, so "
-        "its rollouts' noise is in it), action error, task distance and margin. A claim is a set of paired "
-        "differences on the seeds both methods ran, each a paired Student t over seeds, n-1 degrees of "
+        "its rollouts' noise is in it; the interval cut to [0, 100]), action error, task distance and margin. "
+        "A claim is a set of paired differences on the seeds both methods ran, each a paired Student t over "
+        "seeds, n-1 degrees of "
         "freedom, on the per-seed differences; coverage simulated at n = 3 and 5 in "
         f"tests/analysis/test_coverage.py: {100 * diff[3]:.1f}% and {100 * diff[5]:.1f}% (one method's "
         f"success: {100 * one[3]:.1f}% and {100 * one[5]:.1f}%; the two-level bootstrap over seeds and "
-        "rollouts used before covered under 90% at n = 3). A claim **holds** when every difference's interval "
+        f"rollouts used before: {100 * old[3]:.1f}% at n = 3). A claim **holds** when every difference's interval "
         "lies above 0 (for >=, at or above 0), **does not hold** when one lies entirely below 0, and is **not "
         "resolved at 95%** otherwise; each interval is 95% on its own, without a correction for the several a "
         "claim needs. With one seed there is no interval over seeds: a success rate shows the Wilson interval "

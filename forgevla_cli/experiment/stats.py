@@ -28,13 +28,21 @@ from typing import Literal
 import numpy as np
 
 LEVEL = 0.95
-SIMULATED_COVERAGE = {"difference": {3: 0.9543, 5: 0.9495}, "method": {3: 0.953, 5: 0.9535}}
-"""The 95% t intervals' coverage of the truth as ``tests/analysis/test_coverage.py`` measures it, per
-number of seeds: of a paired difference and of one method's success (the test fails if these drift)."""
+SIMULATED_COVERAGE = {
+    "difference": {3: 0.9543, 5: 0.9495},
+    "method": {3: 0.953, 5: 0.9535},
+    "bootstrap": {3: 0.8425},
+}
+"""The 95% intervals' coverage of the truth as ``tests/analysis/test_coverage.py`` measures it, per
+number of seeds: the t interval's of a paired difference and of one method's success, and the old
+two-level bootstrap's of a paired difference (the test fails if these drift)."""
 
 Counts = Sequence[tuple[int, int]]
 """One seed's rollouts: per task (successes, episodes)."""
 Interval = tuple[float, float]
+RATE = (0.0, 1.0)
+RATE_DIFFERENCE = (-1.0, 1.0)
+"""The ranges a success rate and a difference of two can take (their intervals are cut to them)."""
 Verdict = Literal["holds", "does not hold", "not resolved at 95%"]
 ONE_SEED = "one seed: no interval over seeds"
 """Why a difference on one seed has no interval, and its claim no verdict."""
@@ -72,13 +80,16 @@ def t_bounds(values: np.ndarray, level: float = LEVEL) -> tuple[np.ndarray, np.n
     return mean - half, mean + half
 
 
-def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval | None:
+def t_interval(values: Sequence[float], level: float = LEVEL, within: Interval | None = None) -> Interval | None:
     """The t interval of the mean of per-seed values; None below two values (one seed says nothing about
-    the seeds' spread)."""
+    the seeds' spread). ``within``: the range the mean can take (a rate's [0, 1]), the interval cut to it
+    (which can only keep the truth it covered)."""
     if len(values) < 2:
         return None
-    lo, hi = t_bounds(np.asarray(values, dtype=np.float64), level)
-    return (float(lo), float(hi))
+    lo, hi = (float(x) for x in t_bounds(np.asarray(values, dtype=np.float64), level))
+    if within is not None:
+        lo, hi = max(lo, within[0]), min(hi, within[1])
+    return (lo, hi)
 
 
 def success_rate(counts: Counts) -> float:
@@ -86,11 +97,13 @@ def success_rate(counts: Counts) -> float:
     return float(np.mean([k / n for k, n in counts])) if counts else float("nan")
 
 
-def paired_t(a: Sequence[float], b: Sequence[float], level: float = LEVEL) -> Interval | None:
+def paired_t(
+    a: Sequence[float], b: Sequence[float], level: float = LEVEL, within: Interval | None = None
+) -> Interval | None:
     """The t interval of the mean of a[i] - b[i], two methods' figures on the same seeds."""
     if len(a) != len(b):
         raise ValueError("a paired comparison needs both methods on the same seeds")
-    return t_interval([x - y for x, y in zip(a, b, strict=True)], level)
+    return t_interval([x - y for x, y in zip(a, b, strict=True)], level, within)
 
 
 def side(interval: Interval | None, strict: bool) -> bool | None:

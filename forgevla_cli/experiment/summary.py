@@ -74,7 +74,7 @@ def summarize_method(cfg: ExperimentConfig, by_seed: dict[int, dict[str, Any]]) 
         seeds = [t for t in tallies if t is not None]
         rates = [stats.success_rate(t) for t in seeds]
         out["success_rate"] = _mean(rates)
-        out["success_ci"] = stats.t_interval(rates)
+        out["success_ci"] = stats.t_interval(rates, within=stats.RATE)
         out["success_interval"] = SUCCESS_INTERVAL if len(rates) > 1 else WILSON_ONLY
         out["success_wilson"] = stats.wilson(sum(k for t in seeds for k, _ in t), sum(n for t in seeds for _, n in t))
         out["per_seed_success"] = {str(s): rate for s, rate in zip(by_seed, rates, strict=True)}
@@ -124,10 +124,12 @@ def _value(result: dict[str, Any], cfg: ExperimentConfig, measure: str) -> float
     return _success(result, cfg) if measure == "success" else _seed_value(result, measure)
 
 
-def paired(values_a: list[float], values_b: list[float], strict: bool = True) -> dict[str, Any]:
-    """The mean of the per-seed differences ``a - b``, their paired t interval and its side of 0 (with
-    one seed: no interval, and the reason)."""
-    ci = stats.paired_t(values_a, values_b)
+def paired(
+    values_a: list[float], values_b: list[float], strict: bool = True, within: stats.Interval | None = None
+) -> dict[str, Any]:
+    """The mean of the per-seed differences ``a - b``, their paired t interval (cut to ``within``) and its
+    side of 0 (with one seed: no interval, and the reason)."""
+    ci = stats.paired_t(values_a, values_b, within=within)
     mean = _mean([x - y for x, y in zip(values_a, values_b, strict=True)])
     out = {"seeds": len(values_a), "mean": mean, "ci": ci, "side": stats.side(ci, strict)}
     return out | ({"reason": stats.ONE_SEED} if len(values_a) == 1 else {})
@@ -142,7 +144,12 @@ def difference(
     va, vb = ([_value(per_seed[s][m], cfg, measure) for s in seeds] for m in (a, b))
     measured = bool(seeds) and all(v is not None for v in (*va, *vb))
     d = (
-        paired([float(v) for v in va if v is not None], [float(v) for v in vb if v is not None], strict)
+        paired(
+            [float(v) for v in va if v is not None],
+            [float(v) for v in vb if v is not None],
+            strict,
+            stats.RATE_DIFFERENCE if measure == "success" else None,
+        )
         if measured
         else {"seeds": len(seeds), "mean": None, "ci": None, "side": None}
     )
@@ -293,7 +300,7 @@ def _own_difference(per_seed: PerSeed, row: str, partition: Partition | None) ->
             return None
         ours.append(mine)
         theirs.append(local)
-    return paired(ours, theirs) if ours else None
+    return paired(ours, theirs, within=stats.RATE_DIFFERENCE) if ours else None
 
 
 def _spread(values: dict[str, list[float]]) -> dict[str, Any] | None:
@@ -315,7 +322,10 @@ def _control(per_seed: PerSeed, methods: dict[str, Any], name: str) -> dict[str,
     own = [_local_own(r) for r in results]
     if own and all(v is not None for v in own):
         values = [float(v) for v in own if v is not None]
-        out |= {"own_success_rate": float(np.mean(values)), "own_success_ci": stats.t_interval(values)}
+        out |= {
+            "own_success_rate": float(np.mean(values)),
+            "own_success_ci": stats.t_interval(values, within=stats.RATE),
+        }
     sites: dict[str, dict[str, list[float]]] = {"all": {}, "own": {}}
     for r in results:
         for site in r.get("per_site") or []:

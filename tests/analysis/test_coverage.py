@@ -91,6 +91,7 @@ def test_old_bootstrap_covers_too_little_at_three_seeds() -> None:
     three resampled values is (2/3) of the seeds' variance over 3: the percentile interval is too narrow."""
     got = old_bootstrap_coverage(3)
     assert got["difference"] < 0.90 and got["method"] < 0.90, got
+    assert got["difference"] == pytest.approx(stats.SIMULATED_COVERAGE["bootstrap"][3], abs=5e-4)
 
 
 def test_simulation_truth_is_the_mean_of_the_clipped_rates() -> None:

@@ -182,6 +182,10 @@ def test_success_intervals_are_t_over_the_per_seed_rates() -> None:
     ci = sp.ttest_rel(rates, [0.0, 0.0, 0.1]).confidence_interval(0.95)
     assert d["ci"] == pytest.approx((ci.low, ci.high), abs=1e-12) and d["interval"] == "paired t over seeds"
     assert d["mean"] == pytest.approx(0.5) and d["side"] is True  # [+0.25, +0.75]
+    data[1]["forgevla"] = result([5, 5], 0.1, base="forgevla")  # 1.0, 0.5, 1.0: mean + t half > 1
+    lo, hi = summarize(CFG, data)["forgevla"]["success_ci"]
+    assert hi == 1.0 and lo == pytest.approx(5 / 6 - 4.302653 * np.std([1, 0.5, 1], ddof=1) / math.sqrt(3))
+    assert difference(CFG, data, "forgevla", "fedprox-0.1", "success")["ci"][1] == 1.0  # a difference: [-1, 1]
 
 
 def test_a_claim_on_fewer_seeds_than_the_grid_says_so() -> None:
