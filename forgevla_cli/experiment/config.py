@@ -29,6 +29,27 @@ SERVER_OPT_METHODS = ("fedavgm", "fedadam", "fedyogi")
 """FedAvg's local training with that server optimiser (the other methods use ``server_opt``)."""
 SWEEPABLE = ("fedavg", "forgevla", "cp-only", "ag-only", *SERVER_OPT_METHODS)
 """Methods whose server learning rate ``[methods] server_lrs`` may sweep."""
+CONTROLS = ("server-alone", "local-only", "fedavg-ratio")
+"""The rows a site asks for before it joins: the server's seed step alone (no site data), each site
+alone on its own data (the same local epochs), and FedAvg at a server learning rate equal to forgevla's
+mean norm ratio in the same seed (does forgevla's gain come from its larger step?)."""
+DATAFREE, COLD = "-datafree", "-datafree-cold"
+"""``NAME-datafree``: a federated method without the server's seed step (the paper's data-free
+aggregation), round 0 still warm-started; ``NAME-datafree-cold``: without the warm start either."""
+
+
+def twin_base(name: str) -> str | None:
+    """The federated method a data-free twin's name (``forgevla-datafree``, ``fedavg-datafree-cold``)
+    names, or None."""
+    for suffix in (COLD, DATAFREE):
+        if name.endswith(suffix) and name[: -len(suffix)] in SWEEPABLE:
+            return name[: -len(suffix)]
+    return None
+
+
+def known_method(name: str) -> bool:
+    """A name ``[methods] run`` accepts: a base method, a control or a data-free twin."""
+    return name in BASE_METHODS or name in CONTROLS or twin_base(name) is not None
 
 
 @dataclass(frozen=True)
@@ -45,6 +66,9 @@ class Method:
     base: str = ""  # the method a server-lr sweep row or a variant varies ("" : itself)
     lr_scale: float = 1.0  # the sites' learning rates times this (a variant's client step)
     server_epochs: int = 0  # epochs the server trains the aggregate on the public seed set each round
+    control: str = ""  # "server-alone" or "local-only" (see CONTROLS); "" for a federated or central row
+    warm_start: bool = True  # round 0 is the seed-set warm start (False: the untrained initial model)
+    ratio_of: str = ""  # the server lr is this row's mean norm ratio in the same seed (fedavg-ratio)
 
     @property
     def cp(self) -> bool:
@@ -114,7 +138,14 @@ class ExperimentConfig:
     tsne: bool = True
     tsne_points: int = 1500
     workers: int = 2
+    # the rollouts' starting conditions: each seed its own (per-seed), or the same for every seed (shared:
+    # what grids before the per-seed choice did; their folders keep it)
+    rollout_seeds: str = "per-seed"
     policy: dict[str, Any] = field(default_factory=dict)
+
+    def rollout_seed(self) -> int:
+        """The seed of this seed's rollouts (`forgevla evaluate --seed`)."""
+        return self.seed if self.rollout_seeds == "per-seed" else 0
 
     @property
     def seed_list(self) -> tuple[int, ...]:
@@ -138,8 +169,9 @@ class ExperimentConfig:
         return replace(self, seed=seed, seeds=(), data_seed=data)
 
     def grid(self) -> list[Method]:
-        """The methods to run, FedProx once per mu, then each server-lr sweep row (``NAME-lrX``)."""
-        out = self._methods(self.methods)
+        """The methods to run, FedProx once per mu, then each server-lr sweep row (``NAME-lrX``); a row
+        whose server lr is another's measured ratio (fedavg-ratio) runs last."""
+        out = self._methods(tuple(n for n in self.methods if n != "fedavg-ratio"))
         for name, lrs in self.server_lrs.items():
             (method,) = self._methods((name,))
             out += [replace(method, name=f"{name}-lr{lr:g}", server_lr=float(lr), base=name) for lr in lrs]
@@ -147,6 +179,9 @@ class ExperimentConfig:
             (method,) = self._methods((spec["base"],))
             overrides = {k: v for k, v in spec.items() if k != "base"}
             out.append(replace(method, name=name, base=spec["base"], **overrides))
+        if "fedavg-ratio" in self.methods:
+            (method,) = self._methods(("fedavg",))
+            out.append(replace(method, name="fedavg-ratio", base="fedavg", ratio_of="forgevla"))
         return out
 
     def _methods(self, names: tuple[str, ...]) -> list[Method]:
@@ -171,8 +206,20 @@ class ExperimentConfig:
                 out.append(fed(name, 0.0, "forgevla"))
             elif name in SERVER_OPT_METHODS:
                 out.append(fed(name, 0.0, "fedavg", opt=name))
+            elif name == "server-alone":
+                out.append(Method(name, 0.0, "fedavg", server_epochs=self.server_epochs, control=name))
+            elif name == "local-only":  # each site's one-update "federation": its own model, server lr 1
+                out.append(Method(name, 0.0, "fedavg", server_opt="sgd", server_lr=1.0, control=name))
+            elif (base := twin_base(name)) is not None:
+                (method,) = self._methods((base,))
+                out.append(replace(method, name=name, base=base, server_epochs=0, warm_start=not name.endswith(COLD)))
         return out
 
+
+ROLLOUT_SEEDS = ("per-seed", "shared")
+"""Each seed's rollouts from its own starting conditions, or every seed's from the same ones."""
+LEGACY = {"rollout_seeds": "shared"}
+"""What a run folder written before a key existed did (its config.json lacks the key)."""
 
 LABELS = ("simulator", "classifier")
 """Where the clients' instructions come from: the simulator's ground truth, or ``forgevla annotate``
@@ -224,7 +271,16 @@ TABLES = {
         "server_momentum",
     ),
     "methods": ("methods", "fedprox_mu", "server_lrs", "variants"),
-    "evaluate": ("rollouts", "eval_episodes_per_task", "ks", "diagnose", "tsne", "tsne_points", "workers"),
+    "evaluate": (
+        "rollouts",
+        "eval_episodes_per_task",
+        "ks",
+        "diagnose",
+        "tsne",
+        "tsne_points",
+        "workers",
+        "rollout_seeds",
+    ),
     "policy": (),
 }
 RENAMES = {("methods", "run"): "methods", ("evaluate", "episodes_per_task"): "eval_episodes_per_task"}
@@ -296,7 +352,7 @@ def config_from_dict(values: dict[str, Any]) -> ExperimentConfig:
     """An ExperimentConfig back from its results.json form (lists as tuples; keys an older forgevla did
     not write take their defaults, keys this one does not know are dropped), for reports."""
     known = {f.name for f in fields(ExperimentConfig)}
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {k: v for k, v in LEGACY.items() if k not in values}
     for key, value in values.items():
         if key not in known:
             continue
@@ -346,7 +402,7 @@ def _variants(value: Any, path: Path) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name, spec in value.items():
         where = f"{path}: variants.{name}"
-        if not is_name(name) or name in BASE_METHODS or name.startswith("fedprox-"):
+        if not is_name(name) or known_method(name) or name.startswith("fedprox-"):
             raise UsageError(f"{where}: a variant's name should be a new name of letters, digits, '.', '_' or '-'")
         if not isinstance(spec, dict) or spec.get("base") not in SWEEPABLE:
             raise UsageError(f"{where}: needs base = one of {', '.join(SWEEPABLE)} (FedProx: fedavg with prox_mu)")
@@ -484,9 +540,16 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
         raise UsageError(f"{path}: labels = {cfg.labels!r}: one of {', '.join(LABELS)}")
     if not 0 <= cfg.min_confidence < 1:
         raise UsageError(f"{path}: min_confidence must be in [0, 1)")
-    unknown = [n for n in cfg.methods if n not in BASE_METHODS]
+    unknown = [n for n in cfg.methods if not known_method(n)]
     if unknown:
-        raise UsageError(f"{path}: unknown method(s) {', '.join(unknown)} (known: {', '.join(BASE_METHODS)})")
+        raise UsageError(
+            f"{path}: unknown method(s) {', '.join(unknown)} (known: {', '.join(BASE_METHODS + CONTROLS)}, "
+            f"and NAME{DATAFREE} or NAME{COLD} for NAME in {', '.join(SWEEPABLE)})"
+        )
+    if "fedavg-ratio" in cfg.methods and "forgevla" not in cfg.methods:
+        raise UsageError(f"{path}: fedavg-ratio takes forgevla's measured norm ratio: run forgevla too")
+    if cfg.rollout_seeds not in ROLLOUT_SEEDS:
+        raise UsageError(f"{path}: rollout_seeds = {cfg.rollout_seeds!r}: one of {', '.join(ROLLOUT_SEEDS)}")
     if not 0 < cfg.seed_fraction < 1:
         raise UsageError(f"{path}: seed_fraction must be in (0, 1)")
     if not 1 <= cfg.tasks_per_client <= m:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import UsageError
-from forgevla_cli.experiment.config import ExperimentConfig, Method, seed_episodes, task_list
+from forgevla_cli.experiment.config import LEGACY, ExperimentConfig, Method, seed_episodes, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
 from forgevla_cli.experiment.runlog import round_seconds, started
 from forgevla_cli.federated.checkpoint import checkpoint_path
@@ -64,7 +64,7 @@ def check_folder_config(out: Path, cfg: ExperimentConfig) -> None:
         atomic_write_json(path, mine)
         return
     defaults = json.loads(json.dumps(asdict(ExperimentConfig(suite=cfg.suite))))
-    theirs = {**{k: v for k, v in defaults.items() if k != "suite"}, **json.loads(path.read_text())}
+    theirs = {**{k: v for k, v in defaults.items() if k != "suite"}, **LEGACY, **json.loads(path.read_text())}
     if {k: v for k, v in theirs.items() if k not in RESULT_NEUTRAL} != {
         k: v for k, v in mine.items() if k not in RESULT_NEUTRAL
     }:
@@ -259,13 +259,15 @@ class Experiment:
         record = json.loads(path.read_text())
         return [c for c in self.clients if record.get(c, {}).get("has_data", True)]
 
-    def make_init(self) -> Path:
+    def make_init(self, warm: bool = True) -> Path:
+        """The round-0 model every row starts from: warm-started on the seed set (``pretrain_epochs``),
+        or (``warm=False``, the data-free twins' cold row) the same initial model untrained."""
         from forgevla_cli.federated.checkpoint import save_checkpoint
         from forgevla_cli.jobs.init import init_checkpoint
         from forgevla_cli.models.backbones import parse_backbone
         from forgevla_cli.sim.suites import get_suite
 
-        path = checkpoint_path(self.base / "init", 0)
+        path = checkpoint_path(self.base / ("init" if warm else "init-cold"), 0)
         if not path.exists():
             instructions = [t.instruction for t in get_suite(self.cfg.suite).tasks]
             overrides = {k: v for k, v in self.cfg.policy.items() if k != "cameras"}
@@ -275,7 +277,7 @@ class Experiment:
                 parse_backbone("compact"),
                 camera=self.cfg.policy.get("cameras"),
                 seed=data_seed(self.cfg),
-                pretrain=self._pretrain(),
+                pretrain=self._pretrain() if warm else None,
                 **overrides,
             )
             save_checkpoint(path, ckpt)
@@ -329,21 +331,52 @@ class Experiment:
         if (folder / "result.json").exists():
             self.log(f"{method.name}: done earlier")
             return
+        if method.ratio_of:
+            method = self.with_measured_lr(method)
+        if not method.warm_start:
+            init = self.make_init(warm=False)
+        if method.control == "local-only":
+            self.local_only(method, folder, init)
+            return
         start = checkpoint_path(folder / "global", 0)
         if not start.exists():
             save_checkpoint(start, load_checkpoint(init))
         t0 = time.perf_counter()
-        for r in range(self.cfg.rounds):
+        for r in range(self.final_round(method)):
             nxt = checkpoint_path(folder / "global", r + 1)
             if nxt.exists():
                 continue
             if method.centralized:
                 self.central_round(method, folder, r)
+            elif method.control == "server-alone":
+                self.server_alone_round(method, folder, r)
             else:
                 self.federated_round(method, folder, r)
         train_s = time.perf_counter() - t0
         logged = round_seconds((self.out / "experiment.log").read_text(), method.name, self.cfg.rounds)
         self.evaluate(method, folder, train_s if logged is None else logged)
+
+    def final_round(self, method: Method) -> int:
+        """The round a row's evaluated checkpoint is from: the last, or 0 for a server-alone row without a
+        seed step (the warm start is all the server has)."""
+        return 0 if method.control == "server-alone" and not method.server_epochs else self.cfg.rounds
+
+    def with_measured_lr(self, method: Method) -> Method:
+        """``method`` at a server learning rate of its ``ratio_of`` row's mean norm ratio in this seed
+        (the aggregation's step over FedAvg's, before the server's seed step)."""
+        from dataclasses import replace
+
+        source = self.out / "methods" / method.ratio_of / "result.json"
+        if not source.exists():
+            raise UsageError(
+                f"{method.name}: takes {method.ratio_of}'s measured norm ratio; run {method.ratio_of} first"
+            )
+        ratios = [r["norm_ratio"] for r in json.loads(source.read_text())["rounds"] if r.get("norm_ratio") is not None]
+        if not ratios:
+            raise UsageError(f"{source}: no round reports a norm ratio")
+        lr = sum(ratios) / len(ratios)
+        self.log(f"{method.name}: server lr {lr:.4g}, {method.ratio_of}'s mean norm ratio over {len(ratios)} rounds")
+        return replace(method, server_lr=float(lr))
 
     def _options(self, method: Method, seed: int, r: int) -> Any:
         """The local training options of global round ``r`` (0-based) for ``method``."""
@@ -364,7 +397,10 @@ class Experiment:
             }
         )
 
-    def federated_round(self, method: Method, folder: Path, r: int) -> None:
+    def federated_round(self, method: Method, folder: Path, r: int, only: str | None = None) -> None:
+        """Round ``r`` of ``method`` in ``folder``: every active site's local round, then the server step;
+        ``only``: that one site, alone (a local-only row's own chain: FedAvg of one update at server lr 1
+        is the site's own model)."""
         from forgevla_cli.federated.aggregate import NothingValid
         from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint
         from forgevla_cli.federated.options import aggregate_options
@@ -378,7 +414,7 @@ class Experiment:
         t0 = time.perf_counter()
         files = []
         for c, name in enumerate(self.clients):
-            if name not in self.active_clients:
+            if name not in self.active_clients or (only is not None and name != only):
                 continue
             file = updates / f"{name}.pt"
             files.append(file)
@@ -410,9 +446,42 @@ class Experiment:
         for note in done.report.get("server_refine", {}).get("state_notes", []):
             self.log(f"{method.name} round {r + 1}: note: {note}")
         loss = _mean_metric(done.report, "task_loss")
+        who = method.name if only is None else f"{method.name} {only}"
+        self.log(f"{who} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)")
+
+    def server_alone_round(self, method: Method, folder: Path, r: int) -> None:
+        """Round ``r`` of the server-alone control: no site update, the server's seed step alone, through
+        the same function as ``forgevla aggregate --seed-set`` without update files."""
+        from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint
+        from forgevla_cli.federated.options import aggregate_options
+        from forgevla_cli.jobs.aggregate import server_step
+
+        path = checkpoint_path(folder / "global", r)
+        ckpt, sha = load_checkpoint(path), checkpoint_sha256(path, verify=True)
+        t0 = time.perf_counter()
+        options = aggregate_options({**asdict(self.cfg), "strategy": "fedavg", "server_opt": "sgd", "server_lr": 1.0})
+        done = server_step(path, ckpt, sha, [], options, refine=self._server_refine(method, folder, r))
+        loss = done.report["server_refine"]["task_loss"]
         self.log(
             f"{method.name} round {r + 1}/{self.cfg.rounds}: task loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)"
         )
+
+    def local_only(self, method: Method, folder: Path, init: Path) -> None:
+        """Each active site alone from round 0: the same rounds of the same local epochs (its optimiser
+        state carried as in the federation), no other site and no server step; every site's final model
+        rolled out on all tasks."""
+        from forgevla_cli.federated.checkpoint import load_checkpoint, save_checkpoint
+
+        t0 = time.perf_counter()
+        for name in self.active_clients:
+            site = folder / "sites-alone" / name
+            start = checkpoint_path(site / "global", 0)
+            if not start.exists():
+                save_checkpoint(start, load_checkpoint(init))
+            for r in range(self.cfg.rounds):
+                if not checkpoint_path(site / "global", r + 1).exists():
+                    self.federated_round(method, site, r, only=name)
+        self.evaluate_local_only(method, folder, time.perf_counter() - t0)
 
     def _server_refine(self, method: Method, folder: Path, r: int) -> Any:
         """The server's training of the aggregate on the public seed set (``server_epochs``), through
@@ -467,18 +536,9 @@ class Experiment:
         )
 
     # -- evaluation -----------------------------------------------------------------------------------
-    def evaluate(self, method: Method, folder: Path, train_s: float) -> None:
-        from forgevla_cli.federated.checkpoint import load_checkpoint
-        from forgevla_cli.jobs.diagnose import diagnose
-        from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
-        from forgevla_cli.models.policy import policy_from_checkpoint
-        from forgevla_cli.training.policy import action_error
-
-        cfg = self.cfg
-        final = checkpoint_path(folder / "global", cfg.rounds)
-        ckpt = load_checkpoint(final)
-        model = policy_from_checkpoint(ckpt)
-        result: dict[str, Any] = {
+    def describe(self, method: Method, train_s: float, model: Any) -> dict[str, Any]:
+        """The row's settings in its result.json."""
+        return {
             "method": method.name,
             "cp": method.cp,
             "ag": method.ag,
@@ -489,22 +549,47 @@ class Experiment:
             "base": method.base or method.name,
             "lr_scale": method.lr_scale,
             "server_epochs": method.server_epochs,
-            "checkpoint": str(final.relative_to(self.out)),
+            "warm_start": method.warm_start,
+            **({"control": method.control} if method.control else {}),
+            **({"server_lr_from": f"{method.ratio_of}'s mean norm ratio"} if method.ratio_of else {}),
+            "rollout_seed": self.cfg.rollout_seed(),
             "train_s": round(train_s, 1),
             "params": sum(p.numel() for p in model.parameters()),
             "trainable_params": sum(p.numel() for p in model.parameters() if p.requires_grad),
         }
+
+    def rollouts(self, checkpoint: Path, out: Path) -> dict[str, Any]:
+        """``forgevla evaluate`` of ``checkpoint`` on the grid's tasks from this seed's starting
+        conditions, kept in ``out`` (a resumed run reads it back)."""
+        from forgevla_cli.jobs.evaluate import EvalOptions, evaluate
+
+        if out.exists():
+            return dict(json.loads(out.read_text()))
+        cfg = self.cfg
+        options = EvalOptions(cfg.suite, tuple(task_list(cfg)), cfg.eval_episodes_per_task, cfg.rollout_seed(), cfg.ks)
+        ev = evaluate(str(checkpoint), options, cfg.workers)
+        atomic_write_json(out, ev)
+        return ev
+
+    def evaluate(self, method: Method, folder: Path, train_s: float) -> None:
+        from forgevla_cli.federated.checkpoint import load_checkpoint
+        from forgevla_cli.jobs.diagnose import diagnose
+        from forgevla_cli.models.policy import policy_from_checkpoint
+        from forgevla_cli.training.policy import action_error
+
+        cfg = self.cfg
+        final = checkpoint_path(folder / "global", self.final_round(method))
+        ckpt = load_checkpoint(final)
+        model = policy_from_checkpoint(ckpt)
+        result = {**self.describe(method, train_s, model), "checkpoint": str(final.relative_to(self.out))}
         if cfg.labels == "classifier":  # the data this row trained on: what the classifier labelled
             result["annotation"] = json.loads((self.base / "annotation.json").read_text())
         held = self.data("held-out", ckpt)
         result["action_error"] = action_error(model, held, list(ckpt["instructions"]))
-        rounds = []
-        for r in range(1, cfg.rounds + 1):
-            report = json.loads(checkpoint_path(folder / "global", r).with_suffix(".json").read_text())
-            row = {"round": r, **{k: _mean_metric(report, k) for k in ("loss", "task_loss", "cp_loss")}}
-            row.update({k: report[k] for k in ROUND_DIAGNOSTICS if k in report})
-            rounds.append(row)
-        result["rounds"] = rounds
+        result["rounds"] = [
+            _round_row(r, json.loads(checkpoint_path(folder / "global", r).with_suffix(".json").read_text()))
+            for r in range(1, self.final_round(method) + 1)
+        ]
         if cfg.diagnose:
             self.log(f"{method.name}: diagnostics on the held-out set")
             report = diagnose(
@@ -521,17 +606,86 @@ class Experiment:
             result["mean_spread"] = report["mean_spread"]
         if cfg.rollouts:
             self.log(f"{method.name}: rollouts, {cfg.eval_episodes_per_task} per task")
-            tasks = tuple(task_list(cfg))
-            ev = evaluate(str(final), EvalOptions(cfg.suite, tasks, cfg.eval_episodes_per_task, 0, cfg.ks), cfg.workers)
-            atomic_write_json(folder / "eval.json", ev)
+            ev = self.rollouts(final, folder / "eval.json")
             result["success_rate"] = ev["success_rate"]
             result["pass_at_k"] = ev["pass_at_k"]
             result["per_task_success"] = [t["successes"] / t["episodes"] for t in ev["per_task"]]
             result["per_task"] = [{k: t[k] for k in ("task", "successes", "episodes")} for t in ev["per_task"]]
+        self.finish(method, folder, result)
+
+    def finish(self, method: Method, folder: Path, result: dict[str, Any]) -> None:
         atomic_write_json(folder / "result.json", result)
         sr = f", success {result['success_rate']:.2f}" if "success_rate" in result else ""
         mg = f", margin {result['margin']:.2f}" if "margin" in result else ""
         self.log(f"{method.name}: action error {result['action_error']:.4f}{mg}{sr}")
+
+    def evaluate_local_only(self, method: Method, folder: Path, train_s: float) -> None:
+        """The local-only row: every site's final model on the held-out set and rolled out on all tasks;
+        the row's figures are the means over sites (success on all tasks and on the site's own tasks),
+        ``per_site`` keeps each site's, ``per_task`` the rollouts summed over sites."""
+        from forgevla_cli.federated.checkpoint import load_checkpoint
+        from forgevla_cli.models.policy import policy_from_checkpoint
+        from forgevla_cli.training.policy import action_error
+
+        cfg = self.cfg
+        partition = json.loads((self.base / "partition.json").read_text())
+        per_site: list[dict[str, Any]] = []
+        model: Any = None
+        for name in self.active_clients:
+            site = folder / "sites-alone" / name
+            final = checkpoint_path(site / "global", cfg.rounds)
+            ckpt = load_checkpoint(final)
+            model = policy_from_checkpoint(ckpt)
+            own = sorted(int(t) for t in partition[name])
+            row: dict[str, Any] = {
+                "client": name,
+                "tasks": own,
+                "checkpoint": str(final.relative_to(self.out)),
+                "action_error": action_error(model, self.data("held-out", ckpt), list(ckpt["instructions"])),
+            }
+            if cfg.rollouts:
+                self.log(f"{method.name} {name}: rollouts, {cfg.eval_episodes_per_task} per task")
+                ev = self.rollouts(final, site / "eval.json")
+                row["success_rate"] = ev["success_rate"]
+                row["own_success_rate"] = sum(
+                    t["successes"] / t["episodes"] for t in ev["per_task"] if t["task"] in own
+                ) / max(1, sum(1 for t in ev["per_task"] if t["task"] in own))
+                row["pass_at_k"] = ev["pass_at_k"]
+                row["per_task"] = [{k: t[k] for k in ("task", "successes", "episodes")} for t in ev["per_task"]]
+            per_site.append(row)
+        n = len(per_site)
+        result = {**self.describe(method, train_s, model), "sites": n, "per_site": per_site}
+        result["action_error"] = sum(r["action_error"] for r in per_site) / n
+        if cfg.rollouts:
+            result["success_rate"] = sum(r["success_rate"] for r in per_site) / n
+            result["own_success_rate"] = sum(r["own_success_rate"] for r in per_site) / n
+            result["pass_at_k"] = {k: sum(r["pass_at_k"][k] for r in per_site) / n for k in per_site[0]["pass_at_k"]}
+            tasks = [t["task"] for t in per_site[0]["per_task"]]
+            result["per_task"] = [
+                {
+                    "task": task,
+                    "successes": sum(r["per_task"][i]["successes"] for r in per_site),
+                    "episodes": sum(r["per_task"][i]["episodes"] for r in per_site),
+                }
+                for i, task in enumerate(tasks)
+            ]
+            result["per_task_success"] = [t["successes"] / t["episodes"] for t in result["per_task"]]
+        self.finish(method, folder, result)
+
+
+def _round_row(r: int, report: dict[str, Any]) -> dict[str, Any]:
+    """One round's losses and aggregation diagnostics for result.json (a server-alone round's losses are
+    its seed step's; the step ratio after the seed step beside the aggregation's)."""
+    refine = report.get("server_refine", {})
+    if report["clients"]:
+        row: dict[str, Any] = {"round": r, **{k: _mean_metric(report, k) for k in ("loss", "task_loss", "cp_loss")}}
+    else:
+        row = {"round": r, **{k: refine[k] for k in ("loss", "task_loss", "cp_loss") if k in refine}}
+    row.update({k: report[k] for k in ROUND_DIAGNOSTICS if k in report})
+    for key in ("norm_ratio_after_seed_step", "seed_step_norm", "round_step_norm"):
+        if refine.get(key) is not None:
+            row[key] = refine[key]
+    return row
 
 
 def run_info(out: Path) -> dict[str, Any]:
