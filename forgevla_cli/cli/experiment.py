@@ -34,16 +34,19 @@ CONFIG.toml (every key but suite has a default):
                 rounds anneal both rates along one cosine to 0), pretrain_epochs = 0,
                 carry_optimizer = false, server_epochs = 0, server_opt, server_lr
   [methods]     run = ["centralized", "fedavg", "fedprox", "forgevla", "cp-only", "ag-only"],
-                fedprox_mu = [0.01, 0.1]
+                fedprox_mu = [0.01, 0.1]; the controls "server-alone" (the seed step alone),
+                "local-only" (each site alone), "fedavg-ratio" (FedAvg at forgevla's norm ratio),
+                "NAME-datafree" / "NAME-datafree-cold" (no seed step; no warm start either)
   [evaluate]    rollouts = true, episodes_per_task = 5, ks = [1, 3, 5], diagnose = true, tsne = true,
-                workers = 2
+                workers = 2, rollout_seeds = "per-seed" (each seed its own starting conditions;
+                "shared": every seed the same ones)
   [policy]      chunk, execute, decoder_hidden, state_delta, patch (8 or 16), dropout, cameras
                 (the policy's config)
 
 \b
-Intervals (95%): success by a bootstrap over seeds and, within each seed, each task's rollouts;
-action error, task distance and margin by a t interval over seeds. Each claim is a set of paired
-differences on the same seeds: "holds", "does not hold" or "not resolved at 95%".
+Intervals (95%): Student t over the seeds (success, action error, task distance, margin; a claim's
+differences paired on the same seeds), the coverage checked by simulation at 3 and 5 seeds. Each
+claim is a set of paired differences: "holds", "does not hold" or "not resolved at 95%".
 """
 
 
