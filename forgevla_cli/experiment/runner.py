@@ -140,8 +140,12 @@ class Experiment:
                     f'{self.out}: reads {self.base.name}\'s data and round-0 model (vary = "training"), not '
                     f"written yet: run that seed first, until {self.base / 'init'} holds its round-0 model"
                 )
-            self.make_data()
-            self.make_labels()
+            # a grid left with only server-alone rows to run needs no site's data (a committed grid's
+            # control added to it simulates the seed set and held-out set alone)
+            sites = any(m.control != "server-alone" for m in grid if not (self.method_dir(m) / "result.json").exists())
+            self.make_data(sites)
+            if sites:
+                self.make_labels()
             init = self.make_init()
             for method in grid:
                 self.run_method(method, init)
@@ -153,7 +157,8 @@ class Experiment:
         return summary
 
     # -- data -----------------------------------------------------------------------------------------
-    def make_data(self) -> None:
+    def make_data(self, sites: bool = True) -> None:
+        """The seed set, the held-out set and (``sites``) every client's episodes, each simulated once."""
         from forgevla_cli.dataset.format import EPISODES
         from forgevla_cli.jobs.simulate import SimulateOptions, simulate
 
@@ -170,7 +175,8 @@ class Experiment:
             ("seed-set", tuple(tasks) * seed_episodes(cfg)),
             ("held-out", tuple(tasks) * cfg.held_out_per_task),
         ]
-        jobs += [(name, task_sequence(plan)) for name, plan in zip(self.clients, plans, strict=True)]
+        if sites:
+            jobs += [(name, task_sequence(plan)) for name, plan in zip(self.clients, plans, strict=True)]
         partition = {
             name: {str(t): n for t, n in sorted(plan.items())} for name, plan in zip(self.clients, plans, strict=True)
         }
