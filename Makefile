@@ -86,6 +86,7 @@ STUDY := reach-headline reach-drift-p1 reach-drift-p2 reach-drift-p5 reach-iid-p
 STUDY_DIRS := $(foreach g,$(STUDY),$(if $(wildcard pipelines/experiments/results/$(g)/results.json),pipelines/experiments/results/$(g)))
 reports: setup
 	$(PY) -m forgevla_cli -q experiment report $(STUDY_DIRS) --out pipelines/experiments/results/RESULTS.md
+	$(PY) pipelines/experiments/write_results.py
 
 clean:
 	rm -rf build .pytest_cache .mypy_cache .ruff_cache
