@@ -116,17 +116,21 @@ def _figure(row: dict[str, Any], key: str, digits: int) -> str:
     return text if ci is None else f"{text} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
 
 
-def difference(d: dict[str, Any]) -> str:
-    """``a - b`` with its paired interval, in points for success rates."""
+def amount(d: dict[str, Any]) -> str:
+    """A difference's mean and paired interval, in points for success rates (or why it has none)."""
     scale, digits, unit = (100.0, 1, " points") if d.get("measure", "success") == "success" else (1.0, 4, "")
-    name = f"{d['a']} - {d['b']}"
     if d.get("mean") is None:
-        return f"{name}: not measured"
-    text = f"{name} {scale * d['mean']:+.{digits}f}{unit}"
+        return "not measured"
+    text = f"{scale * d['mean']:+.{digits}f}{unit}"
     if d.get("ci") is None:
         return text + " (one seed: no interval over seeds)"
     lo, hi = d["ci"]
     return text + f" [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
+
+
+def difference(d: dict[str, Any]) -> str:
+    """``a - b`` with its paired interval."""
+    return f"{d['a']} - {d['b']}" + (": not measured" if d.get("mean") is None else f" {amount(d)}")
 
 
 def side_words(d: dict[str, Any]) -> str:
@@ -417,6 +421,56 @@ def _role(name: str) -> str:
     return "claims" if name.endswith("-claims") else "other"
 
 
+def _counts(summary: dict[str, Any]) -> str:
+    verdicts = [c["verdict"] for c in summary.get("claims") or []]
+    if not verdicts:
+        return "no claim of the paper's stated"
+    words = {"holds": "hold", "does not hold": "do not hold", "not resolved at 95%": "are not resolved at 95%"}
+    return "of the paper's claims " + ", ".join(
+        f"{verdicts.count(v)} {w}" for v, w in words.items() if verdicts.count(v)
+    )
+
+
+def _state(grid: Grid) -> str:
+    if grid.summary is None:
+        return "started, no row finished yet" if grid.started else "not run yet"
+    seeds = ", ".join(map(str, grid.summary["seeds"]))
+    return f"still running (seeds {seeds} hold rows)" if grid.summary.get("partial") else f"seeds {seeds}"
+
+
+def lead(grids: list[Grid]) -> list[str]:
+    """The suite in short: the headline grid's comparison and claims, and whether federating pays
+    against the controls (from the claims grid where it has rows, else the headline grid)."""
+    heads = [g for g in grids if _role(g.name) == "headline"]
+    claims = [g for g in grids if _role(g.name) == "claims"]
+    parts = []
+    for g in heads:
+        if g.summary is None:
+            parts.append(f"`{g.name}` is {_state(g)}.")
+            continue
+        top = g.summary.get("headline")
+        versus = (
+            f"forgevla minus the best tuned baseline ({top['b']}) is {amount(top)}: {verdict_words(top['verdict'])}"
+            if top
+            else "forgevla against the best tuned baseline is not computed"
+        )
+        parts.append(f"On `{g.name}` ({_state(g)}), {versus}; {_counts(g.summary)}.")
+    for g in claims:
+        parts.append(f"`{g.name}`, which adds the controls on new seeds, is {_state(g)}.")
+    source = next((g for g in claims if g.summary), None) or next((g for g in heads if g.summary), None)
+    if source is not None and source.summary is not None and source.summary.get("federating"):
+        ours = source.summary["federating"]["rows"][0]
+        said = []
+        for d in ours["comparisons"]:
+            if d["against"] in ("server-alone", "local-only") and d["tasks"] == "all":
+                if d["status"] != "run" or d.get("mean") is None:
+                    said.append(f"minus {d['against']}: {d['status']}")
+                else:
+                    said.append(f"minus {d['against']}: {_points(d)}, {verdict_words(d['verdict'])}")
+        parts.append(f"Does federating pay (`{source.name}`, {ours['method']}): {'; '.join(said)}.")
+    return ["", " ".join(parts)] if parts else []
+
+
 def suite_section(suite: str, grids: list[Grid], figures: list[Figure]) -> list[str]:
     lines = ["", f"## {SUITES.get(suite, suite)}"]
     current = [g for g in grids if not g.history]
@@ -440,6 +494,7 @@ def suite_section(suite: str, grids: list[Grid], figures: list[Figure]) -> list[
             role = "one training seed" if g.summary and len(g.summary["seeds"]) == 1 else "LIBERO-Goal grid"
             lines += full_section(g, role) if g.summary else ["", f"### `{g.name}`", "", *not_run(g)]
         return lines + figure_lines(figures)
+    lines += lead(current)
     for g in current:
         if _role(g.name) == "headline":
             lines += full_section(g, "the headline grid")
