@@ -155,6 +155,18 @@ def verdict_words(verdict: str | None) -> str:
     return "**not resolved at 95%**"
 
 
+def plainly(d: dict[str, Any], a: str, b: str) -> str:
+    """What a one-difference verdict means, in plain words (never more than the verdict)."""
+    verdict = d.get("verdict")
+    if verdict == "holds":
+        return f"{a} is above {b}"
+    if verdict == "does not hold":
+        return f"{a} is below {b}"
+    if d.get("mean") is not None and d.get("ci") is None:
+        return "one seed decides nothing"
+    return "the interval does not exclude 0"
+
+
 # -- one grid -----------------------------------------------------------------------------------------
 def _cfg(grid: Grid) -> ExperimentConfig | None:
     return config_from_dict(grid.summary["config"]) if grid.summary else None
@@ -243,7 +255,7 @@ def headline_sentence(summary: dict[str, Any]) -> str:
     return (
         f"forgevla's best row ({top['a']}) minus the best tuned baseline ({top['b']}, picked by its mean and not "
         f"corrected for the pick){label}: {difference(top)} on {top['seeds']} seed(s): "
-        f"{verdict_words(top['verdict'])}."
+        f"{verdict_words(top['verdict'])}, {plainly(top, top['a'], top['b'])}."
     )
 
 
@@ -258,6 +270,13 @@ def claim_lines(summary: dict[str, Any]) -> list[str]:
     return out
 
 
+def _verb(verdict: str, n: int) -> str:
+    """A verdict as the verb of a count of claims: "1 holds", "2 do not hold"."""
+    one = {"holds": "holds", "does not hold": "does not hold", "not resolved at 95%": "is not resolved at 95%"}
+    many = {"holds": "hold", "does not hold": "do not hold", "not resolved at 95%": "are not resolved at 95%"}
+    return (one if n == 1 else many)[verdict]
+
+
 def claims_prose(summary: dict[str, Any]) -> str:
     """How many of the paper's claims hold, do not hold, are not resolved: one sentence."""
     groups: dict[str, list[str]] = {"holds": [], "does not hold": [], "not resolved at 95%": []}
@@ -265,8 +284,7 @@ def claims_prose(summary: dict[str, Any]) -> str:
         groups.setdefault(c["verdict"], []).append(f"*{c['claim']}*")
     if not any(groups.values()):
         return "No claim of the paper's can be stated on these rows (they lack forgevla or FedAvg)."
-    words = {"holds": "hold", "does not hold": "do not hold", "not resolved at 95%": "are not resolved at 95%"}
-    parts = [f"{len(v)} {words[k]} ({'; '.join(v)})" for k, v in groups.items() if v]
+    parts = [f"{len(v)} {_verb(k, len(v))} ({'; '.join(v)})" for k, v in groups.items() if v]
     return f"Of the paper's claims on this grid, {', '.join(parts)}."
 
 
@@ -300,7 +318,8 @@ def federating_lines(summary: dict[str, Any]) -> list[str]:
             elif d.get("mean") is None:
                 out.append(head + "not measured (no rollouts on a seed both ran).")
             else:
-                out.append(head + f"{_points(d)} on {d['seeds']} seed(s): {verdict_words(d['verdict'])}.")
+                says = plainly(d, row["method"], d["against"])
+                out.append(head + f"{_points(d)} on {d['seeds']} seed(s): {verdict_words(d['verdict'])}, {says}.")
     return out
 
 
@@ -425,9 +444,9 @@ def _counts(summary: dict[str, Any]) -> str:
     verdicts = [c["verdict"] for c in summary.get("claims") or []]
     if not verdicts:
         return "no claim of the paper's stated"
-    words = {"holds": "hold", "does not hold": "do not hold", "not resolved at 95%": "are not resolved at 95%"}
+    order = ("holds", "does not hold", "not resolved at 95%")
     return "of the paper's claims " + ", ".join(
-        f"{verdicts.count(v)} {w}" for v, w in words.items() if verdicts.count(v)
+        f"{verdicts.count(v)} {_verb(v, verdicts.count(v))}" for v in order if verdicts.count(v)
     )
 
 
@@ -435,7 +454,9 @@ def _state(grid: Grid) -> str:
     if grid.summary is None:
         return "started, no row finished yet" if grid.started else "not run yet"
     seeds = ", ".join(map(str, grid.summary["seeds"]))
-    return f"still running (seeds {seeds} hold rows)" if grid.summary.get("partial") else f"seeds {seeds}"
+    if grid.summary.get("partial"):
+        return f"still running (seeds {seeds} hold finished rows)"
+    return f"reported on seeds {seeds}"
 
 
 def lead(grids: list[Grid]) -> list[str]:
@@ -454,7 +475,9 @@ def lead(grids: list[Grid]) -> list[str]:
             if top
             else "forgevla against the best tuned baseline is not computed"
         )
-        parts.append(f"On `{g.name}` ({_state(g)}), {versus}; {_counts(g.summary)}.")
+        parts.append(
+            f"On `{g.name}` (seeds {', '.join(map(str, g.summary['seeds']))}), {versus}; {_counts(g.summary)}."
+        )
     for g in claims:
         parts.append(f"`{g.name}`, which adds the controls on new seeds, is {_state(g)}.")
     source = next((g for g in claims if g.summary), None) or next((g for g in heads if g.summary), None)

@@ -83,7 +83,9 @@ def test_the_words_follow_the_verdict() -> None:
     twin = next(x for x in lines if "minus forgevla-datafree" in x)
     assert "holds" not in twin and "**not resolved at 95%**" in twin
     alone = next(x for x in lines if x.startswith("- forgevla (forgevla) minus server-alone"))
-    assert "+70.0 points [" in alone and alone.endswith("**holds**.")
+    assert "+70.0 points [" in alone and alone.endswith("**holds**, forgevla is above server-alone.")
+    own = next(x for x in lines if x.startswith("- fedavg-lr3 (best tuned baseline) minus local-only") and "own" in x)
+    assert own.endswith("**does not hold**, fedavg-lr3 is below local-only.")  # said plainly
     page = narrative.markdown([grid(summary)], [], [])
     body = page[page.index("## tabletop-reach") : page.index("## Statistics")]
     for c in summary["claims"]:  # each claim's sentence carries its own verdict and no other
