@@ -8,7 +8,7 @@ grid files' commands) in, Markdown out. Reading the committed files is the calle
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -323,6 +323,16 @@ def federating_lines(summary: dict[str, Any]) -> list[str]:
     return out
 
 
+def _by_row(rows: Mapping[int, Iterable[str]], order: tuple[str, ...]) -> str:
+    """Rows and the seeds each concerns: ``fedavg (seeds 0, 1), forgevla (seed 2)``."""
+    seeds: dict[str, list[int]] = {}
+    for s, names in sorted(rows.items()):
+        for name in names:
+            seeds.setdefault(name, []).append(s)
+    names = sorted(seeds, key=lambda n: (order.index(n) if n in order else len(order), n))
+    return ", ".join(f"{n} (seed{'s' if len(seeds[n]) > 1 else ''} {', '.join(map(str, seeds[n]))})" for n in names)
+
+
 def status_lines(grid: Grid) -> list[str]:
     """What the grid file asks for that the committed results do not hold, and the command that continues."""
     summary = grid.summary
@@ -339,13 +349,12 @@ def status_lines(grid: Grid) -> list[str]:
     empty = [s for s, rows in missing.items() if rows and not held.get(s)]
     if empty:
         lines.append(f"- Seeds with no finished row yet: {', '.join(map(str, empty))}.")
-    for s, rows in missing.items():
-        if rows and held.get(s):
-            lines.append(f"- Seed {s}: {', '.join(rows)} not finished yet.")
-    for s, rows in sorted(grid.waiting.items()):
-        lines.append(
-            f"- Seed {s}: {', '.join(rows)} finished in the seed's folder, not yet in the grid's results.json."
-        )
+    late = _by_row({s: rows for s, rows in missing.items() if held.get(s)}, grid.planned)
+    if late:
+        lines.append(f"- Not finished yet: {late}.")
+    waiting = _by_row(grid.waiting, grid.planned)
+    if waiting:
+        lines.append(f"- Finished in the seed folders, not yet in the grid's results.json: {waiting}.")
     todo = [r for r in grid.planned if any(r in rows for rows in missing.values())]
     if todo or grid.waiting:
         rows = todo or sorted({r for rows in grid.waiting.values() for r in rows})

@@ -136,7 +136,7 @@ def test_a_grid_not_run_or_still_running_prints_what_continues_it(tmp_path: Path
     )
     section = text[text.index("### `reach-claims`") :]
     assert "**Still running**" in section and "- Seeds with no finished row yet: 12." in section
-    assert "- Seed 11: forgevla not finished yet." in section
+    assert "- Not finished yet: forgevla (seed 11)." in section
     assert (
         "- Continue it (finished rows are kept): `forgevla experiment pipelines/experiments/grids/reach-claims.toml "
         "--out pipelines/experiments/results/reach-claims --only centralized,fedavg,forgevla`" in section
@@ -154,5 +154,7 @@ def test_a_grid_not_run_or_still_running_prints_what_continues_it(tmp_path: Path
         json.dumps(result([2, 2], 0.3, control="server-alone"))
     )
     section = script().page(tmp_path, tmp_path).split("### `reach-claims`")[1]
-    assert "- Seed 10: server-alone finished in the seed's folder, not yet in the grid's results.json." in section
-    assert "- Seed 11: forgevla, server-alone not finished yet." in section and "**Still running**" not in section
+    assert "- Finished in the seed folders, not yet in the grid's results.json: server-alone (seed 10)." in section
+    assert "- Not finished yet: forgevla (seed 11), server-alone (seed 11)." in section
+    assert "**Still running**" not in section
+    assert "--only centralized,fedavg,forgevla,server-alone`" in section  # seed 12 holds none
