@@ -15,7 +15,7 @@ from forgevla_cli.federated.options import BOUNDS, DEFAULTS, SERVER_OPTIMIZERS, 
 from forgevla_cli.validate import NON_NEGATIVE_COUNT
 
 SERVER_EPOCHS = 2
-"""The server's epochs on its seed set per round when given one (pipelines/experiments/RESULTS.md)."""
+"""The server's epochs on its seed set per round when given one (the headline grids' server_epochs)."""
 
 EXAMPLE = """\b
 Examples:

@@ -14,7 +14,7 @@ from forgevla_cli.errors import UsageError
 from forgevla_cli.models.backbones import check_instructions, parse_backbone
 
 DEFAULT_PRETRAIN_EPOCHS = 20
-"""The recipe's warm start (pipelines/experiments/RESULTS.md): it carries most of the federation's success."""
+"""The recipe's warm start on the seed set (the grids' pretrain_epochs; NAME-datafree-cold rows go without it)."""
 
 EXAMPLE = """\b
 Examples:

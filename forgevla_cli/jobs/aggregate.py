@@ -65,7 +65,8 @@ def seed_set_refine(
     of it is for the user.
 
     Client drift at several local epochs pulls the average towards each site's few tasks; a few steps on
-    a set that holds every task pull it back (pipelines/experiments/RESULTS.md, "server seed step")."""
+    a set that holds every task pull it back (pipelines/experiments/results/reach-headline: fedavg against
+    fedavg-noserver, the same rounds without this step)."""
     from dataclasses import replace
 
     from forgevla_cli.jobs.local_round import load_carried, save_carried

@@ -29,8 +29,8 @@ SCHEDULES = ("constant", "cosine")
 class RoundOptions:
     """A local round's optimisation (paper Appendix: AdamW without weight decay, warmup, two rates)."""
 
-    # the defaults are the measured recipe (pipelines/experiments/RESULTS.md): one epoch per round at 1e-3,
-    # a short warmup; three epochs per round drift, whatever the server does
+    # the defaults are the measured recipe (the reach-recipe grids, pipelines/experiments/RESULTS.md): one
+    # epoch per round at 1e-3, a short warmup; three epochs per round drift, whatever the server does
     epochs: int = 1
     max_steps: int | None = None
     batch_size: int = 32
