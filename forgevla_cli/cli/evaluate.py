@@ -9,9 +9,17 @@ import click
 
 from forgevla_cli.cli.common import echo_json, info, progress
 from forgevla_cli.cli.options import SEED_TYPE, default_workers, json_option, render_quality_option, workers_option
-from forgevla_cli.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_TERMINATED, Terminated
+from forgevla_cli.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_TERMINATED, Terminated, UsageError
 from forgevla_cli.fsutil import atomic_write_json
-from forgevla_cli.jobs.evaluate import EXPERT, EvalOptions, RolloutOutcome, evaluate, evaluate_offline
+from forgevla_cli.jobs.evaluate import (
+    EXPERT,
+    MAX_ENVS_PER_WORKER,
+    EvalOptions,
+    RolloutOutcome,
+    evaluate,
+    evaluate_offline,
+)
+from forgevla_cli.sim.libero.tasks import parse_init_states
 from forgevla_cli.sim.suites import get_suite
 
 EXAMPLE = """\b
@@ -20,6 +28,8 @@ Examples:
   forgevla evaluate expert --suite tabletop-reach --episodes-per-task 20 --json
   forgevla evaluate global-0010.pt --suite tabletop-reach --tasks 0,1 --video videos/
   forgevla evaluate global-0010.pt --offline held-out-triplets/
+  forgevla evaluate global-0010.pt --suite libero-goal --init-states 40-49   # choosing (validation)
+  forgevla evaluate global-0010.pt --suite libero-goal --init-states 0-9     # reporting (LeRobot's)
 """
 
 
@@ -27,10 +37,43 @@ Examples:
 @click.argument("checkpoint")
 @click.option("--suite", default=None, help="Task suite to roll out in (see `forgevla suites`).")
 @click.option("--tasks", default=None, metavar="LIST", help="Task indices, e.g. 0,3,5 [default: all].")
-@click.option("--episodes-per-task", "-n", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option(
+    "--episodes-per-task",
+    "-n",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Episodes per task [default: 10, or one per --init-states].",
+)
 @click.option("--seed", type=SEED_TYPE, default=0, show_default=True, help="Seeds the evaluation episodes.")
 @render_quality_option
 @click.option("--k", "ks", type=click.IntRange(min=1), multiple=True, help="Pass@K values [default: 1, 3, 5].")
+@click.option(
+    "--init-states",
+    "init_states",
+    default=None,
+    metavar="LIST",
+    help="LIBERO: the init states episodes start from, e.g. 0-9 (LeRobot's), 40-49 or 0-49 (the paper's 50) "
+    "[default: 0, 1, ... one per episode].",
+)
+@click.option(
+    "--soft-reset",
+    is_flag=True,
+    help="LIBERO: reuse the simulation between episodes (faster; not the benchmark's protocol, whose hard "
+    "resets rebuild it every episode).",
+)
+@click.option(
+    "--envs-per-worker",
+    type=click.IntRange(1, MAX_ENVS_PER_WORKER),
+    default=EvalOptions.envs_per_worker,
+    show_default=True,
+    help="LIBERO: environments each worker steps side by side, one policy call for them (same outcomes).",
+)
+@click.option(
+    "--camera-size",
+    type=click.IntRange(16, 480),
+    default=None,
+    help="LIBERO: render frames at this size [default: the checkpoint's input size].",
+)
 @click.option("--video", "video_dir", type=click.Path(path_type=Path), help="Save an MP4 of one episode per task.")
 @click.option(
     "--offline",
@@ -56,6 +99,10 @@ def evaluate_command(
     seed: int,
     render_quality: str,
     ks: tuple[int, ...],
+    init_states: str | None,
+    soft_reset: bool,
+    envs_per_worker: int,
+    camera_size: int | None,
     video_dir: Path | None,
     offline: Path | None,
     out: Path,
@@ -82,6 +129,14 @@ def evaluate_command(
     if suite is None:
         raise click.UsageError("--suite is required for rollouts")
     chosen = get_suite(suite).select(tasks)
+    states: tuple[int, ...] | None = None
+    if init_states is not None:
+        try:
+            states = parse_init_states(init_states)
+        except ValueError as err:
+            raise UsageError(f"--init-states: {err}") from None
+    if episodes_per_task is None:
+        episodes_per_task = len(states) if states is not None else 10
     options = EvalOptions(
         suite=suite,
         tasks=tuple(t.index for t in chosen),
@@ -90,10 +145,14 @@ def evaluate_command(
         ks=tuple(ks) or (1, 3, 5),
         video_dir=video_dir,
         render_quality=render_quality,
+        init_states=states,
+        hard_reset=not soft_reset,
+        envs_per_worker=envs_per_worker,
+        camera_size=camera_size,
     )
     try:
         with progress("evaluate", "episodes") as bar:
-            bar.start(len(chosen) * episodes_per_task)
+            bar.start(len(chosen) * options.episodes_per_task)
             wins = 0
 
             def on_episode(o: RolloutOutcome) -> None:

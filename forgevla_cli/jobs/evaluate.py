@@ -29,8 +29,19 @@ or breaks the protocol is never restarted). More means the machine or the simula
 run stops rather than score what is left."""
 
 
+MAX_ENVS_PER_WORKER = 16
+
+
 @dataclass(frozen=True)
 class EvalOptions:
+    """What to roll out. LIBERO suites only: ``init_states`` (episode j of each task starts from
+    ``init_states[j]``; None: init states 0, 1, ... as LeRobot's evaluation, its headline 0-9 at 10
+    episodes per task); ``hard_reset`` (a fresh simulation per episode, LeRobot's protocol; False:
+    soft resets, faster, an episode may inherit solver state from the one before); ``envs_per_worker``
+    (environments each worker steps side by side, one batched policy call; outcomes do not depend on
+    it); ``camera_size`` (frames rendered at this size; None: the checkpoint's input size).
+    ``max_steps``: an episode's step limit below the task's horizon (None: the horizon)."""
+
     suite: str
     tasks: tuple[int, ...]
     episodes_per_task: int
@@ -39,6 +50,11 @@ class EvalOptions:
     video_dir: Path | None = None
     render_quality: str = "fast"
     restarts: int = RESTARTS
+    init_states: tuple[int, ...] | None = None
+    hard_reset: bool = True
+    envs_per_worker: int = 4
+    camera_size: int | None = None
+    max_steps: int | None = None
 
 
 @dataclass
@@ -51,6 +67,7 @@ class RolloutOutcome:
     wall_s: float
     video: str | None = None
     restarts: list[str] = field(default_factory=list)  # why its worker was restarted and it was rerun
+    final_state: tuple[float, ...] | None = None  # LIBERO: the 8-D state at its end (outcomes compared exactly)
 
 
 def episode_label(options: EvalOptions, task: int, j: int) -> str:
@@ -58,8 +75,45 @@ def episode_label(options: EvalOptions, task: int, j: int) -> str:
     from forgevla_cli.sim.suites import get_suite
 
     if get_suite(options.suite).backend == "libero":
-        return f"task {task} episode {j} (init state {j})"
+        return f"task {task} episode {j} (init state {init_state_of(options, j)})"
     return f"task {task} episode {j} (seed {episode_seed(options, task, j)})"
+
+
+def init_state_of(options: EvalOptions, j: int) -> int:
+    """The LIBERO init state episode j of a task starts from: ``init_states[j]``, else j (mod the task's
+    50, as LeRobot's evaluation wraps)."""
+    from forgevla_cli.sim.libero.tasks import INIT_STATES
+
+    return options.init_states[j] if options.init_states is not None else j % INIT_STATES
+
+
+def check_options(options: EvalOptions) -> None:
+    """Refuse options that do not fit the suite or each other (one line each)."""
+    from forgevla_cli.sim.libero.tasks import INIT_STATES
+    from forgevla_cli.sim.suites import get_suite
+
+    libero = get_suite(options.suite).backend == "libero"
+    if options.restarts < 0:
+        raise UsageError(f"restarts {options.restarts}: at least 0")
+    if options.init_states is not None:
+        if not libero:
+            raise UsageError(f"init states are LIBERO's; suite {options.suite} seeds its episodes (--seed)")
+        states = options.init_states
+        if not states or any(isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < INIT_STATES for k in states):
+            raise UsageError(f"init states {list(states)!r}: each in 0-{INIT_STATES - 1}")
+        if len(set(states)) != len(states):
+            raise UsageError(f"init states {list(states)!r}: one is named twice")
+        if len(states) != options.episodes_per_task:
+            raise UsageError(
+                f"{len(states)} init states for {options.episodes_per_task} episodes per task: one episode per "
+                "init state (leave the episode count out, or give as many)"
+            )
+    if not 1 <= options.envs_per_worker <= MAX_ENVS_PER_WORKER:
+        raise UsageError(f"envs per worker {options.envs_per_worker}: 1-{MAX_ENVS_PER_WORKER}")
+    if options.camera_size is not None and not 16 <= options.camera_size <= 480:
+        raise UsageError(f"camera size {options.camera_size}: 16-480 pixels")
+    if options.max_steps is not None and options.max_steps < 1:
+        raise UsageError(f"max steps {options.max_steps}: at least 1")
 
 
 def _budget_note(budget: int) -> str:
@@ -83,17 +137,18 @@ def check_policy_source(source: str, suite_name: str) -> None:
         libero_python()
         if source == EXPERT:
             return
-        from forgevla_cli.sim.rollout import STATE_NAMES
+        from forgevla_cli.sim.libero.client import STATE_LAYOUTS
 
         path = Path(source)
         cfg = load_checkpoint(path)["config"]
         wants = (int(cfg.get("action_dim", -1)), int(cfg.get("state_dim", -1)))
         cams = policy_cameras(cfg)
-        if wants != (suite.action_dim, len(STATE_NAMES)) or not set(cams) <= set(CAMERAS):
+        dims = sorted({len(v) for v in STATE_LAYOUTS.values()})
+        if wants[0] != suite.action_dim or wants[1] not in dims or not set(cams) <= set(CAMERAS):
             raise UsageError(
                 f"{path}: the checkpoint ({wants[0]}-D actions, {wants[1]}-D state, cameras {', '.join(cams)}) was "
-                f"not trained on {suite.name}'s logs ({suite.action_dim}-D, {len(STATE_NAMES)}-D, cameras of "
-                f"{', '.join(CAMERAS)})"
+                f"not trained on {suite.name}'s logs ({suite.action_dim}-D, a "
+                f"{' or '.join(f'{d}-D' for d in dims)} state, cameras of {', '.join(CAMERAS)})"
             )
         return
     if source == EXPERT:
@@ -150,7 +205,7 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
     suite = get_suite(options.suite)
     task = suite.task(task_index)
     if suite.backend == "libero":
-        return _libero_rollout(source, options, task_index, j)
+        return _libero_group(source, options, task_index, (j,))[0]
     seed = episode_seed(options, task_index, j)
     video = options.video_dir is not None and j == 0
     try:
@@ -190,33 +245,54 @@ def _rollout(source: str, options: EvalOptions, task_index: int, j: int) -> Roll
         ) from err
 
 
-def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) -> RolloutOutcome:
-    """One LIBERO episode by LeRobot's protocol: episode j starts from init state j (mod the task's 50,
-    as LeRobot's evaluation does), its "seed". A worker that died or hung mid-episode is restarted and
-    the episode rerun from its init state (within the run's budget); any other failure stops the run."""
-    from forgevla_cli.sim.libero.client import CAMERAS, LiberoEnv, run_expert_episode, run_policy_episode
+def _libero_env(options: EvalOptions, cameras: tuple[str, ...], size: int) -> Any:
+    """This process's LIBERO worker, made afresh when what it renders or how it resets changes."""
+    from forgevla_cli.sim.libero.client import LiberoEnv
+
+    fast = options.render_quality != "high"
+    key = (cameras, fast, options.hard_reset, size)
+    held = _CACHE.get("libero")
+    if held is None or _CACHE.get("libero_key") != key:
+        if held is not None:
+            _CACHE.pop("libero").close()
+        _CACHE["libero"] = LiberoEnv(camera_size=size, cameras=cameras, fast_render=fast, hard_reset=options.hard_reset)
+        _CACHE["libero_key"] = key
+    return _CACHE["libero"]
+
+
+def _libero_group(source: str, options: EvalOptions, task_index: int, js: tuple[int, ...]) -> list[RolloutOutcome]:
+    """Episodes ``js`` of a task by LeRobot's protocol, side by side in one worker (one environment each):
+    episode j starts from its init state (:func:`init_state_of`), its "seed". A checkpoint's environments
+    render only its cameras, at its input size, only when it looks. A worker that died or hung mid-episode
+    is restarted and the episodes rerun from their init states (within the run's budget); any other
+    failure stops the run."""
+    from forgevla_cli.sim.libero.client import CAMERAS, HORIZON, run_expert_episode, run_policy_episodes
     from forgevla_cli.sim.remote import WorkerCrashed
     from forgevla_cli.sim.rollout import ActionError
     from forgevla_cli.sim.suites import get_suite
 
-    # the expert renders both cameras (for a video, as LIBERO's demos hold them); a checkpoint its own
-    cameras = CAMERAS if source == EXPERT else tuple(c for c in CAMERAS if c in _policy(source, options.suite).cameras)
-    fast = options.render_quality != "high"
-    held = _CACHE.get("libero")
-    if held is None or held.cameras != cameras or held.fast_render != fast:
-        if held is not None:
-            _CACHE.pop("libero").close()
-        _CACHE["libero"] = LiberoEnv(cameras=cameras, fast_render=fast)
-    video = options.video_dir is not None and j == 0
-    where = episode_label(options, task_index, j)
+    cameras: tuple[str, ...]
+    if source == EXPERT:  # both cameras (for a video, as LIBERO's demos hold them); no frame otherwise
+        cameras, size = CAMERAS, options.camera_size or 128
+    else:
+        policy = _policy(source, options.suite)
+        cameras = tuple(c for c in CAMERAS if c in policy.cameras)
+        size = options.camera_size or int(policy.size[0])
+    env = _libero_env(options, cameras, size)
+    task = get_suite(options.suite).task(task_index)
+    limit = min(task.horizon, options.max_steps or HORIZON)
+    video = frozenset(i for i, j in enumerate(js) if j == 0 and options.video_dir is not None)
+    where = episode_label(options, task_index, js[0])
     restarts: list[str] = []
     while True:
         try:
             if source == EXPERT:
-                ep = run_expert_episode(_CACHE["libero"], task_index, j, keep_frames=video)
+                eps = [
+                    run_expert_episode(env, task_index, init_state_of(options, j), keep_frames=bool(video)) for j in js
+                ]
             else:
-                task = get_suite(options.suite).task(task_index)
-                ep = run_policy_episode(_CACHE["libero"], task, j, _policy(source, options.suite), keep_frames=video)
+                todo = [(task, init_state_of(options, j)) for j in js]
+                eps = run_policy_episodes(env, todo, _policy(source, options.suite), keep_frames=video, max_steps=limit)
             break
         except ActionError as err:
             raise SimulatorError(f"{source}: {where}: {err}") from None
@@ -230,10 +306,36 @@ def _libero_rollout(source: str, options: EvalOptions, task_index: int, j: int) 
             restarts.append(str(err))  # the worker is gone: the rerun starts a new one
         except SimulatorError as err:
             raise SimulatorError(f"{where}: {err}") from None
-    outcome = RolloutOutcome(task_index, j, j, ep.success, ep.length, ep.wall_s, restarts=restarts)
-    if video and options.video_dir is not None and ep.frames:
-        outcome.video = str(write_video(options.video_dir / f"task_{task_index:02d}.mp4", ep.frames, 20))
-    return outcome
+    outcomes = []
+    for n, (j, ep) in enumerate(zip(js, eps, strict=True)):
+        outcome = RolloutOutcome(
+            task_index, j, ep.init_state, ep.success, ep.length, ep.wall_s, restarts=restarts if n == 0 else []
+        )
+        if ep.final_state is not None:
+            outcome.final_state = tuple(float(x) for x in ep.final_state)
+        if n in video and options.video_dir is not None and ep.frames:
+            outcome.video = str(write_video(options.video_dir / f"task_{task_index:02d}.mp4", ep.frames, 20))
+        outcomes.append(outcome)
+    return outcomes
+
+
+def _rollout_group(source: str, options: EvalOptions, task_index: int, js: tuple[int, ...]) -> list[RolloutOutcome]:
+    """One job of a worker: episodes ``js`` of a task (LIBERO: side by side; else one after the other)."""
+    from forgevla_cli.sim.suites import get_suite
+
+    if get_suite(options.suite).backend == "libero":
+        return _libero_group(source, options, task_index, js)
+    return [_rollout(source, options, task_index, j) for j in js]
+
+
+def episode_groups(source: str, options: EvalOptions) -> list[tuple[int, tuple[int, ...]]]:
+    """(task, episodes) per job: a checkpoint's LIBERO episodes ``envs_per_worker`` at a time, each task's
+    own (an environment holds one task's scene); anything else one episode a job."""
+    from forgevla_cli.sim.suites import get_suite
+
+    size = options.envs_per_worker if get_suite(options.suite).backend == "libero" and source != EXPERT else 1
+    n = options.episodes_per_task
+    return [(t, tuple(range(lo, min(lo + size, n)))) for t in options.tasks for lo in range(0, n, size)]
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
@@ -256,12 +358,15 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> Path:
 
 
 def episode_timeout(options: EvalOptions) -> float:
-    """The backstop on one episode in a worker process, over the run's longest horizon and restarts."""
+    """The backstop on one job in a worker process (its episodes side by side are stepped in turn), over
+    the run's longest horizon and restarts."""
     from forgevla_cli.sim.suites import get_suite
     from forgevla_cli.sim.workers import episode_limit
 
     suite = get_suite(options.suite)
-    return episode_limit(max(suite.task(t).horizon for t in options.tasks), 1 + max(options.restarts, 0))
+    side_by_side = options.envs_per_worker if suite.backend == "libero" else 1
+    horizon = max(suite.task(t).horizon for t in options.tasks)
+    return episode_limit(horizon * max(side_by_side, 1), 1 + max(options.restarts, 0))
 
 
 def summarize(
@@ -295,11 +400,17 @@ def summarize(
             }
         )
     steps = sum(o.length for o in outcomes)
+    from forgevla_cli.sim.suites import get_suite
+
+    protocol: dict[str, Any] = {}
+    if get_suite(options.suite).backend == "libero":  # what makes the figure comparable with another
+        protocol = {"init_states": [init_state_of(options, j) for j in range(n)], "hard_reset": options.hard_reset}
     return {
         "policy": policy,
         "suite": options.suite,
         "seed": options.seed,
         "episodes_per_task": n,
+        **protocol,
         "success_rate": float(np.mean([p["success_rate"] for p in per_task])) if per_task else 0.0,
         "pass_at_k": {str(k): float(np.mean([p["pass_at_k"][str(k)] for p in per_task])) for k in ks},
         "episodes": len(outcomes),
@@ -326,11 +437,10 @@ def evaluate(
 
     suite = get_suite(options.suite)
     instructions = {t: suite.task(t).instruction for t in options.tasks}
+    check_options(options)
     check_policy_source(source, suite.name)
-    if options.restarts < 0:
-        raise UsageError(f"restarts {options.restarts}: at least 0")
     started = time.perf_counter()
-    jobs = [(source, options, t, j) for t in options.tasks for j in range(options.episodes_per_task)]
+    jobs = [(source, options, t, js) for t, js in episode_groups(source, options)]
     outcomes = []
     restarts: list[dict[str, Any]] = []
 
@@ -343,20 +453,21 @@ def evaluate(
             on_restart(f"{episode_label(options, task, episode)}: {reason}; restarted, the episode runs again")
 
     def lost(index: int, reason: str) -> None:  # a worker process of the pool died or hung
-        restarted(jobs[index][2], jobs[index][3], reason)
+        restarted(jobs[index][2], jobs[index][3][0], reason)
 
     _CACHE["restarts_used"] = 0
-    runs: Generator[RolloutOutcome, None, None] = run_ordered(
-        _rollout, jobs, workers, timeout=episode_timeout(options), on_lost=lost
+    runs: Generator[list[RolloutOutcome], None, None] = run_ordered(
+        _rollout_group, jobs, workers, timeout=episode_timeout(options), on_lost=lost
     )
     try:
         with contextlib.closing(runs):
-            for outcome in runs:
-                for reason in outcome.restarts:
-                    restarted(outcome.task, outcome.episode, reason)
-                outcomes.append(outcome)
-                if on_episode:
-                    on_episode(outcome)
+            for group in runs:
+                for outcome in group:
+                    for reason in outcome.restarts:
+                        restarted(outcome.task, outcome.episode, reason)
+                    outcomes.append(outcome)
+                    if on_episode:
+                        on_episode(outcome)
     finally:
         lib = _CACHE.pop("libero", None)
         if lib is not None:

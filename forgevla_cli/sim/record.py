@@ -3,7 +3,9 @@
 Topics: the camera as ``sensor_msgs/CompressedImage`` JPEG at the camera rate, ``/joint_states``
 (``sensor_msgs/JointState``: 7 arm joints + 2 fingers, position and velocity) and ``/eef_pose``
 (``geometry_msgs/PoseStamped``) at the control rate, the commanded action on ``/action``
-(``std_msgs/Float32MultiArray``, 7-D), optionally ``/sim/object_state`` (simulation only). All carry
+(``std_msgs/Float32MultiArray``, 7-D), for LIBERO ``/eef_state`` (``std_msgs/Float32MultiArray``, LeRobot's
+8-D ``observation.state``: eef position, eef axis-angle, finger joints), optionally ``/sim/object_state``
+(simulation only). All carry
 header stamps where the type has a header. No instruction is written anywhere.
 """
 
@@ -29,6 +31,7 @@ TOPICS = {
     "eef": "/eef_pose",
     "action": "/action",
     "objects": "/sim/object_state",
+    "state": "/eef_state",
 }
 
 
@@ -72,6 +75,8 @@ def _write_log(path: Path, fmt: str, suite: Suite, result: EpisodeResult) -> Non
             w.write(TOPICS["joints"], t, w.joint_state(t, s.joint_pos, s.joint_vel, names=JOINT_NAMES))
             w.write(TOPICS["eef"], t, w.pose_stamped(t, s.eef_pos, s.eef_quat, frame_id="panda_link0"))
             w.write(TOPICS["action"], t, w.float_array(s.action))
+            if s.state is not None:
+                w.write(TOPICS["state"], t, w.float_array(s.state))
             if s.object_state is not None:
                 w.write(TOPICS["objects"], t, w.float_array(s.object_state))
 

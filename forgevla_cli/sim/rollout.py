@@ -60,6 +60,7 @@ class StepLog:
     object_state: FloatArray | None
     frame: npt.NDArray[np.uint8] | None = None  # the suite's camera
     more_frames: dict[str, npt.NDArray[np.uint8]] = field(default_factory=dict)  # other cameras, by name
+    state: FloatArray | None = None  # a suite's own state vector (LIBERO: LeRobot's 8-D), logged on /eef_state
 
 
 @dataclass

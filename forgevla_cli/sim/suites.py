@@ -20,6 +20,12 @@ class Task:
     goal: dict[str, Any] = field(default_factory=dict)
 
 
+PROPRIO_TOPICS = ("/joint_states:position", "/eef_pose")
+"""The 16-D proprioception of forgevla's logs: arm + finger joint positions, eef position + quaternion."""
+LEROBOT_TOPICS = ("/eef_state",)
+"""LeRobot's LIBERO state (8-D: eef position, eef axis-angle, finger joints), logged for LIBERO suites."""
+
+
 @dataclass(frozen=True)
 class Suite:
     """A scene distribution and its tasks; ``make_env`` builds the robosuite environment lazily."""
@@ -35,6 +41,22 @@ class Suite:
     image_size: int = 128
     action_dim: int = 7
     backend: str = "robosuite"  # "libero": the simulator runs in the LIBERO worker (forgevla_cli.sim.libero)
+    states: tuple[tuple[str, tuple[str, ...]], ...] = (("proprio", PROPRIO_TOPICS),)
+    """The state layouts its logs hold (name, the topics that give it), the default first."""
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.states)
+
+    def state_topics(self, layout: str | None = None) -> tuple[str, ...]:
+        """The log topics (``ingest --state``) of a state layout (None: the suite's default): what
+        ``simulate``'s datasets hold and the policy is trained on."""
+        chosen = dict(self.states)
+        if layout is None:
+            return self.states[0][1]
+        if layout not in chosen:
+            raise UsageError(f"suite {self.name} has no state {layout!r} (it has {', '.join(self.state_names)})")
+        return chosen[layout]
 
     def task(self, index: int) -> Task:
         if not 0 <= index < len(self.tasks):
@@ -168,6 +190,8 @@ register(
         extra_cameras=("robot0_eye_in_hand",),
         camera_hz=10,  # logged frames at 10 Hz, as LeRobot's LIBERO datasets; rollouts render when the policy looks
         backend="libero",
+        # LeRobot's 8-D state by default; "proprio" (16-D) gives the policy the joints too
+        states=(("lerobot", LEROBOT_TOPICS), ("proprio", PROPRIO_TOPICS)),
     )
 )
 

@@ -16,8 +16,17 @@ loop in the LIBERO venv (pipelines/bench/libero_bare.py: the worker's own code s
 same random actions with both cameras rendered every step (what a policy that sees every frame needs);
 then two workers driven at once (aggregate steps/s against one).
 
+With ``--suite libero-goal --protocol``: a checkpoint's evaluation by LeRobot's protocol (hard resets,
+init states, both cameras at the checkpoint's 64 x 64, rendered only when it looks: every 4th step)
+through ``forgevla evaluate``'s job, against its floor: the same episodes' hard resets, settle steps,
+physics steps (the actions the policy took, recorded) and exactly those renders, in the LIBERO venv
+(the worker's own code in-process: no pipe, no policy). One environment per worker, several, and two
+workers; the load (``uptime``) is printed beside each figure. An untrained checkpoint (seeded): every
+episode runs to ``--steps``.
+
     python pipelines/bench/sim.py [--episodes 100] [--eval-episodes 300] [--repeats 2]
     python pipelines/bench/sim.py --suite libero-goal [--steps 300] [--repeats 3]
+    python pipelines/bench/sim.py --suite libero-goal --protocol [--episodes 8] [--steps 300] [--envs 4]
 """
 
 from __future__ import annotations
@@ -36,10 +45,13 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from forgevla_cli.jobs import evaluate as evaluate_job
-from forgevla_cli.jobs import simulate as simulate_job
-from forgevla_cli.sim.render import render_rgb
-from forgevla_cli.sim.suites import get_suite
+if __name__ == "__main__" and sys.argv[1:2] == ["--floor"]:  # the LIBERO venv's side: no forgevla job imports
+    evaluate_job = simulate_job = render_rgb = get_suite = None  # type: ignore[assignment]
+else:
+    from forgevla_cli.jobs import evaluate as evaluate_job
+    from forgevla_cli.jobs import simulate as simulate_job
+    from forgevla_cli.sim.render import render_rgb
+    from forgevla_cli.sim.suites import get_suite
 
 SUITE = "tabletop-reach"
 
@@ -130,14 +142,142 @@ def libero_bench(steps: int, repeats: int) -> None:
     print(f"(medians of {repeats} repeats)")
 
 
+def load() -> str:
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+
+
+def floor_run(recorded: str) -> None:
+    """In the LIBERO venv: the recorded episodes' simulator work alone (the worker's Session in-process):
+    per episode a hard reset to its init state and the settle steps, then its actions, rendering where
+    the rollout rendered. Prints one JSON line: seconds (from before the environment is built) and steps."""
+    import json
+
+    from forgevla_cli.sim.libero.worker import Session
+
+    data = np.load(recorded)
+    meta = json.loads(str(data["meta"]))
+    s = Session()
+    t0 = time.perf_counter()
+    s.make({"task": meta["task"], "camera_size": meta["size"], "cameras": meta["cameras"], "hard_reset": True}, {})
+    steps = 0
+    for e, k in enumerate(meta["init_states"]):
+        s.reset({"init_state": k}, {})
+        actions, render = data[f"actions_{e}"], data[f"render_{e}"]
+        for a, r in zip(actions, render, strict=True):
+            s.step({"render": bool(r)}, {"action": a})
+        steps += len(actions)
+    print(json.dumps({"seconds": time.perf_counter() - t0, "steps": steps}))
+
+
+def protocol_bench(episodes: int, steps: int, envs: int, task: int = 7) -> None:
+    """A checkpoint's LIBERO evaluation (the job, as `forgevla evaluate` runs it) against its floor."""
+    import json
+    import subprocess
+    from collections import defaultdict
+
+    from forgevla_cli.federated.checkpoint import fresh_checkpoint, save_checkpoint
+    from forgevla_cli.models.backbones import parse_backbone
+    from forgevla_cli.models.policy import policy_config
+    from forgevla_cli.sim.libero import client
+    from forgevla_cli.sim.libero.client import CAMERAS, libero_python, worker_env
+    from forgevla_cli.sim.libero.tasks import LIBERO_GOAL
+
+    print(f"# libero-goal protocol benchmark, {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, "
+          f"{os.cpu_count()} cores; task {task}, {episodes} episodes of {steps} steps")  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="forgevla-liberobench-") as tmp_name:
+        tmp = Path(tmp_name)
+        ckpt = tmp / "untrained.pt"
+        config = policy_config(parse_backbone("compact"), 8, 7, list(CAMERAS), state_delta=True)
+        norm = {"state_mean": [0.0] * 8, "state_std": [1.0] * 8, "action_mean": [0.0] * 7,
+                "action_std": [0.5] * 6 + [1.0]}  # fmt: skip
+        save_checkpoint(ckpt, fresh_checkpoint([i for _, i, _ in LIBERO_GOAL], config, norm, 0))
+        states = tuple(range(episodes))
+
+        # our rollout, one environment per worker, its actions and renders recorded for the floor
+        recorded: dict[int, dict[str, list[object]]] = defaultdict(lambda: {"actions": [], "render": []})
+        real_step_many = client.LiberoEnv.step_many
+
+        def recording(self: object, actions: dict, render: dict) -> dict:  # type: ignore[type-arg]
+            for slot, a in actions.items():
+                recorded[slot]["actions"].append(np.asarray(a, np.float32))
+                recorded[slot]["render"].append(bool(render[slot]))
+            return real_step_many(self, actions, render)  # type: ignore[arg-type]
+
+        lengths: list[int] = []
+
+        def ours(k: int, workers: int, record: bool = False) -> tuple[float, int, str]:
+            evaluate_job._CACHE.clear()
+            opts = evaluate_job.EvalOptions("libero-goal", (task,), episodes, init_states=states, envs_per_worker=k,
+                                            max_steps=steps)  # fmt: skip
+            before = load()
+            if record:
+                client.LiberoEnv.step_many = recording  # type: ignore[method-assign]
+            try:
+                t0 = time.perf_counter()
+                report = evaluate_job.evaluate(str(ckpt), opts, workers)
+                elapsed = time.perf_counter() - t0
+            finally:
+                client.LiberoEnv.step_many = real_step_many  # type: ignore[method-assign]
+            if record:
+                lengths.extend(report["per_task"][0]["lengths"])
+            return elapsed, int(report["steps"]), f"{before} -> {load()}"
+
+        t1, n1, l1 = ours(1, 1, record=True)
+        # one environment per worker: slot 0 ran the episodes in order
+        floor_file = tmp / "floor.npz"
+        arrays: dict[str, object] = {}
+        acts, rend = recorded[0]["actions"], recorded[0]["render"]
+        ends = np.cumsum([0, *lengths])
+        for e in range(episodes):
+            arrays[f"actions_{e}"] = np.stack(acts[ends[e] : ends[e + 1]])  # type: ignore[call-overload]
+            arrays[f"render_{e}"] = np.asarray(rend[ends[e] : ends[e + 1]], bool)
+        meta = {"task": task, "size": 64, "cameras": list(CAMERAS), "init_states": list(states)}
+        np.savez(floor_file, meta=json.dumps(meta), **arrays)  # type: ignore[arg-type]
+        renders = int(sum(rend))  # type: ignore[arg-type]
+
+        def floor() -> tuple[float, str]:
+            before = load()
+            out = subprocess.run([str(libero_python()), __file__, "--floor", str(floor_file)], env=worker_env(),
+                                 capture_output=True, text=True, check=True).stdout  # fmt: skip
+            return float(json.loads(out.strip().splitlines()[-1])["seconds"]), f"{before} -> {load()}"
+
+        tf, lf = floor()
+        tk, nk, lk = ours(envs, 1)
+        t2, n2, l2 = ours(envs, 2)
+        tf2, lf2 = floor()
+    per = 1000.0 / (n1 or 1)
+    print(f"\n{n1} steps, {renders} renders of both cameras (64 x 64), {episodes} hard resets\n")
+    print("| what | wall s | ms per step | s per episode | vs floor | load (1, 5, 15 min) before -> after |")
+    print("|---|---|---|---|---|---|")
+    print(f"| floor: resets + physics + those renders, LIBERO venv in-process | {tf:.1f} | {tf * per:.0f} | "
+          f"{tf / episodes:.1f} | 1.00 | {lf} |")  # fmt: skip
+    print(f"| floor, again (after the runs below) | {tf2:.1f} | {tf2 * per:.0f} | {tf2 / episodes:.1f} | "
+          f"{tf / tf2:.2f} | {lf2} |")  # fmt: skip
+    fl = min(tf, tf2)
+    for label, t, n, ld in (("evaluate -j1, 1 env per worker", t1, n1, l1),
+                            (f"evaluate -j1, {envs} envs per worker", tk, nk, lk),
+                            (f"evaluate -j2, {envs} envs per worker", t2, n2, l2)):  # fmt: skip
+        print(f"| {label} | {t:.1f} | {t * 1000 / (n or 1):.0f} | {t / episodes:.1f} | {fl / t:.2f} x floor | {ld} |")
+    print(f"\n-j2 against -j1 ({envs} envs per worker): {tk / t2:.2f} x; best floor / -j1 1 env: {fl / t1:.2f} x; "
+          f"/ -j1 {envs} envs: {fl / tk:.2f} x")  # fmt: skip
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--floor"]:
+        floor_run(sys.argv[2])
+        return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--eval-episodes", type=int, default=300, help="evaluate runs ~3x faster (no frames)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--suite", default=SUITE, choices=[SUITE, "libero-goal"])
-    ap.add_argument("--steps", type=int, default=300, help="libero-goal: steps per run")
+    ap.add_argument("--steps", type=int, default=300, help="libero-goal: steps per run (per episode with --protocol)")
+    ap.add_argument("--protocol", action="store_true", help="libero-goal: a checkpoint's evaluation against its floor")
+    ap.add_argument("--envs", type=int, default=4, help="libero-goal --protocol: environments per worker")
     args = ap.parse_args()
+    if args.suite == "libero-goal" and args.protocol:
+        protocol_bench(args.episodes, args.steps, args.envs)
+        return
     if args.suite == "libero-goal":
         libero_bench(args.steps, args.repeats)
         return

@@ -134,7 +134,8 @@ def test_a_stopped_worker_is_a_hang_and_a_non_finite_action_never_reaches_it(
     eval_job._CACHE.clear()
     with pytest.raises(SimulatorError, match=r"task 7 episode 0 \(init state 0\): libero worker: expert_step: no "
                        r"reply in 2 s; killed \(pid \d+\) \(no worker restart allowed\)"):  # fmt: skip
-        evaluate("expert", EvalOptions("libero-goal", (STOVE,), 1, restarts=0, ks=(1,)), 1)
+        # soft resets: a hard one (a new simulation) takes longer than the 2 s allowed here
+        evaluate("expert", EvalOptions("libero-goal", (STOVE,), 1, restarts=0, ks=(1,), hard_reset=False), 1)
     assert len(stopped) == 1 and wait_gone(stopped[0])
 
     class NaNPolicy:
@@ -208,7 +209,8 @@ def test_simulate_logs_and_libero_demo_files(tmp_path: Path) -> None:
     assert code == 0, err
     topics = {t["name"]: t for t in json.loads(out)[0]["topics"]}
     assert {"/camera/agentview/image_raw/compressed", "/camera/robot0_eye_in_hand/image_raw/compressed",
-            "/joint_states", "/eef_pose", "/action"} <= set(topics)  # fmt: skip
+            "/joint_states", "/eef_pose", "/action", "/eef_state"} <= set(topics)  # fmt: skip
+    assert topics["/eef_state"]["type"].endswith("Float32MultiArray")  # LeRobot's 8-D state, the default
     for f in (tmp_path / "ros" / "episode_00000").iterdir():  # the instruction is in labels.json alone
         assert b"turn on the stove" not in f.read_bytes()
     labels = json.loads((tmp_path / "ros" / "labels.json").read_text())["episodes"]

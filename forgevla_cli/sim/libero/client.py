@@ -16,7 +16,15 @@ from forgevla_cli.errors import SimulatorError, UsageError
 from forgevla_cli.sim.libero.tasks import HORIZON
 from forgevla_cli.sim.remote import Worker, WorkerCrashed, WorkerHung
 
-__all__ = ["HORIZON", "LiberoEnv", "libero_python", "record_expert_episode", "run_expert_episode"]
+__all__ = [
+    "HORIZON",
+    "LiberoEnv",
+    "libero_python",
+    "record_expert_episode",
+    "run_expert_episode",
+    "run_policy_episode",
+    "run_policy_episodes",
+]
 
 WORKER = Path(__file__).with_name("worker.py")
 REPO = Path(__file__).resolve().parents[3]
@@ -73,6 +81,38 @@ class Frame:
         x y z w): what a checkpoint trained on ``forgevla simulate --suite libero-goal`` logs sees."""
         return np.concatenate([self.joint_pos, self.eef_pos, self.eef_quat]).astype(np.float32)
 
+    def policy_state(self, dim: int) -> npt.NDArray[np.float32]:
+        """The state a checkpoint of ``dim``-D states reads (:data:`STATE_LAYOUTS`)."""
+        if dim == len(LEROBOT_STATE):
+            return self.state
+        if dim == len(PROPRIO_STATE):
+            return self.proprio
+        raise UsageError(f"no LIBERO state layout of {dim} values ({state_layouts_text()})")
+
+
+LEROBOT_STATE = ("eef_x", "eef_y", "eef_z", "eef_ax", "eef_ay", "eef_az", "gripper_left", "gripper_right")
+"""LeRobot's LIBERO ``observation.state``: eef position, eef axis-angle, the two finger joints' qpos."""
+PROPRIO_STATE = (
+    *(f"joint{i}" for i in range(1, 8)),
+    "finger_left",
+    "finger_right",
+    "eef_x",
+    "eef_y",
+    "eef_z",
+    "eef_qx",
+    "eef_qy",
+    "eef_qz",
+    "eef_qw",
+)
+"""More proprioception: the arm and finger joints, eef position and quaternion (forgevla's ROS logs)."""
+STATE_LAYOUTS = {"lerobot": LEROBOT_STATE, "proprio": PROPRIO_STATE}
+"""The states a LIBERO checkpoint may read, by name; a checkpoint records only its state's width, which
+tells them apart (8 or 16)."""
+
+
+def state_layouts_text() -> str:
+    return ", ".join(f"{name}: {len(names)}-D" for name, names in STATE_LAYOUTS.items())
+
 
 _SHAPES = {"state": (8,), "joint_pos": (9,), "joint_vel": (9,), "eef_pos": (3,), "eef_quat": (4,)}
 
@@ -107,9 +147,10 @@ def _frame(header: dict[str, Any], arrays: dict[str, npt.NDArray[Any]]) -> Frame
 
 
 class LiberoEnv:
-    """One worker; ``make`` switches the task (each make builds a new simulation, ~6 s). ``fast_render``
-    (shadows, reflections and multisampling off) holds for the worker's life: it patches robosuite's
-    render contexts in that process."""
+    """One worker holding one environment per slot; ``make`` switches a slot's task (each make builds a
+    new simulation, ~3-6 s). ``fast_render`` (shadows, reflections and multisampling off) holds for the
+    worker's life: it patches robosuite's render contexts in that process. ``hard_reset``: every reset
+    rebuilds the simulation (LeRobot's benchmark protocol; ~3 s a reset); soft resets reuse it."""
 
     def __init__(
         self,
@@ -118,10 +159,12 @@ class LiberoEnv:
         cameras: tuple[str, ...] = CAMERAS,
         fast_render: bool = True,
         startup: float | None = None,
+        hard_reset: bool = False,
     ) -> None:
         self.camera_size = camera_size
         self.cameras = cameras
         self.fast_render = fast_render
+        self.hard_reset = hard_reset
         self.startup = STARTUP_LIMIT if startup is None else startup
         self.worker = Worker(
             [str(libero_python()), str(WORKER)],
@@ -130,13 +173,28 @@ class LiberoEnv:
             start_timeout=self.startup,
             timeout=CALL_TIMEOUT if timeout is None else timeout,
         )
-        self.task: int | None = None
+        self.tasks: dict[int, int] = {}  # slot -> the task built in it
         self.info: dict[str, Any] = {}
 
-    def make(self, task: int) -> dict[str, Any]:
-        """Build ``task``'s simulation (starting the worker first if none runs: both within ``startup``)."""
-        if task != self.task or not self.worker.alive():
-            self.task = None
+    @property
+    def task(self) -> int | None:
+        """Slot 0's task (None: none built, or to be built afresh)."""
+        return self.tasks.get(0)
+
+    @task.setter
+    def task(self, value: int | None) -> None:
+        if value is None:
+            self.tasks.clear()  # a worker gone takes every slot with it
+        else:
+            self.tasks[0] = value
+
+    def make(self, task: int, slot: int = 0) -> dict[str, Any]:
+        """Build ``task``'s simulation in ``slot`` (starting the worker first if none runs: both within
+        ``startup``)."""
+        if not self.worker.alive():
+            self.tasks.clear()
+        if self.tasks.get(slot) != task:
+            self.tasks.pop(slot, None)
             timeout = None
             starting = not self.worker.alive()
             if starting:
@@ -150,6 +208,8 @@ class LiberoEnv:
                     camera_size=self.camera_size,
                     cameras=list(self.cameras),
                     fast=self.fast_render,
+                    hard_reset=self.hard_reset,
+                    slot=slot,
                     timeout=timeout,
                 )[0]
             except WorkerCrashed as err:
@@ -159,7 +219,7 @@ class LiberoEnv:
                 if isinstance(err, WorkerHung):
                     raise WorkerCrashed(f"libero worker: not started within {self.startup:g} s ({err})") from None
                 raise WorkerCrashed(f"libero worker: did not start ({err})") from None
-            self.task = task
+            self.tasks[slot] = task
         return self.info
 
     def reset(
@@ -170,25 +230,45 @@ class LiberoEnv:
         seed: int | None = None,
         record: bool = False,
         noise: float = 0.0,
+        slot: int = 0,
     ) -> Frame:
         """Init state k of the task's file (the evaluation's), or with ``init_state=None`` a placement
         drawn with ``seed`` (demonstrations); ``record`` adds the MuJoCo state to every step."""
-        self.make(task)
+        self.make(task, slot)
         extra: dict[str, Any] = {} if seed is None else {"seed": seed}
         return _frame(
-            *self.worker.call("reset", init_state=init_state, expert=expert, record=record, noise=noise, **extra)
+            *self.worker.call(
+                "reset", init_state=init_state, expert=expert, record=record, noise=noise, slot=slot, **extra
+            )
         )
 
-    def step(self, action: npt.NDArray[np.float32], render: bool = True) -> Frame:
+    def step(self, action: npt.NDArray[np.float32], render: bool = True, slot: int = 0) -> Frame:
         a = np.asarray(action, dtype=np.float32).reshape(7)
-        return _frame(*self.worker.call("step", {"action": a}, render=render))
+        return _frame(*self.worker.call("step", {"action": a}, render=render, slot=slot))
+
+    def step_many(self, actions: dict[int, npt.NDArray[np.float32]], render: dict[int, bool]) -> dict[int, Frame]:
+        """One step in each slot of ``actions``, one request (the worker steps them in turn)."""
+        slots = list(actions)
+        stacked = np.stack([np.asarray(actions[k], dtype=np.float32).reshape(7) for k in slots])
+        header, arrays = self.worker.call(
+            "step_many", {"actions": stacked}, slots=slots, render=[bool(render[k]) for k in slots]
+        )
+        steps = header.get("steps")
+        if not isinstance(steps, list) or len(steps) != len(slots):
+            raise WorkerCrashed("libero worker: step_many: not one reply per slot")
+        out: dict[int, Frame] = {}
+        for k, reply in zip(slots, steps, strict=True):
+            prefix = f"{k}/"
+            mine = {name[len(prefix) :]: a for name, a in arrays.items() if name.startswith(prefix)}
+            out[k] = _frame(reply, mine)
+        return out
 
     def expert_step(self, render: bool = True) -> Frame:
         return _frame(*self.worker.call("expert_step", render=render))
 
     def close(self) -> None:
         self.worker.close()
-        self.task = None
+        self.tasks.clear()
 
     def __enter__(self) -> LiberoEnv:
         return self
@@ -205,6 +285,7 @@ class LiberoEpisode:
     length: int
     wall_s: float
     frames: list[npt.NDArray[np.uint8]] = field(default_factory=list)
+    final_state: npt.NDArray[np.float32] | None = None  # the 8-D state at its end (sameness checks)
 
 
 def run_expert_episode(env: LiberoEnv, task: int, init_state: int, keep_frames: bool = False) -> LiberoEpisode:
@@ -268,6 +349,7 @@ def record_expert_episode(
                 None,
                 images.get(CAMERAS[0]),
                 {k: v for k, v in images.items() if k != CAMERAS[0]},
+                before.state,
             )
         )
         if sim_state and before.sim_state is not None:
@@ -276,29 +358,38 @@ def record_expert_episode(
     return EpisodeResult(task, seed, frame.success, step, time.perf_counter() - started, steps, None, [], states)
 
 
+def policy_state_dim(policy: Any) -> int:
+    """The width of the state a policy reads: its checkpoint's, or the 16-D proprioception of forgevla's
+    logs for a policy without one."""
+    config = getattr(policy, "config", None)
+    return int(config["state_dim"]) if isinstance(config, dict) else len(PROPRIO_STATE)
+
+
 def run_policy_episode(
-    env: LiberoEnv, task: Any, init_state: int, policy: Any, keep_frames: bool = False
+    env: LiberoEnv, task: Any, init_state: int, policy: Any, keep_frames: bool = False, max_steps: int = HORIZON
 ) -> LiberoEpisode:
-    """A checkpoint's episode by LeRobot's protocol: frames rendered only when the policy's chunk is used up
-    (or for a video), the 16-D state of forgevla's logs. A non-finite action stops the episode before it
-    is sent (:class:`~forgevla_cli.sim.rollout.ActionError`); a worker failure raises."""
+    """A policy's episode by LeRobot's protocol, one environment, any :class:`~forgevla_cli.sim.rollout.Policy`:
+    frames rendered only when its chunk is used up (or for a video), the state of its checkpoint's layout.
+    A non-finite action stops the episode before it is sent (:class:`~forgevla_cli.sim.rollout.ActionError`);
+    a worker failure raises."""
     from forgevla_cli.sim.rollout import Observation, checked_chunk
 
     started = time.perf_counter()
     frames: list[npt.NDArray[np.uint8]] = []
+    dim = policy_state_dim(policy)
     try:
         policy.reset(task, np.random.default_rng(init_state))
         frame = env.reset(task.index, init_state)
         queue: list[npt.NDArray[np.float32]] = []
         length = 0
-        while not frame.success and length < HORIZON:
+        while not frame.success and length < max_steps:
             if keep_frames and CAMERAS[0] in frame.images:
                 frames.append(frame.images[CAMERAS[0]])
             if not queue:
                 if not frame.images:
                     raise WorkerCrashed("libero worker: no frame where the policy needed one")
                 with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused by name below
-                    chunk = policy.act(Observation(length, frame.images, frame.proprio))
+                    chunk = policy.act(Observation(length, frame.images, frame.policy_state(dim)))
                 queue = list(checked_chunk(chunk, 7, length))
             action = queue.pop(0)
             frame = env.step(action, render=keep_frames or not queue)
@@ -306,4 +397,80 @@ def run_policy_episode(
     except WorkerCrashed:
         env.task = None
         raise
-    return LiberoEpisode(task.index, init_state, frame.success, length, time.perf_counter() - started, frames)
+    return LiberoEpisode(
+        task.index, init_state, frame.success, length, time.perf_counter() - started, frames, frame.state
+    )
+
+
+def run_policy_episodes(
+    env: LiberoEnv,
+    episodes: list[tuple[Any, int]],
+    policy: Any,
+    keep_frames: frozenset[int] = frozenset(),
+    max_steps: int = HORIZON,
+) -> list[LiberoEpisode]:
+    """Several episodes ((task, init state) each) of a checkpoint's policy at once, one environment each
+    (slots 0..n-1 of ``env``'s worker), by LeRobot's protocol: each environment needing a chunk at a step
+    gets it from one batched model call (:func:`forgevla_cli.sim.batch.act_many`), then one request
+    steps every environment still running, rendering only those whose chunk is used up (the policy's
+    cameras at its size, as ``env`` was made) and those whose episode is kept for a video
+    (``keep_frames``: positions in ``episodes``). An episode ends at success or ``max_steps``; its outcome
+    does not depend on the episodes beside it (hard resets, a fixed model batch)."""
+    from forgevla_cli.sim.batch import Row, act_many
+    from forgevla_cli.sim.rollout import checked_chunk
+
+    started = time.perf_counter()
+    dim = policy_state_dim(policy)
+    n = len(episodes)
+    frames: dict[int, list[npt.NDArray[np.uint8]]] = {i: [] for i in keep_frames if 0 <= i < n}
+    try:
+        current = {i: env.reset(task.index, k, slot=i) for i, (task, k) in enumerate(episodes)}
+        queue: dict[int, list[npt.NDArray[np.float32]]] = {i: [] for i in range(n)}
+        previous: dict[int, npt.NDArray[np.float32] | None] = dict.fromkeys(range(n))
+        length = dict.fromkeys(range(n), 0)
+        ended: dict[int, float] = {}
+        running = [i for i in range(n) if not current[i].success and max_steps > 0]
+        ended.update({i: time.perf_counter() for i in range(n) if i not in running})
+        while running:
+            need = [i for i in running if not queue[i]]
+            if need:
+                rows = []
+                for i in need:
+                    if not current[i].images:
+                        raise WorkerCrashed("libero worker: no frame where the policy needed one")
+                    state = current[i].policy_state(dim)
+                    rows.append(Row(episodes[i][0].instruction, current[i].images, state, previous[i]))
+                    previous[i] = state
+                with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused by name below
+                    chunks = act_many(policy, rows)
+                for i, chunk in zip(need, chunks, strict=True):
+                    queue[i] = list(checked_chunk(chunk, 7, length[i]))
+            for i in running:
+                if i in frames and CAMERAS[0] in current[i].images:
+                    frames[i].append(current[i].images[CAMERAS[0]])
+            actions = {i: queue[i].pop(0) for i in running}
+            render = {i: i in frames or not queue[i] for i in running}
+            current.update(env.step_many(actions, render))
+            still = []
+            for i in running:
+                length[i] += 1
+                if current[i].success or length[i] >= max_steps:
+                    ended[i] = time.perf_counter()
+                else:
+                    still.append(i)
+            running = still
+    except WorkerCrashed:
+        env.task = None
+        raise
+    return [
+        LiberoEpisode(
+            task.index,
+            k,
+            current[i].success,
+            length[i],
+            ended[i] - started,
+            frames.get(i, []),
+            current[i].state,
+        )
+        for i, (task, k) in enumerate(episodes)
+    ]

@@ -40,3 +40,29 @@ LIBERO_GOAL: tuple[tuple[str, str, str], ...] = (
     ("put_the_wine_bottle_on_the_rack", "put the wine bottle on the rack", "(On wine_bottle_1 wine_rack_1_top_region)"),
 )
 """(name, instruction, BDDL goal) per task, index = position."""
+
+INIT_STATES = 50
+"""Init states per task in LIBERO-Goal's files (checked against the installed benchmark by the tests).
+LeRobot's evaluation runs the first 10 (0-9); the LIBERO paper all 50."""
+
+
+def parse_init_states(spec: str) -> tuple[int, ...]:
+    """``0-9``, ``40-49`` or ``0,3,5`` (parts may mix) -> the init states, in order; a list out of
+    0..INIT_STATES-1, reversed, repeated or not numbers is one :class:`ValueError` naming it."""
+    out: list[int] = []
+    bad = f"bad init-state list {spec!r}: expected e.g. 0-9, 40-49 or 0,3,5 within 0-{INIT_STATES - 1}"
+    for part in str(spec).split(","):
+        part = part.strip()
+        lo_text, dash, hi_text = part.partition("-")
+        if not lo_text.strip().isdigit() or (dash and not hi_text.strip().isdigit()):
+            raise ValueError(bad)
+        lo = int(lo_text)
+        hi = int(hi_text) if dash else lo
+        if hi < lo:
+            raise ValueError(f"{bad} ({part} runs backwards)")
+        if hi >= INIT_STATES:
+            raise ValueError(f"{bad} (a task has init states 0-{INIT_STATES - 1}, not {hi})")
+        out.extend(range(lo, hi + 1))
+    if len(set(out)) != len(out):
+        raise ValueError(f"{bad} (an init state is named twice)")
+    return tuple(out)
