@@ -4,10 +4,12 @@
 
 Writes:
   samples/instructions.txt            the suite's instruction list (one per line, task order)
-  samples/seed/                       the public seed set: an annotated dataset, 3 episodes per task
+  samples/seed/                       the public seed set: an annotated dataset, 1 episode per task
   samples/sites/site-{a,b,c}/logs/    three site archives, each in another log format and each holding
-                                      only 3 of the tasks (the paper's non-i.i.d. split); no instruction
-                                      is written in any log
+                                      only 3 of the tasks (the paper's non-i.i.d. split) but 10 episodes
+                                      of each: the sites together hold 9 times the seed set, as in the
+                                      paper, where the server's public set is small beside the sites'
+                                      data; no instruction is written in any log
   samples/sites/*/labels.json         each episode's true task, for measuring annotation accuracy only
   samples/sites/*/forgevla.toml       a site's settings; samples/server/forgevla.toml the server's
 """
@@ -30,8 +32,8 @@ SITES = {
     "site-b": ("ros2-sqlite3", (3, 4, 5), 12),
     "site-c": ("ros2-mcap", (6, 7, 8), 13),
 }
-EPISODES_PER_SITE = 12
-SEED_EPISODES_PER_TASK = 3
+EPISODES_PER_SITE = 30
+SEED_EPISODES_PER_TASK = 1
 
 
 def _toml_list(values: tuple[str, ...]) -> str:
@@ -62,6 +64,7 @@ rate = 20
 
 
 def main() -> None:
+    """Rebuild every sample from fixed seeds (the episodes are the same bytes on every run)."""
     targets = [HERE / "sites", HERE / "seed", HERE / "server", HERE / "instructions.txt"]
     if any(t.exists() for t in targets):
         if "--force" not in sys.argv:
