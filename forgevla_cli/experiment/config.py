@@ -141,6 +141,9 @@ class ExperimentConfig:
     # the rollouts' starting conditions: each seed its own (per-seed), or the same for every seed (shared:
     # what grids before the per-seed choice did; their folders keep it)
     rollout_seeds: str = "per-seed"
+    # LIBERO: the init states each task's rollouts start from, one per episode (empty: 0, 1, ..., as
+    # LeRobot's evaluation; a tuning grid names the validation states, e.g. 40-49, disjoint from 0-9)
+    init_states: tuple[int, ...] = ()
     policy: dict[str, Any] = field(default_factory=dict)
 
     def rollout_seed(self) -> int:
@@ -280,6 +283,7 @@ TABLES = {
         "tsne_points",
         "workers",
         "rollout_seeds",
+        "init_states",
     ),
     "policy": (),
 }
@@ -474,7 +478,7 @@ def _check_lists(values: dict[str, Any], path: Path) -> None:
 RANGES = {"episodes_per_task": COUNT, "held_out_per_task": COUNT, "tsne_points": COUNT}
 """The counts of the data and the diagnostics that no other check bounds."""
 
-ITEM_TYPES = {"tasks": int, "seeds": int, "methods": str, "fedprox_mu": float, "ks": int}
+ITEM_TYPES = {"tasks": int, "seeds": int, "methods": str, "fedprox_mu": float, "ks": int, "init_states": int}
 KIND_NAMES = {int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
 
 
@@ -548,6 +552,15 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
         )
     if "fedavg-ratio" in cfg.methods and "forgevla" not in cfg.methods:
         raise UsageError(f"{path}: fedavg-ratio takes forgevla's measured norm ratio: run forgevla too")
+    if cfg.init_states:
+        from forgevla_cli.jobs.evaluate import EvalOptions, check_options
+
+        try:
+            check_options(
+                EvalOptions(cfg.suite, (), cfg.eval_episodes_per_task, 0, cfg.ks, init_states=cfg.init_states)
+            )
+        except UsageError as err:
+            raise UsageError(f"{path}: [evaluate] {err}") from err
     if cfg.rollout_seeds not in ROLLOUT_SEEDS:
         raise UsageError(f"{path}: rollout_seeds = {cfg.rollout_seeds!r}: one of {', '.join(ROLLOUT_SEEDS)}")
     if not 0 < cfg.seed_fraction < 1:

@@ -572,7 +572,14 @@ class Experiment:
         if out.exists():
             return dict(json.loads(out.read_text()))
         cfg = self.cfg
-        options = EvalOptions(cfg.suite, tuple(task_list(cfg)), cfg.eval_episodes_per_task, cfg.rollout_seed(), cfg.ks)
+        options = EvalOptions(
+            cfg.suite,
+            tuple(task_list(cfg)),
+            cfg.eval_episodes_per_task,
+            cfg.rollout_seed(),
+            cfg.ks,
+            init_states=cfg.init_states or None,
+        )
         ev = evaluate(str(checkpoint), options, cfg.workers)
         atomic_write_json(out, ev)
         return ev

@@ -128,3 +128,29 @@ def test_control_names_are_checked(tmp_path: Path) -> None:
     config.write_text(GRID.replace("workers = 1", 'workers = 1\nrollout_seeds = "fixed"'))
     code, _, err = run("experiment", config, "--out", tmp_path / "x")
     assert code == 2 and "rollout_seeds = 'fixed': one of per-seed, shared" in err
+
+
+def test_init_states_of_a_libero_grid(tmp_path: Path) -> None:
+    """``[evaluate] init_states`` names the LIBERO init states each task's rollouts start from (a tuning
+    grid's validation states, disjoint from the reported ones); elsewhere, or misfit, one clear line."""
+    from forgevla_cli.errors import UsageError
+    from forgevla_cli.experiment.config import load_experiment
+
+    config = tmp_path / "libero.toml"
+    base = 'suite = "libero-goal"\n[evaluate]\nepisodes_per_task = 10\nks = [1]\n'
+    config.write_text(base + "init_states = [40, 41, 42, 43, 44, 45, 46, 47, 48, 49]\n")
+    assert load_experiment(config).init_states == tuple(range(40, 50))
+    config.write_text(base)
+    assert load_experiment(config).init_states == ()
+    for states, message in (
+        ("[40, 41]", "2 init states for 10 episodes per task"),
+        ("[0, 1, 2, 3, 4, 5, 6, 7, 8, 50]", "each in 0-49"),
+        ("[0, 0, 2, 3, 4, 5, 6, 7, 8, 9]", "named twice"),
+        ('"40-49"', "init_states = '40-49' should be a list, each an integer"),
+    ):
+        config.write_text(base + f"init_states = {states}\n")
+        with pytest.raises(UsageError, match=message):
+            load_experiment(config)
+    config.write_text(GRID.replace("workers = 1", "workers = 1\ninit_states = [0]"))
+    with pytest.raises(UsageError, match="init states are LIBERO's"):
+        load_experiment(config)
