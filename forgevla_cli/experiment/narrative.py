@@ -74,8 +74,10 @@ LIBERO_PREFACE = (
     "also depart from LeRobot's LIBERO protocol: soft resets (the simulation is reused between rollouts, where "
     "LeRobot rebuilds it), a 16-D proprioceptive state, frames rendered at 128 x 128 and seen by the policy at "
     "64 x 64, and design choices (the policy's inputs, the schedule) made on the very init states 0-9 the "
-    "rollouts report. A protocol-conformant grid on 3 seeds is pending (no grid file yet); until it runs, "
-    "read these rows as the compact policy's learnability on LIBERO-Goal, not as the paper's benchmark."
+    "rollouts report. The committed grids ran before evaluation followed LeRobot's protocol (hard resets, its "
+    "8-D state, init states by list); the protocol-conformant grids are `libero-goal-tune` (settings chosen on "
+    "init states 40-49) and `libero-goal-claims` (3 seeds, reported on 0-9), below; until they run, read "
+    "these rows as the compact policy's learnability on LIBERO-Goal, not as the paper's benchmark."
 )
 PAPER_SETTING = (
     "The paper's column is its Tables 2 and 5 in another setting: 50 rollouts per task, a 3.9 B-parameter "
