@@ -26,7 +26,7 @@ episode runs to ``--steps``.
 
     python pipelines/bench/sim.py [--episodes 100] [--eval-episodes 300] [--repeats 2]
     python pipelines/bench/sim.py --suite libero-goal [--steps 300] [--repeats 3]
-    python pipelines/bench/sim.py --suite libero-goal --protocol [--episodes 8] [--steps 300] [--envs 4]
+    python pipelines/bench/sim.py --suite libero-goal --protocol [--episodes 4] [--steps 300] [--envs 2] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -146,30 +146,51 @@ def load() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
-def floor_run(recorded: str) -> None:
+def floor_run(recorded: str, raw_resets: int = 0) -> None:
     """In the LIBERO venv: the recorded episodes' simulator work alone (the worker's Session in-process):
     per episode a hard reset to its init state and the settle steps, then its actions, rendering where
-    the rollout rendered. Prints one JSON line: seconds (from before the environment is built) and steps."""
+    the rollout rendered. With ``raw_resets``, first that many of LIBERO's own hard resets (its
+    OffScreenRenderEnv unpatched: a new render context and a compile each time). Prints one JSON line."""
     import json
 
     from forgevla_cli.sim.libero.worker import Session
 
     data = np.load(recorded)
     meta = json.loads(str(data["meta"]))
+    raw: list[float] = []
+    if raw_resets:
+        from libero.libero import benchmark
+        from libero.libero.envs import OffScreenRenderEnv
+
+        b = benchmark.get_benchmark_dict()["libero_goal"]()
+        env = OffScreenRenderEnv(bddl_file_name=b.get_task_bddl_file_path(meta["task"]), camera_heights=meta["size"],
+                                 camera_widths=meta["size"], camera_names=meta["cameras"], control_freq=20,
+                                 hard_reset=True)  # fmt: skip
+        init = b.get_task_init_states(meta["task"])
+        for k in range(raw_resets):
+            t = time.perf_counter()
+            env.seed(k)
+            env.reset()
+            env.set_init_state(init[k])
+            raw.append(time.perf_counter() - t)
+        env.close()
     s = Session()
     t0 = time.perf_counter()
     s.make({"task": meta["task"], "camera_size": meta["size"], "cameras": meta["cameras"], "hard_reset": True}, {})
-    steps = 0
+    steps, resets = 0, 0.0
     for e, k in enumerate(meta["init_states"]):
+        t = time.perf_counter()
         s.reset({"init_state": k}, {})
+        resets += time.perf_counter() - t
         actions, render = data[f"actions_{e}"], data[f"render_{e}"]
         for a, r in zip(actions, render, strict=True):
             s.step({"render": bool(r)}, {"action": a})
         steps += len(actions)
-    print(json.dumps({"seconds": time.perf_counter() - t0, "steps": steps}))
+    seconds = time.perf_counter() - t0
+    print(json.dumps({"seconds": seconds, "steps": steps, "reset_seconds": resets, "raw_resets": raw}))
 
 
-def protocol_bench(episodes: int, steps: int, envs: int, task: int = 7) -> None:
+def protocol_bench(episodes: int, steps: int, envs: int, repeats: int, task: int = 7) -> None:
     """A checkpoint's LIBERO evaluation (the job, as `forgevla evaluate` runs it) against its floor."""
     import json
     import subprocess
@@ -234,37 +255,58 @@ def protocol_bench(episodes: int, steps: int, envs: int, task: int = 7) -> None:
         meta = {"task": task, "size": 64, "cameras": list(CAMERAS), "init_states": list(states)}
         np.savez(floor_file, meta=json.dumps(meta), **arrays)  # type: ignore[arg-type]
         renders = int(sum(rend))  # type: ignore[arg-type]
+        floors: list[dict[str, object]] = []
 
-        def floor() -> tuple[float, str]:
+        def floor(raw: int = 0) -> tuple[float, int, str]:
             before = load()
-            out = subprocess.run([str(libero_python()), __file__, "--floor", str(floor_file)], env=worker_env(),
-                                 capture_output=True, text=True, check=True).stdout  # fmt: skip
-            return float(json.loads(out.strip().splitlines()[-1])["seconds"]), f"{before} -> {load()}"
+            out = subprocess.run([str(libero_python()), __file__, "--floor", str(floor_file), str(raw)],
+                                 env=worker_env(), capture_output=True, text=True, check=True).stdout  # fmt: skip
+            floors.append(json.loads(out.strip().splitlines()[-1]))
+            return float(floors[-1]["seconds"]), n1, f"{before} -> {load()}"  # type: ignore[arg-type]
 
-        tf, lf = floor()
-        tk, nk, lk = ours(envs, 1)
-        t2, n2, l2 = ours(envs, 2)
-        tf2, lf2 = floor()
-    per = 1000.0 / (n1 or 1)
-    print(f"\n{n1} steps, {renders} renders of both cameras (64 x 64), {episodes} hard resets\n")
-    print("| what | wall s | ms per step | s per episode | vs floor | load (1, 5, 15 min) before -> after |")
-    print("|---|---|---|---|---|---|")
-    print(f"| floor: resets + physics + those renders, LIBERO venv in-process | {tf:.1f} | {tf * per:.0f} | "
-          f"{tf / episodes:.1f} | 1.00 | {lf} |")  # fmt: skip
-    print(f"| floor, again (after the runs below) | {tf2:.1f} | {tf2 * per:.0f} | {tf2 / episodes:.1f} | "
-          f"{tf / tf2:.2f} | {lf2} |")  # fmt: skip
-    fl = min(tf, tf2)
-    for label, t, n, ld in (("evaluate -j1, 1 env per worker", t1, n1, l1),
-                            (f"evaluate -j1, {envs} envs per worker", tk, nk, lk),
-                            (f"evaluate -j2, {envs} envs per worker", t2, n2, l2)):  # fmt: skip
-        print(f"| {label} | {t:.1f} | {t * 1000 / (n or 1):.0f} | {t / episodes:.1f} | {fl / t:.2f} x floor | {ld} |")
-    print(f"\n-j2 against -j1 ({envs} envs per worker): {tk / t2:.2f} x; best floor / -j1 1 env: {fl / t1:.2f} x; "
-          f"/ -j1 {envs} envs: {fl / tk:.2f} x")  # fmt: skip
+        # back-to-back runs, repeated: each ratio is one pair's (the machine's load moves between pairs)
+        rows: dict[str, list[tuple[float, int, str]]] = defaultdict(list)
+        for r in range(repeats):
+            rows["floor"].append(floor(raw=3 if r == 0 else 0))
+            rows["one"].append(ours(1, 1))
+            rows["side"].append(ours(envs, 1))
+            rows["two"].append(ours(envs, 2))
+    del t1, l1
+    labels = {
+        "floor": "floor: hard resets + physics + those renders, LIBERO venv in-process",
+        "one": "evaluate -j1, 1 env per worker",
+        "side": f"evaluate -j1, {envs} envs per worker",
+        "two": f"evaluate -j2, {envs} envs per worker",
+    }
+    print(f"\nper run: {n1} steps, {renders} renders of both cameras (64 x 64), {episodes} hard resets; "
+          f"{repeats} rounds of back-to-back runs\n")  # fmt: skip
+    print("| what | wall s (each round) | ms per step (median) | s per episode (median) | load before -> after |")
+    print("|---|---|---|---|---|")
+    for key, label in labels.items():
+        ts = [t for t, _, _ in rows[key]]
+        m = statistics.median(ts)
+        loads = "; ".join(ld for _, _, ld in rows[key])
+        print(f"| {label} | {', '.join(f'{t:.1f}' for t in ts)} | {m * 1000 / n1:.0f} | {m / episodes:.1f} | {loads} |")
+
+    def pairs(a: str, b: str) -> str:
+        rs = [x[0] / y[0] for x, y in zip(rows[a], rows[b], strict=True)]
+        return f"{statistics.median(rs):.2f} ({min(rs):.2f}-{max(rs):.2f})"
+
+    print(f"\nfloor / evaluate, 1 env per worker: {pairs('floor', 'one')}; {envs} envs per worker: "
+          f"{pairs('floor', 'side')}; -j2 speed-up over -j1 ({envs} envs per worker): {pairs('side', 'two')} "
+          "(medians of the rounds, range)")  # fmt: skip
+    resets = [float(f["reset_seconds"]) / episodes for f in floors]  # type: ignore[arg-type]
+    raw = ", ".join(f"{float(r):.2f}" for r in floors[0]["raw_resets"])  # type: ignore[attr-defined]
+    ours_resets = ", ".join(f"{r:.2f}" for r in resets)
+    print(
+        f"hard reset + init state + 10 settle steps, per episode (floor runs): {ours_resets} s; "
+        f"LIBERO's own hard reset + init state, unpatched: {raw} s"
+    )
 
 
 def main() -> None:
     if sys.argv[1:2] == ["--floor"]:
-        floor_run(sys.argv[2])
+        floor_run(sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 0)
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100)
@@ -276,7 +318,7 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=4, help="libero-goal --protocol: environments per worker")
     args = ap.parse_args()
     if args.suite == "libero-goal" and args.protocol:
-        protocol_bench(args.episodes, args.steps, args.envs)
+        protocol_bench(args.episodes, args.steps, args.envs, args.repeats)
         return
     if args.suite == "libero-goal":
         libero_bench(args.steps, args.repeats)

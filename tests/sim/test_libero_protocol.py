@@ -64,7 +64,9 @@ def test_state_layouts(tmp_path: Path) -> None:
 def test_same_episodes_side_by_side_and_across_workers(tmp_path: Path) -> None:
     """Hard resets and a fixed model batch: each episode depends on its init state alone, not on the
     episodes in the environments beside it or on the worker that ran it (an untrained policy moves the
-    arm, so the final states tell the episodes apart)."""
+    arm, so the final states tell the episodes apart). Under -j2 episode 41 is its worker's first (a render
+    context and a model made afresh); under -j1 it follows episode 40 (the pooled context, the cached
+    model): its actions come from the frames, so equal final states say the frames were equal too."""
     ckpt = str(untrained_checkpoint(tmp_path / "c.pt", 8))
     states = (40, 41)
 
