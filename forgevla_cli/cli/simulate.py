@@ -15,7 +15,7 @@ from forgevla_cli.cli.options import (
     render_quality_option,
     workers_option,
 )
-from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK
+from forgevla_cli.errors import EXIT_FAILURE, EXIT_OK, UsageError
 from forgevla_cli.jobs.simulate import EpisodeOutcome, SimulateOptions, simulate
 from forgevla_cli.sim.record import FORMATS
 from forgevla_cli.sim.suites import get_suite
@@ -56,6 +56,12 @@ Re-running resumes: episodes already written are kept.
     show_default=True,
     help="image+object-state also logs the privileged object positions (a simulation-only aid).",
 )
+@click.option(
+    "--state",
+    metavar="LAYOUT",
+    help="The robot state an --annotated dataset holds: a layout of the suite (libero-goal: lerobot, the 8-D "
+    "state of LeRobot's LIBERO datasets, or proprio, 16-D joints and eef pose) [default: the suite's first].",
+)
 @click.option("--seed", type=SEED_TYPE, default=0, show_default=True, help="Seeds every episode reproducibly.")
 @render_quality_option
 @click.option(
@@ -75,6 +81,7 @@ def simulate_command(
     fmt: str,
     annotated: bool,
     obs: str,
+    state: str | None,
     seed: int,
     render_quality: str,
     noise: float,
@@ -83,6 +90,10 @@ def simulate_command(
 ) -> None:
     """Roll out the scripted experts of a suite and record each episode as a robot log."""
     chosen = get_suite(suite).select(tasks)
+    if state is not None:
+        if not annotated:
+            raise UsageError("--state is the layout of an --annotated dataset (logs hold every layout)")
+        get_suite(suite).state_topics(state)  # an unknown layout: one line naming the suite's
     options = SimulateOptions(
         suite=suite,
         tasks=tuple(t.index for t in chosen),
@@ -94,6 +105,7 @@ def simulate_command(
         annotated=annotated,
         object_state=obs == "image+object-state",
         render_quality=render_quality,
+        state=state,
     )
     failed = []
     with progress("simulate", "episodes") as bar:

@@ -91,6 +91,9 @@ class ExperimentConfig:
     episodes_per_task: int = 20
     seed_fraction: float = 0.1
     held_out_per_task: int = 2
+    # the robot state the datasets hold and the policy reads: a layout of the suite ("": its default;
+    # libero-goal: "lerobot", LeRobot's 8-D state, or "proprio", 16-D joints and eef pose)
+    state: str = ""
     # the clients' labels: the simulator's, or `forgevla annotate` with a classifier trained on the seed set
     labels: str = "simulator"
     min_confidence: float = 0.5  # annotate --min-confidence: episodes below it are rejected, as a site would
@@ -221,7 +224,7 @@ class ExperimentConfig:
 
 ROLLOUT_SEEDS = ("per-seed", "shared")
 """Each seed's rollouts from its own starting conditions, or every seed's from the same ones."""
-LEGACY = {"rollout_seeds": "shared"}
+LEGACY = {"rollout_seeds": "shared", "state": "proprio"}
 """What a run folder written before a key existed did (its config.json lacks the key)."""
 
 LABELS = ("simulator", "classifier")
@@ -245,6 +248,7 @@ TABLES = {
         "episodes_per_task",
         "seed_fraction",
         "held_out_per_task",
+        "state",
         "labels",
         "min_confidence",
         "classifier_epochs",
@@ -552,6 +556,8 @@ def check(cfg: ExperimentConfig, path: Path) -> None:
         )
     if "fedavg-ratio" in cfg.methods and "forgevla" not in cfg.methods:
         raise UsageError(f"{path}: fedavg-ratio takes forgevla's measured norm ratio: run forgevla too")
+    if cfg.state and cfg.state not in suite.state_names:
+        raise UsageError(f"{path}: state = {cfg.state!r}: {suite.name} logs {', '.join(suite.state_names)}")
     if cfg.init_states:
         from forgevla_cli.jobs.evaluate import EvalOptions, check_options
 
@@ -598,6 +604,14 @@ def task_list(cfg: ExperimentConfig) -> list[int]:
     from forgevla_cli.sim.suites import get_suite
 
     return list(cfg.tasks) if cfg.tasks else [t.index for t in get_suite(cfg.suite).tasks]
+
+
+def state_layout(cfg: ExperimentConfig | dict[str, Any]) -> str:
+    """The state layout a config's data holds, by name ("" resolved to its suite's default)."""
+    from forgevla_cli.sim.suites import get_suite
+
+    values = cfg if isinstance(cfg, dict) else {"suite": cfg.suite, "state": cfg.state}
+    return str(values.get("state") or get_suite(str(values["suite"])).state_names[0])
 
 
 def seed_episodes(cfg: ExperimentConfig) -> int:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import UsageError
-from forgevla_cli.experiment.config import LEGACY, ExperimentConfig, Method, seed_episodes, task_list
+from forgevla_cli.experiment.config import LEGACY, ExperimentConfig, Method, seed_episodes, state_layout, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
 from forgevla_cli.experiment.runlog import round_seconds, started
 from forgevla_cli.federated.checkpoint import checkpoint_path
@@ -65,6 +65,9 @@ def check_folder_config(out: Path, cfg: ExperimentConfig) -> None:
         return
     defaults = json.loads(json.dumps(asdict(ExperimentConfig(suite=cfg.suite))))
     theirs = {**{k: v for k, v in defaults.items() if k != "suite"}, **LEGACY, **json.loads(path.read_text())}
+    # the state by the layout it names: "" (the suite's default) and the default's name are one choice
+    theirs["state"] = state_layout({**theirs, "suite": cfg.suite})
+    mine = {**mine, "state": state_layout(cfg)}
     if {k: v for k, v in theirs.items() if k not in RESULT_NEUTRAL} != {
         k: v for k, v in mine.items() if k not in RESULT_NEUTRAL
     }:
@@ -187,7 +190,10 @@ class Experiment:
                 continue
             self.log(f"simulate {name}: {len(seq)} expert episodes of tasks {sorted(set(seq))}")
             report = simulate(
-                SimulateOptions(cfg.suite, seq, len(seq), folder, seed=seeds[name], annotated=True), cfg.workers
+                SimulateOptions(
+                    cfg.suite, seq, len(seq), folder, seed=seeds[name], annotated=True, state=cfg.state or None
+                ),
+                cfg.workers,
             ).to_dict()
             if report["episodes_failed"]:
                 raise UsageError(simulate_failure(folder, report))

@@ -34,6 +34,7 @@ class SimulateOptions:
     annotated: bool = False
     object_state: bool = False
     render_quality: str = "fast"
+    state: str | None = None  # the state layout of an annotated dataset (None: the suite's default)
 
 
 @dataclass
@@ -69,8 +70,9 @@ class SimulateReport:
         }
 
 
-def sim_ingest_options(suite_name: str) -> ExtractOptions:
-    """How forgevla's simulated logs map onto episodes: every control step a sample."""
+def sim_ingest_options(suite_name: str, state: str | None = None) -> ExtractOptions:
+    """How forgevla's simulated logs map onto episodes: every control step a sample, the state of the
+    layout ``state`` (None: the suite's default; LIBERO's is LeRobot's 8-D state)."""
     from forgevla_cli.sim.record import TOPICS, camera_topic
     from forgevla_cli.sim.suites import get_suite
 
@@ -79,7 +81,7 @@ def sim_ingest_options(suite_name: str) -> ExtractOptions:
     return ExtractOptions(
         cameras=(f"{camera_topic(suite)}:{suite.camera}", *extra),
         actions=(TOPICS["action"],),
-        states=(f"{TOPICS['joints']}:position", TOPICS["eef"]),
+        states=suite.state_topics(state),
         rate=float(suite.control_hz),
     )
 
@@ -183,7 +185,7 @@ def _episode(options: SimulateOptions, index: int, task_index: int, seed: int, s
         shutil.rmtree(tmp, ignore_errors=True)
         write_episode(tmp, fmt, suite, result)
         try:
-            extracted = extract(LogFile(tmp, "ros2-mcap"), sim_ingest_options(options.suite))
+            extracted = extract(LogFile(tmp, "ros2-mcap"), sim_ingest_options(options.suite, options.state))
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         staged = []
@@ -253,7 +255,7 @@ def simulate(
 
         fingerprint = {
             "simulate": {"suite": suite.name, "noise": options.noise},
-            **sim_ingest_options(suite.name).fingerprint(),
+            **sim_ingest_options(suite.name, options.state).fingerprint(),
         }
         with DatasetWriter(options.out, fingerprint) as writer:
             todo = [(k, t, s) for k, t, s in episodes if not writer.has_source(_source_key(options, k, t, s))]

@@ -154,3 +154,38 @@ def test_init_states_of_a_libero_grid(tmp_path: Path) -> None:
     config.write_text(GRID.replace("workers = 1", "workers = 1\ninit_states = [0]"))
     with pytest.raises(UsageError, match="init states are LIBERO's"):
         load_experiment(config)
+
+
+def test_state_layout_of_a_grid(tmp_path: Path) -> None:
+    """``[data] state`` picks the robot state of a suite's datasets (LIBERO: LeRobot's 8-D by default, the
+    16-D proprioception as an option); a folder written before the key existed ran the 16-D one, so it
+    resumes under ``state = "proprio"`` and refuses the new default."""
+    from forgevla_cli.errors import UsageError
+    from forgevla_cli.experiment.config import load_experiment, state_layout
+    from forgevla_cli.experiment.runner import check_folder_config
+
+    config = tmp_path / "libero.toml"
+    config.write_text('suite = "libero-goal"\n')
+    assert state_layout(load_experiment(config)) == "lerobot"
+    config.write_text('suite = "libero-goal"\n[data]\nstate = "joints"\n')
+    with pytest.raises(UsageError, match="state = 'joints': libero-goal logs lerobot, proprio"):
+        load_experiment(config)
+    config.write_text('suite = "libero-goal"\n[data]\nstate = "proprio"\n')
+    old = load_experiment(config)
+    folder = tmp_path / "old"
+    check_folder_config(folder, old)
+    record = json.loads((folder / "config.json").read_text())
+    del record["state"], record["rollout_seeds"]  # keys an older forgevla did not write
+    (folder / "config.json").write_text(json.dumps({**record, "rollout_seeds": "per-seed"}))
+    check_folder_config(folder, old)  # resumes: it ran the 16-D state
+    config.write_text('suite = "libero-goal"\n')
+    with pytest.raises(UsageError, match=r"another config \(state\)"):
+        check_folder_config(folder, load_experiment(config))
+
+
+def test_simulated_datasets_hold_the_chosen_state() -> None:
+    from forgevla_cli.jobs.simulate import sim_ingest_options
+
+    assert sim_ingest_options("libero-goal").states == ("/eef_state",)
+    assert sim_ingest_options("libero-goal", "proprio").states == ("/joint_states:position", "/eef_pose")
+    assert sim_ingest_options("tabletop-reach").states == ("/joint_states:position", "/eef_pose")
