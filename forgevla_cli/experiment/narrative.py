@@ -466,7 +466,8 @@ def _state(grid: Grid) -> str:
         return "started, no row finished yet" if grid.started else "not run yet"
     seeds = ", ".join(map(str, grid.summary["seeds"]))
     if grid.summary.get("partial"):
-        return f"still running (seeds {seeds} hold finished rows)"
+        one = len(grid.summary["seeds"]) == 1
+        return f"still running (seed{'' if one else 's'} {seeds} hold{'s' if one else ''} finished rows)"
     return f"reported on seeds {seeds}"
 
 
