@@ -178,7 +178,8 @@ def _step(
     if refine is not None:
         before = result["params"]
         refine(result, report)
-        report["server_refine"].update(seed_step_norms(checkpoint, before, result, report.get("fedavg_norm")))
+        if "server_refine" in report:  # the seed step's own report (a refine of another kind may not write one)
+            report["server_refine"].update(seed_step_norms(checkpoint, before, result, report.get("fedavg_norm")))
     rejected = gathered.rejected + screened + unread
     report.update(
         {
