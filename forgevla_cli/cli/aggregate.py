@@ -160,8 +160,8 @@ def aggregate_command(
     if seed_set is not None and server_epochs:
         from forgevla_cli.jobs.aggregate import REFINE_STATE, seed_set_refine
 
-        target = out or next_checkpoint_path(path, int(ckpt["round"]))
-        refine = seed_set_refine(seed_set, server_epochs, target.parent / REFINE_STATE, int(ckpt["round"]))
+        target = out or next_checkpoint_path(path, ckpt.round)
+        refine = seed_set_refine(seed_set, server_epochs, target.parent / REFINE_STATE, ckpt.round)
 
     def listed(rejected: list[tuple[str, str]]) -> None:
         for _, reason in rejected:
@@ -193,7 +193,7 @@ def aggregate_command(
             f"round {report['round']} ({options.strategy}, server {options.server_opt}, {len(report['clients'])} "
             f"updates): |fedavg| {report['fedavg_norm']:.4g}, |step| {report['server_step_norm']:.4g}, mean cosine "
             f"{_maybe(report['mean_pairwise_cosine'])}; bank rows refreshed "
-            f"{len(report['bank_refreshed'])}/{len(ckpt['instructions'])} -> {done.path}"
+            f"{len(report['bank_refreshed'])}/{len(ckpt.instructions)} -> {done.path}"
         )
         if "server_refine" in report:
             r = report["server_refine"]

@@ -164,24 +164,24 @@ def init_command(
         "out": str(out),
         "round": 0,
         "instructions": len(names),
-        "trainable_tensors": len(ckpt["trainable"]),
-        "trainable_parameters": int(sum(ckpt["params"][n].numel() for n in ckpt["trainable"])),
-        "bank": list(ckpt["bank"].shape),
+        "trainable_tensors": len(ckpt.trainable),
+        "trainable_parameters": int(sum(t.numel() for t in ckpt.trainable_params().values())),
+        "bank": list(ckpt.bank.shape),
         "bank_source": "random" if random_bank else "seed set",
-        "classifier_sha256": ckpt["classifier_sha256"],
-        "pretrain": ckpt.get("pretrain"),
+        "classifier_sha256": ckpt.classifier_sha256,
+        "pretrain": ckpt.pretrain,
     }
     if as_json:
         echo_json(summary)
         return
     if not clf:
         info("note: no classifier given; classifier_sha256 stays empty")
-    if summary["pretrain"]:
-        p = summary["pretrain"]
+    if ckpt.pretrain:
+        p = ckpt.pretrain
         info(
             f"warm start on the seed set: {p['epochs']} epochs, {int(p['steps'])} steps, task loss {p['task_loss']:.4f}"
         )
     info(
         f"round 0: {summary['trainable_parameters']:,} trainable parameters in {summary['trainable_tensors']} tensors, "
-        f"bank {summary['bank'][0]} x {summary['bank'][1]} from the {summary['bank_source']} -> {out}"
+        f"bank {ckpt.bank.shape[0]} x {ckpt.bank.shape[1]} from the {summary['bank_source']} -> {out}"
     )

@@ -123,7 +123,6 @@ def local_round_command(
     """
     import torch
 
-    from forgevla_cli.federated.checkpoint import federation_origin
     from forgevla_cli.federated.update import save_update
     from forgevla_cli.jobs.checkpoints import global_checkpoint
     from forgevla_cli.jobs.local_round import load_carried, local_round, save_carried, update_path
@@ -137,13 +136,11 @@ def local_round_command(
         client if client is not None else load_config().get("federation", "client") or socket.gethostname(),
         "--client" if client is not None else "client id (from [federation] client or the host name)",
     )
-    out = update_path(out, int(ckpt["round"]), site)
+    out = update_path(out, ckpt.round, site)
     if out.exists() and skip_existing and not force:
-        info(f"{out}: exists; round {ckpt['round']} of {site} is done")
+        info(f"{out}: exists; round {ckpt.round} of {site} is done")
         if as_json:
-            echo_json(
-                {"out": str(out), "global": str(path), "round": int(ckpt["round"]), "client": site, "skipped": True}
-            )
+            echo_json({"out": str(out), "global": str(path), "round": ckpt.round, "client": site, "skipped": True})
         return
     if out.exists() and not force:
         raise UsageError(f"{out}: exists; use --force to replace it")
@@ -151,13 +148,13 @@ def local_round_command(
     settings = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr_encoder": lr_encoder,
                 "lr_decoder": lr_decoder, "warmup_steps": warmup_steps, "alpha_cp": alpha_cp, "tau": tau,
                 "prox_mu": prox_mu, "seed": seed, "schedule": lr_schedule, "round_decay": round_decay}  # fmt: skip
-    options = round_options(settings, ckpt)
+    options = round_options(settings, ckpt.config)
     carried = None
     if optimizer_state is not None:
-        carried = load_carried(optimizer_state, int(ckpt["round"]), site, federation_origin(ckpt, sha))
+        carried = load_carried(optimizer_state, ckpt.round, site, ckpt.federation_origin(sha))
     model = policy_from_checkpoint(ckpt)
     data = site_data(ckpt, triplets, model)
-    info(f"round {ckpt['round']} from {path}: {data.episodes} episodes, {len(data)} samples, client {site}")
+    info(f"round {ckpt.round} from {path}: {data.episodes} episodes, {len(data)} samples, client {site}")
     with progress("local round", "steps") as bar:
         bar.start(steps_for(len(data), options))
 
@@ -168,7 +165,7 @@ def local_round_command(
     if carried is not None and optimizer_state is not None:
         for note in carried.notes():
             info(f"note: {optimizer_state}: {note}")
-        save_carried(optimizer_state, carried, int(ckpt["round"]))
+        save_carried(optimizer_state, carried, ckpt.round)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_update(out, update, force=force)
     m = update["metrics"]

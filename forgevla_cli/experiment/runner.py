@@ -19,7 +19,7 @@ from forgevla_cli.errors import UsageError
 from forgevla_cli.experiment.config import LEGACY, ExperimentConfig, Method, seed_episodes, state_layout, task_list
 from forgevla_cli.experiment.partition import client_plan, task_sequence
 from forgevla_cli.experiment.runlog import round_seconds, started
-from forgevla_cli.federated.checkpoint import checkpoint_path
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint, checkpoint_path
 from forgevla_cli.fsutil import FolderBusy, atomic_write_json, folder_lock
 
 LOCK = ".forgevla-experiment.lock"
@@ -312,18 +312,17 @@ class Experiment:
             }
         )
 
-    def carried(self, folder: Path, client: str, r: int, ckpt: dict[str, Any], sha: str) -> Any:
+    def carried(self, folder: Path, client: str, r: int, ckpt: GlobalCheckpoint, sha: str) -> Any:
         """A site's optimiser state for round ``r`` (``carry_optimizer``) of the federation of ``ckpt``
         (of sha256 ``sha``), from its file (so that a resumed run continues it exactly); None when the
         config does not carry it."""
-        from forgevla_cli.federated.checkpoint import federation_origin
         from forgevla_cli.jobs.local_round import load_carried
 
         if not self.cfg.carry_optimizer:
             return None
-        return load_carried(folder / "sites" / f"{client}.optimizer.pt", r, client, federation_origin(ckpt, sha))
+        return load_carried(folder / "sites" / f"{client}.optimizer.pt", r, client, ckpt.federation_origin(sha))
 
-    def data(self, name: str, ckpt: dict[str, Any]) -> Any:
+    def data(self, name: str, ckpt: GlobalCheckpoint) -> Any:
         """A dataset's samples, decoded once per run (every method starts from the same normalisation)."""
         from forgevla_cli.models.policy import policy_from_checkpoint
         from forgevla_cli.training.policy import site_data
@@ -507,7 +506,6 @@ class Experiment:
     def central_round(self, method: Method, folder: Path, r: int) -> None:
         from forgevla_cli.federated.checkpoint import (
             checkpoint_sha256,
-            lineage,
             load_checkpoint,
             next_checkpoint_path,
             publish_checkpoint,
@@ -529,12 +527,12 @@ class Experiment:
         model = policy_from_checkpoint(ckpt)
         options = for_round(self._options(method, self.cfg.seed * 100_000 + 1000 * r, r), r)
         carried = self.carried(folder, "all", r, ckpt, sha)  # the same recipe as the sites'
-        metrics, _ = train_round(model, data, list(ckpt["instructions"]), ckpt["bank"], options, None, carried)
+        metrics, _ = train_round(model, data, list(ckpt.instructions), ckpt.bank, options, None, carried)
         if carried is not None:
             save_carried(folder / "sites" / "all.optimizer.pt", carried, r)
             for note in carried.notes():
                 self.log(f"{method.name} round {r + 1}: note: the optimiser state: {note}")
-        result = {**ckpt, "round": r + 1, "params": stored_params(model), **lineage(ckpt, sha)}
+        result = ckpt.next_round(sha, params=stored_params(model))
         target = next_checkpoint_path(path, r)
         report = {
             "round": r + 1,
@@ -604,7 +602,7 @@ class Experiment:
         if cfg.labels == "classifier":  # the data this row trained on: what the classifier labelled
             result["annotation"] = json.loads((self.base / "annotation.json").read_text())
         held = self.data("held-out", ckpt)
-        result["action_error"] = action_error(model, held, list(ckpt["instructions"]))
+        result["action_error"] = action_error(model, held, list(ckpt.instructions))
         result["rounds"] = [
             _round_row(r, json.loads(checkpoint_path(folder / "global", r).with_suffix(".json").read_text()))
             for r in range(1, self.final_round(method) + 1)
@@ -660,7 +658,7 @@ class Experiment:
                 "client": name,
                 "tasks": own,
                 "checkpoint": str(final.relative_to(self.out)),
-                "action_error": action_error(model, self.data("held-out", ckpt), list(ckpt["instructions"])),
+                "action_error": action_error(model, self.data("held-out", ckpt), list(ckpt.instructions)),
             }
             if cfg.rollouts:
                 self.log(f"{method.name} {name}: rollouts, {cfg.eval_episodes_per_task} per task")

@@ -19,7 +19,7 @@ import torch
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated import algebra
-from forgevla_cli.federated.checkpoint import lineage
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint
 from forgevla_cli.federated.memory import release_pages, return_freed_memory
 from forgevla_cli.federated.options import STRATEGIES, AggregateOptions, server_opt_config
 from forgevla_cli.federated.server_opt import ServerOptimizer
@@ -156,8 +156,8 @@ def _coefficients(
 
 
 def aggregate(
-    checkpoint: dict[str, Any], base_sha256: str, updates: list[ValidUpdate], options: AggregateOptions
-) -> tuple[dict[str, Any], dict[str, Any], list[tuple[str, str]]]:
+    checkpoint: GlobalCheckpoint, base_sha256: str, updates: list[ValidUpdate], options: AggregateOptions
+) -> tuple[GlobalCheckpoint, dict[str, Any], list[tuple[str, str]]]:
     """The next global checkpoint, the report, and the updates the value checks rejected (left out).
 
     Raises :class:`NothingValid` when no update is left."""
@@ -165,8 +165,8 @@ def aggregate(
         raise UsageError(f"unknown strategy {options.strategy!r} (known: {', '.join(STRATEGIES)})")
     if not updates:
         raise UsageError("no valid update to aggregate")
-    names = list(checkpoint["trainable"])
-    params = checkpoint["params"]
+    names = list(checkpoint.trainable)
+    params = checkpoint.params
     return_freed_memory()
     full_gram, nonfinite = gram_pass(updates, names)
     keep, rejected = screen(updates, full_gram, nonfinite, options.max_update_norm)
@@ -178,24 +178,17 @@ def aggregate(
         [u.num_samples for u in ups], options.participation_prob, options.population_samples
     )
     scales, gram, beta, eps = _coefficients(raw_gram, weights, options)
-    opt = ServerOptimizer(server_opt_config(options), checkpoint.get("server_state"))
+    opt = ServerOptimizer(server_opt_config(options), checkpoint.server_state)
     if opt.cfg.kind == "sgd":  # a plain step: the learning rate folds into the coefficients
         new_params = {**params, **sum_pass(ups, names, params, beta * scales * opt.cfg.lr)}
     else:
         new_params = {**params, **sum_pass(ups, names, params, beta * scales, opt)}
     protos = np.stack([u.prototypes.double().numpy() for u in ups])
     counts = np.stack([u.counts.numpy() for u in ups])
-    bank, refreshed = algebra.refresh_bank(checkpoint["bank"].double().numpy(), protos, counts)
-    result = {
-        **checkpoint,
-        "round": int(checkpoint["round"]) + 1,
-        "params": new_params,
-        "bank": torch.from_numpy(bank).float(),
-        **lineage(checkpoint, base_sha256),
-    }
-    result.pop("server_state", None)
-    if (state := opt.state()) is not None:
-        result["server_state"] = state
+    bank, refreshed = algebra.refresh_bank(checkpoint.bank.double().numpy(), protos, counts)
+    result = checkpoint.next_round(
+        base_sha256, params=new_params, bank=torch.from_numpy(bank).float(), server_state=opt.state()
+    )
     norms = np.sqrt(np.maximum(np.diag(raw_gram), 0.0))
     report = _report(checkpoint, options, ups, weights, beta, norms, scales, gram, eps)
     report.update(opt.report())
@@ -206,7 +199,7 @@ def aggregate(
 
 
 def _report(
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     options: AggregateOptions,
     ups: list[ValidUpdate],
     weights: np.ndarray,
@@ -223,7 +216,7 @@ def _report(
     diagnostics = algebra.round_diagnostics(gram, weights, beta)
     distance = diagnostics.pop("distance_to_mean")
     return {
-        "round": int(checkpoint["round"]) + 1,
+        "round": checkpoint.round + 1,
         "strategy": options.strategy,
         "alpha_ag": options.alpha_ag,
         "eps_ag": options.eps_ag,

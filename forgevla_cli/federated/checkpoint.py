@@ -1,4 +1,4 @@
-"""The global checkpoint file ``global-NNNN.pt``: a dict of tensors and plain values, validated on load.
+"""The global checkpoint file ``global-NNNN.pt``: a :class:`GlobalCheckpoint`, validated once on load.
 
 Read with ``torch.load(weights_only=True, mmap=True)`` only: nothing but tensors and plain values is
 ever unpickled. Its sha256 (what updates name as ``base_sha256``) is computed while it is written and
@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import re
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -39,20 +40,98 @@ def next_checkpoint_path(current: Path, round_index: int) -> Path:
     return checkpoint_path(current.parent, round_index + 1)
 
 
-def federation_origin(checkpoint: dict[str, Any], sha256: str) -> str:
-    """The federation's identity: the sha256 of its round-0 checkpoint (``sha256``, the file's own, at
-    round 0; its ``origin_sha256`` after), or "" for a later checkpoint written before that field."""
-    if int(checkpoint["round"]) == 0:
-        return sha256
-    origin = checkpoint.get("origin_sha256", "")
-    return origin if isinstance(origin, str) else ""
+@dataclass(frozen=True)
+class GlobalCheckpoint:
+    """A global checkpoint, typed: every reader gets its fields checked once, by :meth:`from_dict`.
 
+    :meth:`to_dict` gives what ``torch.save`` writes, its keys in the order every writer has always put
+    them (a round's file is the same bytes as before the record existed); keys of another writer that
+    this version does not know are kept after them, in their order."""
 
-def lineage(checkpoint: dict[str, Any], sha256: str) -> dict[str, str]:
-    """What a checkpoint made from ``checkpoint`` (of sha256 ``sha256``) records of where it comes from:
-    its parent and, when known, its federation's round-0 checkpoint."""
-    origin = federation_origin(checkpoint, sha256)
-    return {"parent_sha256": sha256, **({"origin_sha256": origin} if origin else {})}
+    round: int
+    config: dict[str, Any]
+    instructions: tuple[str, ...]
+    params: dict[str, Any]
+    """Every tensor of the model by name (the trainable ones and the frozen ones)."""
+    trainable: tuple[str, ...]
+    bank: Any
+    """The task bank U: one row per instruction (a float tensor)."""
+    norm: dict[str, Any]
+    classifier_sha256: str = ""
+    parent_sha256: str = ""
+    pretrain: dict[str, Any] | None = None
+    """Round 0's warm start on the seed set (epochs and losses), when it had one."""
+    origin_sha256: str = ""
+    """The federation's round-0 checkpoint, from round 1 on ("" at round 0 and in older files)."""
+    server_state: dict[str, Any] | None = None
+    """The server optimiser's moments (FedAvgM, FedAdam, ...), when it keeps any."""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "checkpoint") -> GlobalCheckpoint:
+        """The record of a loaded file's dict, or a one-line :class:`CheckpointError` naming ``where``."""
+        missing = [k for k in REQUIRED if k not in data]
+        if missing:
+            raise CheckpointError(f"{where}: global checkpoint lacks {', '.join(missing)}")
+        problem = _structure_problem(data)
+        if problem:
+            raise CheckpointError(f"{where}: checkpoint {problem}")
+        if "server_state" in data:
+            _check_server_state(where, data)
+        known = {f.name for f in fields(cls)} - {"extra"}
+        return cls(
+            round=data["round"],
+            config=data["config"],
+            instructions=tuple(data["instructions"]),
+            params=data["params"],
+            trainable=tuple(data["trainable"]),
+            bank=data["bank"],
+            norm=data["norm"],
+            classifier_sha256=data.get("classifier_sha256", ""),
+            parent_sha256=data.get("parent_sha256", ""),
+            pretrain=data.get("pretrain"),
+            origin_sha256=data.get("origin_sha256", ""),
+            server_state=data.get("server_state"),
+            extra={k: v for k, v in data.items() if k not in known and k != "format"},
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """What the file holds: the format record, the fields (the optional ones only when set), then
+        the keys of other writers."""
+        out: dict[str, Any] = {
+            "format": dict(FORMAT),
+            "round": self.round,
+            "config": self.config,
+            "instructions": list(self.instructions),
+            "params": self.params,
+            "trainable": list(self.trainable),
+            "bank": self.bank,
+            "norm": self.norm,
+            "classifier_sha256": self.classifier_sha256,
+            "parent_sha256": self.parent_sha256,
+        }
+        if self.pretrain is not None:
+            out["pretrain"] = self.pretrain
+        if self.origin_sha256:
+            out["origin_sha256"] = self.origin_sha256
+        if self.server_state is not None:
+            out["server_state"] = self.server_state
+        return {**out, **self.extra}
+
+    def federation_origin(self, sha256: str) -> str:
+        """The federation's identity: the sha256 of its round-0 checkpoint (``sha256``, the file's own,
+        at round 0; its ``origin_sha256`` after), or "" for a later checkpoint written before that field."""
+        return sha256 if self.round == 0 else self.origin_sha256
+
+    def next_round(self, sha256: str, **changes: Any) -> GlobalCheckpoint:
+        """The checkpoint made from this one (of sha256 ``sha256``) for the next round: its parent and,
+        when known, its federation's round-0 checkpoint recorded, ``changes`` applied."""
+        lineage = {"parent_sha256": sha256, "origin_sha256": self.federation_origin(sha256)}
+        return replace(self, **{"round": self.round + 1, **lineage, **changes})
+
+    def trainable_params(self) -> dict[str, Any]:
+        """The trainable tensors by name, in the trainable list's order."""
+        return {n: self.params[n] for n in self.trainable}
 
 
 GLOBAL_RE = re.compile(r"global-(\d{4,})\.pt$")
@@ -70,15 +149,10 @@ def resolve_global(path: Path) -> Path:
     return path
 
 
-def load_checkpoint(path: Path) -> dict[str, Any]:
+def load_checkpoint(path: Path) -> GlobalCheckpoint:
     """Load and validate a global checkpoint; one-line :class:`CheckpointError` otherwise."""
     data = load_format_file(path, FORMAT, "global checkpoint", CheckpointError, REQUIRED, mmap=True)
-    problem = _structure_problem(data)
-    if problem:
-        raise CheckpointError(f"{path}: checkpoint {problem}")
-    if "server_state" in data:
-        _check_server_state(path, data)
-    return data
+    return GlobalCheckpoint.from_dict(data, str(path))
 
 
 def _structure_problem(data: dict[str, Any]) -> str | None:
@@ -102,14 +176,17 @@ def _structure_problem(data: dict[str, Any]) -> str | None:
         return f"round must be a non-negative integer, not {data['round']!r}"
     if not isinstance(data["config"], dict) or not isinstance(data["norm"], dict):
         return "config and norm must be tables"
-    origin = data.get("origin_sha256", "")
-    if not isinstance(origin, str) or not (origin == "" or re.fullmatch(r"[0-9a-f]{64}", origin)):
-        return "origin_sha256 must be a sha256 in hex"
+    for key in ("origin_sha256", "parent_sha256", "classifier_sha256"):
+        value = data.get(key, "")
+        if not isinstance(value, str) or not (value == "" or re.fullmatch(r"[0-9a-f]{64}", value)):
+            return f"{key} must be a sha256 in hex"
+    if not isinstance(data.get("pretrain", {}), dict):
+        return "pretrain must be a table"
     found = first_non_finite({"params": params, "bank": bank, "norm": data["norm"]})
     return None if found is None else f"holds NaN or infinity (in {found})"
 
 
-def _check_server_state(path: Path, data: dict[str, Any]) -> None:
+def _check_server_state(path: str, data: dict[str, Any]) -> None:
     """The server optimiser's moments: a known optimiser, a step count, and for each moment one finite
     tensor per trainable parameter of its shape and dtype."""
     import torch
@@ -189,23 +266,24 @@ def checkpoint_sha256(path: Path, verify: bool = False) -> str:
     return digest
 
 
-def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> str:
+def save_checkpoint(path: Path, checkpoint: GlobalCheckpoint) -> str:
     """Write atomically (temp file beside it, fsync, rename); refuses to overwrite. Returns the sha256."""
     import torch
 
     if path.exists():
         raise CheckpointError(f"{path}: exists; refusing to overwrite")
-    check_finite(checkpoint, path, "checkpoint", CheckpointError)  # never publish a NaN to every site
+    data = checkpoint.to_dict()
+    check_finite(data, path, "checkpoint", CheckpointError)  # never publish a NaN to every site
     with atomic_file(path) as f:
         hashing = _Hashing(f)
-        torch.save(checkpoint, hashing)  # type: ignore[arg-type]
+        torch.save(data, hashing)  # type: ignore[arg-type]
     digest = hashing.digest.hexdigest()
     with contextlib.suppress(OSError):  # only a cache: a disk full after the checkpoint leaves it published
         atomic_write_json(_sidecar(path), {"sha256": digest, "stat": _stamp(path)})
     return digest
 
 
-def publish_checkpoint(target: Path, checkpoint: dict[str, Any], report: dict[str, Any]) -> str:
+def publish_checkpoint(target: Path, checkpoint: GlobalCheckpoint, report: dict[str, Any]) -> str:
     """The round's report, then its checkpoint (which marks the round done: a kill in between leaves no
     checkpoint without its report, and a re-run rewrites the report). A checkpoint that is not published
     (refused, disk full, interrupted) takes its report with it. Returns the checkpoint's sha256."""
@@ -230,7 +308,7 @@ def fresh_checkpoint(
     seed: int = 0,
     bank: Any = None,
     classifier_sha256: str = "",
-) -> dict[str, Any]:
+) -> GlobalCheckpoint:
     """A round-0 checkpoint with seeded fresh weights (the bank random orthonormal unless given)."""
     import torch
 
@@ -239,15 +317,13 @@ def fresh_checkpoint(
 
     torch.manual_seed(seed)
     model = build_policy(config)
-    return {
-        "format": dict(FORMAT),
-        "round": 0,
-        "config": config,
-        "instructions": list(instructions),
-        "params": stored_params(model),
-        "trainable": trainable_names(model),
-        "bank": random_bank(len(instructions), model.latent_dim, seed) if bank is None else bank,
-        "norm": norm,
-        "classifier_sha256": classifier_sha256,
-        "parent_sha256": "",
-    }
+    return GlobalCheckpoint(
+        round=0,
+        config=config,
+        instructions=tuple(instructions),
+        params=stored_params(model),
+        trainable=tuple(trainable_names(model)),
+        bank=random_bank(len(instructions), model.latent_dim, seed) if bank is None else bank,
+        norm=norm,
+        classifier_sha256=classifier_sha256,
+    )

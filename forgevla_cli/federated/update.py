@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from forgevla_cli.errors import ForgevlaError
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint
 from forgevla_cli.fsutil import atomic_file, resolved
 from forgevla_cli.torchfiles import check_finite, load_format_file
 from forgevla_cli.validate import is_name
@@ -39,7 +40,7 @@ class UpdateError(ForgevlaError):
 
 
 def make_update(
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     base_sha256: str,
     client: str,
     num_samples: int,
@@ -53,7 +54,7 @@ def make_update(
     prototypes, counts = latents
     return {
         "format": dict(FORMAT),
-        "round": int(checkpoint["round"]),
+        "round": checkpoint.round,
         "base_sha256": base_sha256,
         "client": client,
         "num_samples": num_samples,
@@ -104,7 +105,7 @@ def _finite(t: torch.Tensor) -> bool:
 
 
 def validate_update(
-    path: Path, data: dict[str, Any], checkpoint: dict[str, Any], base_sha256: str, check_values: bool = True
+    path: Path, data: dict[str, Any], checkpoint: GlobalCheckpoint, base_sha256: str, check_values: bool = True
 ) -> ValidUpdate:
     """Everything :mod:`forgevla_cli.federated.aggregate` relies on, checked; :class:`UpdateError` otherwise.
 
@@ -120,8 +121,8 @@ def validate_update(
         raise bad(
             f"was trained from another global checkpoint (base_sha256 {shown}, the global's is {base_sha256[:12]}...)"
         )
-    if not isinstance(data["round"], int) or isinstance(data["round"], bool) or data["round"] != checkpoint["round"]:
-        raise bad(f"is for round {data['round']!r}, the global checkpoint is round {checkpoint['round']}")
+    if not isinstance(data["round"], int) or isinstance(data["round"], bool) or data["round"] != checkpoint.round:
+        raise bad(f"is for round {data['round']!r}, the global checkpoint is round {checkpoint.round}")
     client = data["client"]
     if not is_name(client):  # it names the client in reports and log files: never a path
         raise bad(f"client id {client!r} is not a valid name (1-128 letters, digits, '_', '.', '-')")
@@ -131,8 +132,8 @@ def validate_update(
     delta = data["delta"]
     if not isinstance(delta, dict):
         raise bad("delta is not a dict of tensors")
-    trainable = list(checkpoint["trainable"])
-    params = checkpoint["params"]
+    trainable = list(checkpoint.trainable)
+    params = checkpoint.params
     missing = [k for k in trainable if k not in delta]
     extra = [k for k in delta if k not in set(trainable)]
     if missing:
@@ -149,7 +150,7 @@ def validate_update(
             raise bad(f"delta {name} is {t.dtype}, expected {ref.dtype}")
         if check_values and not _finite(t):
             raise bad(f"delta {name} holds NaN or Inf")
-    bank = checkpoint["bank"]
+    bank = checkpoint.bank
     protos, counts = data["prototypes"], data["prototype_counts"]
     if (
         not isinstance(protos, torch.Tensor)
@@ -184,7 +185,7 @@ class Gathered:
     rejected: list[tuple[str, str]] = field(default_factory=list)  # (path, one-line reason)
 
 
-def gather(paths: list[Path], checkpoint: dict[str, Any], base_sha256: str) -> Gathered:
+def gather(paths: list[Path], checkpoint: GlobalCheckpoint, base_sha256: str) -> Gathered:
     """Load and check every update's metadata and tensor layout (no tensor data is read); the same path
     twice and the same client twice are rejected. Values (NaN/Inf, copies) are checked by the Gram pass."""
     out = Gathered()

@@ -5,13 +5,13 @@ write the report, then the next global checkpoint (which marks the round done)."
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.aggregate import NothingValid, aggregate
-from forgevla_cli.federated.checkpoint import GLOBAL_RE, next_checkpoint_path, publish_checkpoint
+from forgevla_cli.federated.checkpoint import GLOBAL_RE, GlobalCheckpoint, next_checkpoint_path, publish_checkpoint
 from forgevla_cli.federated.options import AggregateOptions
 from forgevla_cli.federated.update import UpdateError, gather
 from forgevla_cli.fsutil import FolderBusy, folder_lock
@@ -47,8 +47,8 @@ class Published:
     rejected: Rejected
 
 
-Refine = Callable[[dict[str, Any], dict[str, Any]], None]
-"""Changes an aggregate (and its report) in place before the server step writes it."""
+Refine = Callable[[GlobalCheckpoint, dict[str, Any]], GlobalCheckpoint]
+"""The aggregate the server step writes instead of ``result`` (its report may be added to in place)."""
 REFINE_STATE = "server-refine.optimizer.pt"
 """Beside the global checkpoints: the optimiser state of the server's training on its seed set."""
 SERVER_CLIENT = "(server)"
@@ -67,8 +67,6 @@ def seed_set_refine(
     Client drift at several local epochs pulls the average towards each site's few tasks; a few steps on
     a set that holds every task pull it back (pipelines/experiments/results/reach-headline: fedavg against
     fedavg-noserver, the same rounds without this step)."""
-    from dataclasses import replace
-
     from forgevla_cli.jobs.local_round import load_carried, save_carried
     from forgevla_cli.models.policy import policy_from_checkpoint, stored_params
     from forgevla_cli.training.options import round_options
@@ -76,21 +74,21 @@ def seed_set_refine(
 
     base = replace(options or round_options({"seed": 1_000_003 * (round_index + 1)}), epochs=epochs, prox_mu=0.0)
 
-    def refine(result: dict[str, Any], report: dict[str, Any]) -> None:
+    def refine(result: GlobalCheckpoint, report: dict[str, Any]) -> GlobalCheckpoint:
         model = policy_from_checkpoint(result)
         data = site_data(result, seed_set, model)
         carried = None
         if state_file is not None:
-            carried = load_carried(state_file, round_index, SERVER_CLIENT, str(result.get("origin_sha256", "")))
-        metrics, _ = train_round(model, data, list(result["instructions"]), result["bank"], base, None, carried)
+            carried = load_carried(state_file, round_index, SERVER_CLIENT, result.origin_sha256)
+        metrics, _ = train_round(model, data, list(result.instructions), result.bank, base, None, carried)
         notes = []
         if carried is not None and state_file is not None:
             save_carried(state_file, carried, round_index)
             notes = [f"{state_file}: {n}" for n in carried.notes()]
-        result["params"] = stored_params(model)
         report["server_refine"] = {"seed_set": str(seed_set), "episodes": data.episodes, **metrics}
         if notes:
             report["server_refine"]["state_notes"] = notes
+        return replace(result, params=stored_params(model))
 
     return refine
 
@@ -110,7 +108,7 @@ def check_target(target: Path, round_index: int) -> None:
 
 def server_step(
     global_path: Path,
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     base_sha256: str,
     updates: Sequence[Path],
     options: AggregateOptions,
@@ -130,8 +128,8 @@ def server_step(
         Raises :class:`InvalidUpdates` (unless ``skip_invalid``), :class:`NoValidUpdate` or
         :class:`~forgevla_cli.federated.aggregate.NothingValid` when the metadata or the value checks leave
         nothing, ``UsageError`` when the folder is busy or the target exists."""
-    target = target or next_checkpoint_path(global_path, int(checkpoint["round"]))
-    check_target(target, int(checkpoint["round"]))
+    target = target or next_checkpoint_path(global_path, checkpoint.round)
+    check_target(target, checkpoint.round)
     try:
         with folder_lock(target.parent, SERVER_LOCK):
             return _step(global_path, checkpoint, base_sha256, list(updates), options, target, skip_invalid,
@@ -142,7 +140,7 @@ def server_step(
 
 def _step(
     global_path: Path,
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     base_sha256: str,
     updates: list[Path],
     options: AggregateOptions,
@@ -176,8 +174,8 @@ def _step(
         raise
     refuse(screened)
     if refine is not None:
-        before = result["params"]
-        refine(result, report)
+        before = result.params
+        result = refine(result, report)
         if "server_refine" in report:  # the seed step's own report (a refine of another kind may not write one)
             report["server_refine"].update(seed_step_norms(checkpoint, before, result, report.get("fedavg_norm")))
     rejected = gathered.rejected + screened + unread
@@ -203,14 +201,14 @@ def _norm(a: dict[str, Any], b: dict[str, Any], names: Sequence[str]) -> float:
 
 
 def seed_step_norms(
-    checkpoint: dict[str, Any], aggregated: dict[str, Any], result: dict[str, Any], fedavg_norm: float | None
+    checkpoint: GlobalCheckpoint, aggregated: dict[str, Any], result: GlobalCheckpoint, fedavg_norm: float | None
 ) -> dict[str, Any]:
     """The seed step's size, and the round's whole step against FedAvg's: ``norm_ratio`` in the report is
     measured before the server trains the aggregate; ``norm_ratio_after_seed_step`` is ||new - old|| /
     ||FedAvg's step|| once it has (the step-size control compares FedAvg at that server rate)."""
-    names = list(checkpoint["trainable"])
-    seed_norm = _norm(result["params"], aggregated, names)
-    total = _norm(result["params"], checkpoint["params"], names)
+    names = list(checkpoint.trainable)
+    seed_norm = _norm(result.params, aggregated, names)
+    total = _norm(result.params, checkpoint.params, names)
     out: dict[str, Any] = {"seed_step_norm": seed_norm, "round_step_norm": total}
     out["norm_ratio_after_seed_step"] = total / fedavg_norm if fedavg_norm else None
     return out
@@ -218,7 +216,7 @@ def seed_step_norms(
 
 def _server_alone(
     global_path: Path,
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     base_sha256: str,
     target: Path,
     report_extra: dict[str, Any],
@@ -227,13 +225,10 @@ def _server_alone(
     """A round without sites: the next checkpoint is the current one after the server's seed step alone
     (the server-alone control: what the public seed set gives without the federation). The bank and the
     server optimiser's state stay as they are (no update moved them)."""
-    from forgevla_cli.federated.checkpoint import lineage
-
-    result = {**checkpoint, "round": int(checkpoint["round"]) + 1, **lineage(checkpoint, base_sha256)}
-    report: dict[str, Any] = {"round": result["round"], "strategy": "server-alone", "clients": []}
-    refine(result, report)
-    names = list(checkpoint["trainable"])
-    report["server_refine"]["round_step_norm"] = _norm(result["params"], checkpoint["params"], names)
+    result = checkpoint.next_round(base_sha256)
+    report: dict[str, Any] = {"round": result.round, "strategy": "server-alone", "clients": []}
+    result = refine(result, report)
+    report["server_refine"]["round_step_norm"] = _norm(result.params, checkpoint.params, checkpoint.trainable)
     report.update({"global": str(global_path), "out": str(target), **report_extra, "rejected": []})
     sha = publish_checkpoint(target, result, report)
     return Published(target, sha, report, [])

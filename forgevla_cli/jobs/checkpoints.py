@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from forgevla_cli.config import load_config
 from forgevla_cli.errors import UsageError
-from forgevla_cli.federated.checkpoint import checkpoint_sha256, load_checkpoint, resolve_global
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint, checkpoint_sha256, load_checkpoint, resolve_global
 
 
-def global_checkpoint(flag: Path | None, verify: bool = False) -> tuple[Path, dict[str, Any], str]:
+def global_checkpoint(flag: Path | None, verify: bool = False) -> tuple[Path, GlobalCheckpoint, str]:
     """``--global`` (a file, or a folder: its latest global-NNNN.pt), else ``[federation] global`` of
     forgevla.toml; returns the path, the validated checkpoint and the file's sha256 (``verify``: hashed,
     never read from the sidecar)."""

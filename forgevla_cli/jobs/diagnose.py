@@ -6,10 +6,11 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.analysis.collapse import collapse_stats, subsample, tsne_2d
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint
 
 
 def diagnose(
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     triplets: Path,
     out: Path | None = None,
     max_points: int = 1500,
@@ -24,19 +25,19 @@ def diagnose(
     from forgevla_cli.plots import plot_embedding, plot_matrix
     from forgevla_cli.training.policy import sample_latents, site_data
 
-    instructions = list(checkpoint["instructions"])
+    instructions = list(checkpoint.instructions)
     model = policy_from_checkpoint(checkpoint)
     data = site_data(checkpoint, triplets, model)
     z = sample_latents(model, data, instructions)
     stats = collapse_stats(z, data.tasks)
     report = {
-        "round": int(checkpoint["round"]),
+        "round": checkpoint.round,
         "samples": len(data),
         "episodes": data.episodes,
         **stats.to_dict(instructions),
     }
     if out is not None:
-        name = title or f"round {checkpoint['round']}"
+        name = title or f"round {checkpoint.round}"
         labels = [instructions[t] for t in stats.tasks]
         plot_matrix(stats.distances.tolist(), labels, out / "distances.png", f"{name}: cosine distance of task means")
         if tsne and len(stats.tasks) > 1:

@@ -140,7 +140,7 @@ def check_policy_source(source: str, suite_name: str) -> None:
         from forgevla_cli.sim.libero.client import STATE_LAYOUTS
 
         path = Path(source)
-        cfg = load_checkpoint(path)["config"]
+        cfg = load_checkpoint(path).config
         wants = (int(cfg.get("action_dim", -1)), int(cfg.get("state_dim", -1)))
         cams = policy_cameras(cfg)
         dims = sorted({len(v) for v in STATE_LAYOUTS.values()})
@@ -158,12 +158,12 @@ def check_policy_source(source: str, suite_name: str) -> None:
         return
     path = Path(source)
     ckpt = load_checkpoint(path)
-    dim = int(ckpt["config"].get("action_dim", -1))
+    dim = int(ckpt.config.get("action_dim", -1))
     if dim != suite.action_dim:
         raise UsageError(
             f"{path}: the checkpoint's action space ({dim}-D) is not suite {suite.name}'s ({suite.action_dim}-D)"
         )
-    cams = policy_cameras(ckpt["config"])
+    cams = policy_cameras(ckpt.config)
     if len(cams) > 1:  # one camera is the suite's under any name; several are looked up by name
         raise UsageError(f"{path}: the checkpoint sees cameras {', '.join(cams)}; suite {suite.name} renders one")
 

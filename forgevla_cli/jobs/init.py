@@ -10,7 +10,7 @@ from typing import Any
 from forgevla_cli.dataset.reader import open_dataset
 from forgevla_cli.errors import DatasetError
 from forgevla_cli.federated.bank import bank_from_latents
-from forgevla_cli.federated.checkpoint import fresh_checkpoint
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint, fresh_checkpoint
 from forgevla_cli.fsutil import file_sha256
 from forgevla_cli.models.classifier import load_classifier
 from forgevla_cli.models.policy import policy_config, policy_from_checkpoint, stored_params
@@ -36,7 +36,7 @@ def init_checkpoint(
     seed: int = 0,
     pretrain: RoundOptions | None = None,
     **policy_overrides: Any,
-) -> dict[str, Any]:
+) -> GlobalCheckpoint:
     """Round 0: fresh weights (seeded), normalisation statistics and the bank U^0 from the seed set (each
     task's mean normalised latent under the initial model, unless ``random_bank_rows``). ``camera``: the
     camera(s) the policy sees, in order (the seed set's first by default).
@@ -63,10 +63,9 @@ def init_checkpoint(
     model = policy_from_checkpoint(ckpt)
     data = load_policy_data(seed_set, instructions, config, norm, model.backbone.image_size)
     if pretrain is not None:
-        metrics, _ = train_round(model, data, instructions, ckpt["bank"], replace(pretrain, alpha_cp=0.0, prox_mu=0.0))
-        ckpt["params"] = stored_params(model)
-        ckpt["pretrain"] = {"epochs": pretrain.epochs, **metrics}
+        metrics, _ = train_round(model, data, instructions, ckpt.bank, replace(pretrain, alpha_cp=0.0, prox_mu=0.0))
+        ckpt = replace(ckpt, params=stored_params(model), pretrain={"epochs": pretrain.epochs, **metrics})
     if not random_bank_rows:
         protos, counts = mean_latents(model, data, instructions)
-        ckpt["bank"] = bank_from_latents(protos, counts, ckpt["bank"])
+        ckpt = replace(ckpt, bank=bank_from_latents(protos, counts, ckpt.bank))
     return ckpt

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from forgevla_cli.errors import UsageError
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint
 from forgevla_cli.federated.update import make_update
 from forgevla_cli.fsutil import atomic_file
 from forgevla_cli.models.policy import VLAPolicy, policy_from_checkpoint
@@ -26,7 +27,7 @@ from forgevla_cli.validate import check_name, fill_template
 
 
 def local_round(
-    checkpoint: dict[str, Any],
+    checkpoint: GlobalCheckpoint,
     base_sha256: str,
     data: PolicyData,
     options: RoundOptions,
@@ -39,11 +40,11 @@ def local_round(
     ``carried`` is the site's optimiser state from its previous round (its ``state`` replaced by the new
     one; the state it held is left as it was, in ``start``)."""
     model = model or policy_from_checkpoint(checkpoint)
-    instructions = list(checkpoint["instructions"])
-    names = list(checkpoint["trainable"])
+    instructions = list(checkpoint.instructions)
+    names = list(checkpoint.trainable)
     start = {n: p.detach().clone() for n, p in model.named_parameters() if n in set(names)}
-    round_options = for_round(options, int(checkpoint["round"]))
-    metrics, timing = train_round(model, data, instructions, checkpoint["bank"], round_options, progress, carried)
+    round_options = for_round(options, checkpoint.round)
+    metrics, timing = train_round(model, data, instructions, checkpoint.bank, round_options, progress, carried)
     latents = mean_latents(model, data, instructions)
     own = dict(model.named_parameters())
     delta = {n: (own[n].detach() - start[n]).contiguous() for n in names}
@@ -67,7 +68,7 @@ _STATE = "site optimiser state"
 
 def load_carried(path: Path, round_index: int, client: str, origin: str) -> CarriedOptimizer:
     """The optimiser state of ``client`` for global round ``round_index`` of the federation whose round-0
-    checkpoint has sha256 ``origin`` (:func:`~forgevla_cli.federated.checkpoint.federation_origin`;
+    checkpoint has sha256 ``origin`` (:meth:`~forgevla_cli.federated.checkpoint.GlobalCheckpoint.federation_origin`;
     "" when the checkpoint does not say) from its file (``--optimizer-state``).
 
     The file holds the state before and after the last round it trained, so that a round run again (its

@@ -12,7 +12,7 @@ checkpoint's statistics. Both backbones of the classifier work (``compact`` and 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -225,11 +225,27 @@ def load_params(model: VLAPolicy, params: dict[str, torch.Tensor]) -> None:
             own[name].copy_(value)
 
 
-def policy_from_checkpoint(checkpoint: dict[str, Any]) -> VLAPolicy:
+class PolicyWeights(Protocol):
+    """What a policy is built from: a global checkpoint's model part
+    (:class:`~forgevla_cli.federated.checkpoint.GlobalCheckpoint` is one; this layer does not import it)."""
+
+    @property
+    def config(self) -> dict[str, Any]: ...
+    @property
+    def instructions(self) -> tuple[str, ...]: ...
+    @property
+    def params(self) -> dict[str, Any]: ...
+    @property
+    def trainable(self) -> tuple[str, ...]: ...
+    @property
+    def norm(self) -> dict[str, Any]: ...
+
+
+def policy_from_checkpoint(checkpoint: PolicyWeights) -> VLAPolicy:
     """The model of a global checkpoint (its own copy of the weights), checked against its trainable list."""
-    model = build_policy(checkpoint["config"])
-    load_params(model, {k: v.clone() for k, v in checkpoint["params"].items()})
-    if set(trainable_names(model)) != set(checkpoint["trainable"]):
+    model = build_policy(checkpoint.config)
+    load_params(model, {k: v.clone() for k, v in checkpoint.params.items()})
+    if set(trainable_names(model)) != set(checkpoint.trainable):
         raise UsageError("the checkpoint's trainable list does not match its model")
     return model
 
@@ -246,13 +262,13 @@ class CheckpointPolicy:
     needs_object_state = False
     needs_images = True
 
-    def __init__(self, checkpoint: dict[str, Any]) -> None:
-        self.config = checkpoint["config"]
-        self.instructions: list[str] = list(checkpoint["instructions"])
+    def __init__(self, checkpoint: PolicyWeights) -> None:
+        self.config = checkpoint.config
+        self.instructions: list[str] = list(checkpoint.instructions)
         self.model = build_policy(self.config)
-        load_params(self.model, checkpoint["params"])
+        load_params(self.model, checkpoint.params)
         self.model.eval()
-        norm = checkpoint["norm"]
+        norm = checkpoint.norm
         self.state_mean = np.asarray(norm["state_mean"], dtype=np.float32)
         self.state_std = np.asarray(norm["state_std"], dtype=np.float32)
         self.action_mean = np.asarray(norm["action_mean"], dtype=np.float32)

@@ -70,19 +70,19 @@ BOUNDS: dict[str, Bound] = {
 """The range of each option: the flags, the experiment config and the Flower run config check these."""
 
 
-def default_lr_encoder(checkpoint: Mapping[str, Any]) -> float:
+def default_lr_encoder(policy_config: Mapping[str, Any]) -> float:
     """The encoder learning rate a local round uses unless told: lower for an hf backbone's LoRA."""
-    return HF_LR_ENCODER if checkpoint["config"]["backbone"].get("kind") == "hf" else COMPACT_LR_ENCODER
+    return HF_LR_ENCODER if policy_config["backbone"].get("kind") == "hf" else COMPACT_LR_ENCODER
 
 
 def round_options(
     settings: Mapping[str, Any],
-    checkpoint: Mapping[str, Any] | None = None,
+    policy_config: Mapping[str, Any] | None = None,
     label: Callable[[str], str] = flag_label,
 ) -> RoundOptions:
     """RoundOptions from a settings mapping (None: the default), each value checked against
     :data:`BOUNDS` (errors name it by ``label``: a flag, a config key); without an ``lr_encoder`` the
-    checkpoint's backbone chooses it."""
+    checkpoint's policy config (its backbone) chooses it."""
     options = options_from(RoundOptions, settings)
     check_bounds(options, BOUNDS, label)
     if options.schedule not in SCHEDULES:
@@ -94,8 +94,8 @@ def round_options(
             f"{label('cosine_start')}: {options.cosine_start:g} must be below "
             f"{label('cosine_end')} ({options.cosine_end:g})"
         )
-    if settings.get("lr_encoder") is None and checkpoint is not None:
-        options = replace(options, lr_encoder=default_lr_encoder(checkpoint))
+    if settings.get("lr_encoder") is None and policy_config is not None:
+        options = replace(options, lr_encoder=default_lr_encoder(policy_config))
     return options
 
 

@@ -25,6 +25,7 @@ from forgevla_cli.imaging import strictly
 from forgevla_cli.models.inputs import decode_frame, random_shift
 from forgevla_cli.models.policy import (
     DECODER_PREFIX,
+    PolicyWeights,
     VLAPolicy,
     frames_tensor,
     policy_cameras,
@@ -121,10 +122,10 @@ def load_policy_data(
     )
 
 
-def site_data(checkpoint: dict[str, Any], triplets: Path, model: VLAPolicy) -> PolicyData:
+def site_data(checkpoint: PolicyWeights, triplets: Path, model: VLAPolicy) -> PolicyData:
     """A site's samples for a checkpoint's model; every task in them must be one of its instructions."""
     return load_policy_data(
-        triplets, list(checkpoint["instructions"]), checkpoint["config"], checkpoint["norm"], model.backbone.image_size
+        triplets, list(checkpoint.instructions), checkpoint.config, checkpoint.norm, model.backbone.image_size
     )
 
 

@@ -22,6 +22,7 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
@@ -70,7 +71,7 @@ def speed_pairs(ckpt: dict, data: object, instructions: list[str], pairs: int, s
             opt.step()
         bare = steps * 32 / (time.perf_counter() - start)
         model = policy_from_checkpoint(ckpt)
-        _, timing = train_round(model, data, instructions, ckpt["bank"], opts)  # type: ignore[arg-type]
+        _, timing = train_round(model, data, instructions, ckpt.bank, opts)  # type: ignore[arg-type]
         out.append((bare, timing["samples_per_s"]))
     return out
 
@@ -127,9 +128,8 @@ def main() -> None:
                 last[0] = time.perf_counter()
                 print(f"  step {step}/{total} loss {loss:.4f}", flush=True)
 
-        metrics, timing = train_round(model, data, instructions, ckpt["bank"], opts, progress)
-        trained = dict(ckpt)
-        trained["params"] = stored_params(model)
+        metrics, timing = train_round(model, data, instructions, ckpt.bank, opts, progress)
+        trained = replace(ckpt, params=stored_params(model))
         out = work / f"{args.tag}.pt"
         out.unlink(missing_ok=True)
         save_checkpoint(out, trained)

@@ -8,6 +8,7 @@ import os
 import re
 import shutil
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -316,8 +317,8 @@ def test_nothing_non_finite_is_written(fed: Path, tmp_path: Path) -> None:
     from forgevla_cli.federated.checkpoint import CheckpointError, save_checkpoint
 
     ckpt = load_checkpoint(_g(fed))
-    ckpt["bank"] = ckpt["bank"].clone()
-    ckpt["bank"][0, 0] = float("inf")
+    ckpt = replace(ckpt, bank=ckpt.bank.clone())
+    ckpt.bank[0, 0] = float("inf")
     with pytest.raises(CheckpointError, match=r"holds NaN or infinity \(in bank\)"):
         save_checkpoint(tmp_path / "g.pt", ckpt)
     assert list(tmp_path.iterdir()) == []
@@ -479,7 +480,7 @@ def test_the_largest_seed_runs(fed: Path, tmp_path: Path) -> None:
     code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "g.pt", "--pretrain-epochs", "0",
                        "--instructions", fed / "tasks.txt", "--seed", top, "-j", "1")  # fmt: skip
     assert code == 0, err
-    assert load_checkpoint(tmp_path / "g.pt")["round"] == 0
+    assert load_checkpoint(tmp_path / "g.pt").round == 0
 
 
 @pytest.mark.parametrize("command", ["local-round", "init"])

@@ -61,8 +61,8 @@ def test_server_alone_is_the_seed_step_alone(grid: Path) -> None:
     assert r["control"] == "server-alone" and r["server_epochs"] == 1 and len(r["rounds"]) == 2
     assert all(row["task_loss"] > 0 and row["round_step_norm"] > 0 for row in r["rounds"])
     start, final = (load_checkpoint(grid / "methods" / "server-alone" / "global" / f"global-000{i}.pt") for i in (0, 2))
-    assert torch.equal(start["bank"], final["bank"])  # no site uploaded a latent
-    assert any(not torch.equal(start["params"][k], final["params"][k]) for k in start["trainable"])
+    assert torch.equal(start.bank, final.bank)  # no site uploaded a latent
+    assert any(not torch.equal(start.params[k], final.params[k]) for k in start.trainable)
     reports = [
         json.loads((grid / "methods" / "server-alone" / "global" / f"global-000{i}.json").read_text()) for i in (1, 2)
     ]
@@ -87,7 +87,7 @@ def test_local_only_is_each_site_alone(grid: Path) -> None:
     # a site's chain moves by its own update only: FedAvg of one update at server lr 1
     folder = grid / "methods" / "local-only" / "sites-alone" / r["per_site"][0]["client"]
     a, b = (load_checkpoint(folder / "global" / f"global-000{i}.pt") for i in (0, 1))
-    assert any(not torch.equal(a["params"][k], b["params"][k]) for k in a["trainable"])
+    assert any(not torch.equal(a.params[k], b.params[k]) for k in a.trainable)
 
 
 def test_fedavg_at_forgevla_ratio(grid: Path) -> None:
@@ -106,8 +106,8 @@ def test_data_free_twins(grid: Path) -> None:
     init = load_checkpoint(grid / "init" / "global-0000.pt")
     untrained = load_checkpoint(grid / "init-cold" / "global-0000.pt")
     start = load_checkpoint(grid / "methods" / "forgevla-datafree-cold" / "global" / "global-0000.pt")
-    assert all(torch.equal(start["params"][k], untrained["params"][k]) for k in start["trainable"])
-    assert any(not torch.equal(init["params"][k], untrained["params"][k]) for k in init["trainable"])
+    assert all(torch.equal(start.params[k], untrained.params[k]) for k in start.trainable)
+    assert any(not torch.equal(init.params[k], untrained.params[k]) for k in init.trainable)
 
 
 def test_each_seed_rolls_out_from_its_own_starting_conditions(grid: Path) -> None:

@@ -331,12 +331,12 @@ def test_levers_and_server_optimisers_resume_exactly(uninterrupted: Path, tmp_pa
     from forgevla_cli.federated.checkpoint import load_checkpoint
 
     whole = whole / "seed-3"
-    assert "pretrain" in load_checkpoint(whole / "init" / "global-0000.pt")
+    assert load_checkpoint(whole / "init" / "global-0000.pt").pretrain is not None
     final = load_checkpoint(whole / "methods" / "fedadam" / "global" / "global-0003.pt")
-    assert final["server_state"]["optimizer"] == "fedadam" and final["server_state"]["step"] == 3
-    assert load_checkpoint(whole / "methods" / "forgevla" / "global" / "global-0003.pt")["server_state"][
-        "optimizer"
-    ] == ("fedavgm")
+    assert final.server_state["optimizer"] == "fedadam" and final.server_state["step"] == 3
+    assert load_checkpoint(whole / "methods" / "forgevla" / "global" / "global-0003.pt").server_state["optimizer"] == (
+        "fedavgm"
+    )
     assert (whole / "methods" / "forgevla" / "sites" / "client-00.optimizer.pt").is_file()
     # the cooldown over rounds 2 and 3 (2 steps each, resumed: no warmup, the round decay 0.9 ** r): round
     # 2 runs the cosine's first half from its top, round 3 its second half from its middle

@@ -71,7 +71,7 @@ def test_one_round_through_the_pipelines(federation: Path) -> None:
         assert report["episodes"] == 2 and "accuracy" in report
         assert (server / "updates" / "round-0000" / f"{site}.pt").is_file()
     nxt = load_checkpoint(server / "global" / "global-0001.pt")
-    assert nxt["round"] == 1 and nxt["parent_sha256"] == file_sha256(server / "global" / "global-0000.pt")
+    assert nxt.round == 1 and nxt.parent_sha256 == file_sha256(server / "global" / "global-0000.pt")
     report = json.loads((server / "global" / "global-0001.json").read_text())
     assert sorted(c["client"] for c in report["clients"]) == ["site-a", "site-b"]
     # a round prints one line per site and one for the server; the steps' output went to the logs

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ import torch
 
 from forgevla_cli.federated import aggregate as agg
 from forgevla_cli.federated import algebra as fm
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint
 from forgevla_cli.federated.memory import release_pages
 from forgevla_cli.federated.update import FORMAT, gather, save_update
 from forgevla_cli.fsutil import file_sha256
@@ -18,14 +20,14 @@ from forgevla_cli.fsutil import file_sha256
 SHAPES = {"a.weight": (5, 3), "a.bias": (5,), "b": (7,)}
 
 
-def _checkpoint() -> dict[str, Any]:
+def _checkpoint() -> GlobalCheckpoint:
     g = torch.Generator().manual_seed(0)
     params = {k: torch.randn(*s, generator=g) for k, s in SHAPES.items()}
     bank = torch.nn.functional.normalize(torch.randn(3, 4, generator=g), dim=1)
-    return {"round": 2, "params": params, "trainable": sorted(SHAPES), "bank": bank}
+    return GlobalCheckpoint(2, {}, ("a", "b", "c"), params, tuple(sorted(SHAPES)), bank, {})
 
 
-def _updates(tmp_path: Path, ckpt: dict[str, Any], n: int, seed: int = 1) -> list[agg.ValidUpdate]:
+def _updates(tmp_path: Path, ckpt: GlobalCheckpoint, n: int, seed: int = 1) -> list[agg.ValidUpdate]:
     g = torch.Generator().manual_seed(seed)
     paths = []
     for i in range(n):
@@ -60,11 +62,11 @@ def test_streaming_equals_in_memory(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     w = fm.sample_weights([u.num_samples for u in ups])
     eps = fm.scaled_eps(g @ g.T, 1e-8)
     x = fm.direct_solution(g, w, 0.1, eps) if strategy == "forgevla" else w @ g
-    got = _flat(result["params"]) - _flat(ckpt["params"])
+    got = _flat(result.params) - _flat(ckpt.params)
     assert np.allclose(got, x, rtol=1e-5, atol=1e-6)
     assert np.allclose([c["beta"] for c in report["clients"]] @ g, x, atol=1e-8)
-    assert result["round"] == 3 and report["bank_refreshed"] == [0, 2]
-    assert torch.equal(result["bank"][1], ckpt["bank"][1])
+    assert result.round == 3 and report["bank_refreshed"] == [0, 2]
+    assert torch.equal(result.bank[1], ckpt.bank[1])
 
 
 def test_clipping_scales_the_updates(tmp_path: Path) -> None:
@@ -75,7 +77,7 @@ def test_clipping_scales_the_updates(tmp_path: Path) -> None:
     result, _, _ = agg.aggregate(ckpt, "x" * 64, ups, agg.AggregateOptions("fedavg", clip_update_norm=clip))
     scaled = g * np.minimum(1.0, clip / np.linalg.norm(g, axis=1))[:, None]
     w = fm.sample_weights([u.num_samples for u in ups])
-    assert np.allclose(_flat(result["params"]) - _flat(ckpt["params"]), w @ scaled, atol=1e-6)
+    assert np.allclose(_flat(result.params) - _flat(ckpt.params), w @ scaled, atol=1e-6)
 
 
 def test_released_pages_read_back_the_same(tmp_path: Path) -> None:
@@ -93,7 +95,7 @@ def test_checkpoint_hash_is_kept_beside_it_and_redone_when_the_file_changes(tmp_
     from forgevla_cli.federated.checkpoint import checkpoint_sha256, save_checkpoint
 
     path = tmp_path / "global-0000.pt"
-    digest = save_checkpoint(path, {"x": torch.arange(5)})
+    digest = save_checkpoint(path, _checkpoint())
     assert digest == file_sha256(path) == checkpoint_sha256(path)
     assert (tmp_path / "global-0000.pt.sha256").is_file()
     torch.save({"x": torch.arange(6)}, path)  # replaced behind our back: other size and mtime
@@ -176,9 +178,9 @@ def test_a_refused_result_leaves_neither_report_nor_checkpoint(fed: Path, tmp_pa
     path = glob / "global-0000.pt"
     (glob / "global-0001.json").write_text("{}\n")
 
-    def diverged(result: dict[str, Any], report: dict[str, Any]) -> None:
-        name = result["trainable"][0]
-        result["params"] = {**result["params"], name: torch.full_like(result["params"][name], float("nan"))}
+    def diverged(result: GlobalCheckpoint, report: dict[str, Any]) -> GlobalCheckpoint:
+        name = result.trainable[0]
+        return replace(result, params={**result.params, name: torch.full_like(result.params[name], float("nan"))})
 
     updates = [fed / "updates" / "a.pt", fed / "updates" / "b.pt"]
     with pytest.raises(CheckpointError, match="holds NaN or infinity"):

@@ -22,12 +22,12 @@ TASKS, QUICK = FED_TASKS, FED_QUICK
 
 def test_init_checkpoint(fed: Path) -> None:
     ckpt = load_checkpoint(fed / "global" / "global-0000.pt")
-    assert ckpt["round"] == 0 and ckpt["instructions"] == TASKS
-    assert ckpt["bank"].shape == (3, 128)
-    assert torch.allclose(ckpt["bank"].norm(dim=1), torch.ones(3), atol=1e-5)
+    assert ckpt.round == 0 and list(ckpt.instructions) == TASKS
+    assert ckpt.bank.shape == (3, 128)
+    assert torch.allclose(ckpt.bank.norm(dim=1), torch.ones(3), atol=1e-5)
     # the compact policy trains every parameter
-    assert set(ckpt["trainable"]) == {k for k in ckpt["params"]}
-    assert len(ckpt["norm"]["state_mean"]) == 16 and len(ckpt["norm"]["action_std"]) == 7
+    assert set(ckpt.trainable) == {k for k in ckpt.params}
+    assert len(ckpt.norm["state_mean"]) == 16 and len(ckpt.norm["action_std"]) == 7
 
 
 def test_a_whole_round(fed: Path, tmp_path: Path) -> None:
@@ -37,8 +37,8 @@ def test_a_whole_round(fed: Path, tmp_path: Path) -> None:
     assert code == 0, err
     report = json.loads(out)
     nxt = load_checkpoint(glob / "global-0001.pt")
-    assert nxt["round"] == 1 and nxt["parent_sha256"] == file_sha256(glob / "global-0000.pt")
-    assert torch.allclose(nxt["bank"].norm(dim=1), torch.ones(3), atol=1e-5)
+    assert nxt.round == 1 and nxt.parent_sha256 == file_sha256(glob / "global-0000.pt")
+    assert torch.allclose(nxt.bank.norm(dim=1), torch.ones(3), atol=1e-5)
     assert report["bank_refreshed"] == [0, 1, 2]
     assert [c["client"] for c in report["clients"]] == ["a", "b"]
     assert abs(sum(c["weight"] for c in report["clients"]) - 1.0) < 1e-9
@@ -46,9 +46,9 @@ def test_a_whole_round(fed: Path, tmp_path: Path) -> None:
     # the new weights are the old plus sum_j beta_j delta_j
     base = load_checkpoint(glob / "global-0000.pt")
     ups = [torch.load(fed / "updates" / f"{s}.pt", weights_only=True) for s in ("a", "b")]
-    name = base["trainable"][0]
-    want = base["params"][name] + sum(c["beta"] * u["delta"][name] for c, u in zip(report["clients"], ups, strict=True))
-    assert torch.allclose(nxt["params"][name], want, atol=1e-6)
+    name = base.trainable[0]
+    want = base.params[name] + sum(c["beta"] * u["delta"][name] for c, u in zip(report["clients"], ups, strict=True))
+    assert torch.allclose(nxt.params[name], want, atol=1e-6)
     # a second aggregate never writes over the checkpoint
     code, _, err = run("aggregate", fed / "updates" / "a.pt", "--global", glob / "global-0000.pt")
     assert code == 2 and "exists; the server never writes over a checkpoint" in err
@@ -72,7 +72,7 @@ def test_update_contents(fed: Path) -> None:
     assert u["base_sha256"] == file_sha256(fed / "global" / "global-0000.pt")
     assert u["prototype_counts"][0] == 0 and u["prototype_counts"][1:].min() > 0  # site b has tasks 1 and 2
     assert torch.all(u["prototypes"][0] == 0)
-    assert set(u["delta"]) == set(load_checkpoint(fed / "global" / "global-0000.pt")["trainable"])
+    assert set(u["delta"]) == set(load_checkpoint(fed / "global" / "global-0000.pt").trainable)
     assert u["metrics"]["steps"] == 3.0 and u["config"]["alpha_cp"] == 0.2
 
 
@@ -202,7 +202,7 @@ def test_init_warm_start_trains_on_the_seed_set(fed: Path, tmp_path: Path) -> No
         model = policy_from_checkpoint(ckpt)
         errors.append(action_error(model, site_data(ckpt, fed / "seed", model), TASKS))
     assert errors[1] < 0.85 * errors[0], errors
-    assert not torch.equal(cold["bank"], warm["bank"])  # the bank comes from the trained model
+    assert not torch.equal(cold.bank, warm.bank)  # the bank comes from the trained model
     code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "x.pt", "--pretrain-lr", "nan")
     assert code == 2 and "pretrain-lr" in err and not (tmp_path / "x.pt").exists()
     # --patch 8: 64 image tokens at 64 x 64 (the default checkpoint above has 16), and a site can train it
@@ -210,7 +210,7 @@ def test_init_warm_start_trains_on_the_seed_set(fed: Path, tmp_path: Path) -> No
                        tmp_path / "fine.pt", "-j", "1", "--patch", "8")  # fmt: skip
     assert code == 0, err
     fine = load_checkpoint(tmp_path / "fine.pt")
-    assert fine["config"]["backbone"]["patch"] == 8 and cold["config"]["backbone"]["patch"] == 16
+    assert fine.config["backbone"]["patch"] == 8 and cold.config["backbone"]["patch"] == 16
     assert policy_from_checkpoint(fine).backbone.patch_pos.shape[1] == 64
     code, _, err = run("init", "--seed-set", fed / "seed", "--out", tmp_path / "y.pt", "--patch", "12")
     assert code == 2 and "--patch" in err and not (tmp_path / "y.pt").exists()
@@ -224,13 +224,13 @@ def test_a_state_delta_policy_through_the_commands(fed: Path, tmp_path: Path) ->
                        glob / "global-0000.pt", "-j", "1", "--state-delta", "--pretrain-epochs", "0")  # fmt: skip
     assert code == 0, err
     ckpt = load_checkpoint(glob / "global-0000.pt")
-    assert ckpt["config"]["state_delta"] is True
+    assert ckpt.config["state_delta"] is True
     from forgevla_cli.models.policy import model_state_dim, policy_from_checkpoint
     from forgevla_cli.training.policy import site_data
 
     model = policy_from_checkpoint(ckpt)
-    dim = int(ckpt["config"]["state_dim"])
-    assert model_state_dim(ckpt["config"]) == 2 * dim and model.state_proj.in_features == 2 * dim
+    dim = int(ckpt.config["state_dim"])
+    assert model_state_dim(ckpt.config) == 2 * dim and model.state_proj.in_features == 2 * dim
     data = site_data(ckpt, fed / "site-a", model)
     assert data.states.shape[1] == 2 * dim
     assert np.abs(data.states[0, dim:]).max() == 0  # the first look: no change yet
@@ -284,18 +284,18 @@ def test_the_server_trains_the_aggregate_on_its_seed_set(fed: Path, tmp_path: Pa
     state = torch.load(glob / REFINE_STATE, weights_only=True)
     assert state["round"] == 0 and state["after"] is not None
     # the same round again (its checkpoint lost): the same start state, the same result
-    first = load_checkpoint(refined)["params"]
+    first = load_checkpoint(refined).params
     refined.unlink()
     code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--seed-set", fed / "seed",
                        "--server-epochs", "8")  # fmt: skip
     assert code == 0, err
-    again = load_checkpoint(refined)["params"]
+    again = load_checkpoint(refined).params
     assert all(torch.equal(first[k], again[k]) for k in first)
     # --server-epochs 0 is the plain aggregate; without a seed set it is a usage error
     code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", tmp_path / "zero.pt",
                        "--seed-set", fed / "seed", "--server-epochs", "0")  # fmt: skip
     assert code == 0, err
-    zero, flat = load_checkpoint(tmp_path / "zero.pt")["params"], load_checkpoint(plain)["params"]
+    zero, flat = load_checkpoint(tmp_path / "zero.pt").params, load_checkpoint(plain).params
     assert all(torch.equal(zero[k], flat[k]) for k in zero)
     code, _, err = run("aggregate", *updates, "--global", glob / "global-0000.pt", "--out", tmp_path / "x.pt",
                        "--server-epochs", "2")  # fmt: skip
@@ -329,7 +329,7 @@ def _copy_round1(round1: Path, tmp_path: Path) -> tuple[Path, Path]:
 def test_a_site_round_run_again_publishes_the_same_bytes(fed: Path, round1: Path, tmp_path: Path) -> None:
     glob, state = _copy_round1(round1, tmp_path)
     origin = file_sha256(glob / "global-0000.pt")
-    assert load_checkpoint(glob / "global-0001.pt")["origin_sha256"] == origin
+    assert load_checkpoint(glob / "global-0001.pt").origin_sha256 == origin
     after0 = torch.load(state, weights_only=True)["after"]
     code, err = _site_round(fed, glob, tmp_path / "a1.pt", "a", state)
     assert code == 0 and "note:" not in err, err
@@ -415,7 +415,7 @@ def test_a_server_seed_step_run_again_publishes_the_same_bytes(fed: Path, tmp_pa
     code, _, err = run("aggregate", *updates, "--global", glob, *seed_step)
     assert code == 0 and "note:" not in err, err
     first = file_sha256(glob / "global-0002.pt")
-    assert load_checkpoint(glob / "global-0002.pt")["server_state"]["step"] == 2
+    assert load_checkpoint(glob / "global-0002.pt").server_state["step"] == 2
     saved = torch.load(glob / REFINE_STATE, weights_only=True)
     assert (saved["round"], saved["client"], saved["origin_sha256"]) == (
         1,
@@ -474,7 +474,7 @@ def test_a_round_without_sites_is_the_server_alone(fed: Path, tmp_path: Path) ->
     assert report["strategy"] == "server-alone" and report["clients"] == [] and report["round"] == 1
     assert report["server_refine"]["episodes"] == 4 and report["server_refine"]["round_step_norm"] > 0
     before, after = load_checkpoint(glob / "global-0000.pt"), load_checkpoint(glob / "global-0001.pt")
-    assert torch.equal(before["bank"], after["bank"]) and after["round"] == 1
+    assert torch.equal(before.bank, after.bank) and after.round == 1
     errors = []
     for ckpt in (before, after):
         model = policy_from_checkpoint(ckpt)
@@ -493,7 +493,7 @@ def test_a_round_without_sites_is_the_server_alone(fed: Path, tmp_path: Path) ->
     rep = json.loads(out)
     refine = rep["server_refine"]
     assert refine["norm_ratio_after_seed_step"] == pytest.approx(refine["round_step_norm"] / rep["fedavg_norm"])
-    new = load_checkpoint(tmp_path / "r.pt")["params"]
-    names = list(before["trainable"])
-    total = sum(float(((new[k].double() - before["params"][k].double()) ** 2).sum()) for k in names) ** 0.5
+    new = load_checkpoint(tmp_path / "r.pt").params
+    names = list(before.trainable)
+    total = sum(float(((new[k].double() - before.params[k].double()) ** 2).sum()) for k in names) ** 0.5
     assert refine["round_step_norm"] == pytest.approx(total, rel=1e-9)

@@ -4,6 +4,7 @@ checkpoint file each round, and their state validated like the rest of a checkpo
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,13 @@ import torch
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.aggregate import aggregate
-from forgevla_cli.federated.checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint, save_checkpoint
+from forgevla_cli.federated.checkpoint import (
+    CheckpointError,
+    GlobalCheckpoint,
+    checkpoint_sha256,
+    load_checkpoint,
+    save_checkpoint,
+)
 from forgevla_cli.federated.options import aggregate_options
 from forgevla_cli.federated.update import FORMAT as UPDATE_FORMAT
 from forgevla_cli.federated.update import gather, save_update
@@ -25,15 +32,15 @@ SHAPES = {"enc.weight": (4, 3), "dec.bias": (5,)}
 FORMAT = {"name": "forgevla-global", "version": 1}
 
 
-def _checkpoint() -> dict[str, Any]:
+def _checkpoint() -> GlobalCheckpoint:
     g = torch.Generator().manual_seed(0)
     params = {k: torch.randn(*s, generator=g) for k, s in SHAPES.items()}
     bank = torch.nn.functional.normalize(torch.randn(2, 3, generator=g), dim=1)
-    return {"format": dict(FORMAT), "round": 0, "config": {}, "instructions": ["a", "b"], "params": params,
-            "trainable": sorted(SHAPES), "bank": bank, "norm": {}}  # fmt: skip
+    return GlobalCheckpoint(round=0, config={}, instructions=("a", "b"), params=params,
+                            trainable=tuple(sorted(SHAPES)), bank=bank, norm={})  # fmt: skip
 
 
-def _round_updates(folder: Path, ckpt: dict[str, Any], sha: str, r: int) -> tuple[list[Path], list[Any]]:
+def _round_updates(folder: Path, ckpt: GlobalCheckpoint, sha: str, r: int) -> tuple[list[Path], list[Any]]:
     """Two clients' update files for round r, and the same as (deltas, samples) for Flower."""
     g = torch.Generator().manual_seed(100 + r)
     paths, plain = [], []
@@ -97,7 +104,7 @@ def test_rounds_equal_flowers_strategies_and_resume_from_the_file(tmp_path: Path
     path = tmp_path / "global-0000.pt"
     save_checkpoint(path, _checkpoint())
     strategy = _flower(kind)
-    theirs = {k: v.numpy().astype(np.float64) for k, v in _checkpoint()["params"].items()}
+    theirs = {k: v.numpy().astype(np.float64) for k, v in _checkpoint().params.items()}
     for r in range(3):
         ckpt, sha = load_checkpoint(path), checkpoint_sha256(path)  # a fresh server process each round
         files, plain = _round_updates(tmp_path, ckpt, sha, r)
@@ -106,10 +113,10 @@ def test_rounds_equal_flowers_strategies_and_resume_from_the_file(tmp_path: Path
         assert not rejected and report["server_opt"] == kind and report["server_step"] == r + 1
         theirs = _flower_round(strategy, kind, {k: v.astype(np.float32) for k, v in theirs.items()}, plain, r)
         for k in SHAPES:
-            assert np.allclose(result["params"][k].double().numpy(), theirs[k], rtol=1e-5, atol=1e-6), (kind, r, k)
+            assert np.allclose(result.params[k].double().numpy(), theirs[k], rtol=1e-5, atol=1e-6), (kind, r, k)
         path = tmp_path / f"global-{r + 1:04d}.pt"
         save_checkpoint(path, result)
-    state = load_checkpoint(path)["server_state"]
+    state = load_checkpoint(path).server_state
     assert state["optimizer"] == kind and state["step"] == 3
 
 
@@ -123,13 +130,13 @@ def test_sgd_server_lr_scales_the_step_and_keeps_no_state(tmp_path: Path) -> Non
     two, rep2, _ = aggregate(ckpt, sha, ups, aggregate_options({"strategy": "fedavg", "server_lr": 2.0}))
     mean = {k: (30 * plain[0][0][k] + 10 * plain[1][0][k]) / 40 for k in SHAPES}
     for k in SHAPES:
-        assert torch.allclose(one["params"][k], ckpt["params"][k] + mean[k], atol=1e-6)
-        assert torch.allclose(two["params"][k], ckpt["params"][k] + 2 * mean[k], atol=1e-6)
-    assert "server_state" not in one and np.isclose(rep2["server_step_norm"], 2 * rep1["server_step_norm"])
+        assert torch.allclose(one.params[k], ckpt.params[k] + mean[k], atol=1e-6)
+        assert torch.allclose(two.params[k], ckpt.params[k] + 2 * mean[k], atol=1e-6)
+    assert one.server_state is None and np.isclose(rep2["server_step_norm"], 2 * rep1["server_step_norm"])
     # switching optimiser starts its moments afresh, and says so
     state = {"optimizer": "fedadam", "step": 4, "m": {k: torch.ones(s) for k, s in SHAPES.items()},
              "v": {k: torch.ones(s) for k, s in SHAPES.items()}}  # fmt: skip
-    _, rep, _ = aggregate({**ckpt, "server_state": state}, sha, ups, aggregate_options({"server_opt": "fedyogi"}))
+    _, rep, _ = aggregate(replace(ckpt, server_state=state), sha, ups, aggregate_options({"server_opt": "fedyogi"}))
     assert rep["server_state_reset"] and rep["server_step"] == 1
 
 
@@ -149,7 +156,7 @@ def test_a_damaged_server_state_is_one_clear_error(tmp_path: Path, change: Any, 
              "v": {k: torch.zeros(s) for k, s in SHAPES.items()}}  # fmt: skip
     change(state)
     path = tmp_path / "global-0001.pt"
-    torch.save({**_checkpoint(), "round": 1, "server_state": state}, path)  # as another tool might: unchecked
+    torch.save({**_checkpoint().to_dict(), "round": 1, "server_state": state}, path)  # as another tool might: unchecked
     with pytest.raises(CheckpointError, match="server_state") as err:
         load_checkpoint(path)
     assert message in str(err.value) and str(path) in str(err.value)
@@ -195,7 +202,7 @@ def test_a_first_fedadam_step_moves_each_weight_by_about_the_learning_rate(tmp_p
     lr = 0.5
     result, _, _ = aggregate(ckpt, sha, ups, aggregate_options({"server_opt": "fedadam", "server_lr": lr}))
     for name in SHAPES:
-        step = (result["params"][name].double() - ckpt["params"][name].double()).abs()
+        step = (result.params[name].double() - ckpt.params[name].double()).abs()
         assert bool((step > 0.4 * lr).all()) and bool((step <= lr).all()), step
 
 

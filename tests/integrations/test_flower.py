@@ -123,16 +123,16 @@ def site_replies(fed: Path, messages: list[Message], sites: list[str]) -> list[M
 
 
 def max_abs_diff(a: dict[str, Any], b: dict[str, Any]) -> float:
-    diffs = [float((a["params"][n].double() - b["params"][n].double()).abs().max()) for n in a["trainable"]]
-    return max([*diffs, float((a["bank"] - b["bank"]).abs().max())])
+    diffs = [float((a.params[n].double() - b.params[n].double()).abs().max()) for n in a.trainable]
+    return max([*diffs, float((a.bank - b.bank).abs().max())])
 
 
 def assert_same_global(flower_ckpt: Path, file_ckpt: Path) -> float:
     a, b = load_checkpoint(flower_ckpt), load_checkpoint(file_ckpt)
-    assert a["round"] == b["round"] and a["trainable"] == b["trainable"] and a["instructions"] == b["instructions"]
-    for name in a["trainable"]:
-        assert torch.allclose(a["params"][name], b["params"][name], atol=1e-6, rtol=0), name
-    assert torch.allclose(a["bank"], b["bank"], atol=1e-6, rtol=0)
+    assert a.round == b.round and a.trainable == b.trainable and a.instructions == b.instructions
+    for name in a.trainable:
+        assert torch.allclose(a.params[name], b.params[name], atol=1e-6, rtol=0), name
+    assert torch.allclose(a.bank, b.bank, atol=1e-6, rtol=0)
     return max_abs_diff(a, b)
 
 
@@ -371,7 +371,7 @@ def test_deployment_equals_the_file_workflow(fed: Path, files: Path, tmp_path: P
     for r in range(1, ROUNDS + 1):
         diff = assert_same_global(glob / f"global-{r:04d}.pt", files / f"global-{r:04d}.pt")
         print(f"round {r}: max |flower - files| = {diff:.3g}")
-    assert load_checkpoint(target)["parent_sha256"] == load_checkpoint(files / target.name)["parent_sha256"]
+    assert load_checkpoint(target).parent_sha256 == load_checkpoint(files / target.name).parent_sha256
     # a checkpoint like any other: `forgevla evaluate` reads it
     code, out, err = run("-q", "evaluate", target, "--offline", fed / "site-a", "--out", tmp_path / "e.json", "--json")
     assert code == 0 and json.loads(out), err

@@ -4,6 +4,7 @@ makes it follow the instruction."""
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -174,7 +175,7 @@ def test_a_second_camera_is_seen() -> None:
                 RoundOptions(epochs=30, batch_size=16, lr_encoder=1e-3, lr_decoder=1e-3))  # fmt: skip
     after = action_error(model, data, instructions)
     assert before > 0.5 and after < 0.2, (before, after)
-    policy = CheckpointPolicy(dict(ckpt, params=stored_params(model)))
+    policy = CheckpointPolicy(replace(ckpt, params=stored_params(model)))
 
     class Task:
         instruction = "move"
@@ -250,7 +251,7 @@ def test_the_state_delta_shows_motion() -> None:
         errors[delta] = action_error(model, data, ["go on"])
     # each episode's first look (1 row in 16) has no motion yet: an error of ~1 there at best
     assert errors[True] < 0.3 and errors[False] > 0.7, errors
-    policy = CheckpointPolicy(dict(ckpt, params=stored_params(model)))
+    policy = CheckpointPolicy(replace(ckpt, params=stored_params(model)))
 
     class Task:
         instruction = "go on"

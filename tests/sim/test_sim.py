@@ -4,6 +4,7 @@ logs, experts succeed, evaluation reports, bad input fails cleanly."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -293,8 +294,8 @@ def test_one_process_evaluating_two_checkpoints_rolls_out_each(tmp_path: Path) -
     first = _random_checkpoint(tmp_path / "a" / "global-0000.pt")
     other = tmp_path / "b" / "global-0000.pt"
     ckpt = load_checkpoint(first)
-    ckpt["instructions"] = [f"do task {i}" for i in range(len(ckpt["instructions"]))]  # knows no suite task
-    save_checkpoint(other, ckpt)
+    unknown = tuple(f"do task {i}" for i in range(len(ckpt.instructions)))  # knows no suite task
+    save_checkpoint(other, replace(ckpt, instructions=unknown))
     options = EvalOptions(SUITE, (0,), 1)
     assert evaluate(str(first), options, 1)["episodes"] == 1
     with pytest.raises(UsageError, match="does not know the instruction"):

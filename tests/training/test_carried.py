@@ -16,7 +16,7 @@ import torch
 
 from forgevla_cli.errors import UsageError
 from forgevla_cli.federated.bank import random_bank
-from forgevla_cli.federated.checkpoint import federation_origin, lineage
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint
 from forgevla_cli.jobs.local_round import SITE_OPTIMIZER, load_carried, save_carried
 from forgevla_cli.models.policy import policy_from_checkpoint
 from forgevla_cli.training.options import RoundOptions
@@ -32,9 +32,9 @@ def _params_sha(model: torch.nn.Module) -> str:
     return hashlib.sha256(b"".join(p.detach().numpy().tobytes() for p in model.parameters())).hexdigest()
 
 
-def _round(ckpt: dict[str, Any], carried: CarriedOptimizer | None) -> str:
+def _round(ckpt: Any, carried: CarriedOptimizer | None) -> str:
     """One short round from the checkpoint's weights; the sha256 of the trained weights."""
-    instructions = list(ckpt["instructions"])
+    instructions = list(ckpt.instructions)
     model = policy_from_checkpoint(ckpt)
     train_round(model, _two_task_data(16), instructions, random_bank(2, 32, 0), OPTIONS, None, carried)
     return _params_sha(model)
@@ -199,13 +199,14 @@ def test_a_version_1_file_starts_afresh_with_a_note(round0: tuple[dict[str, Any]
 
 def test_the_federation_is_named_by_its_round_0_checkpoint() -> None:
     _, _, ckpt = _setup()
-    assert federation_origin(ckpt, ORIGIN) == ORIGIN  # round 0: its own file's sha256
-    child = {**ckpt, "round": 1, **lineage(ckpt, ORIGIN)}
-    assert child["parent_sha256"] == ORIGIN and child["origin_sha256"] == ORIGIN
-    grandchild = {**child, "round": 2, **lineage(child, "cd" * 32)}
-    assert grandchild["parent_sha256"] == "cd" * 32 and federation_origin(grandchild, "ef" * 32) == ORIGIN
-    legacy = {k: v for k, v in child.items() if k != "origin_sha256"}  # written before the field
-    assert federation_origin(legacy, "cd" * 32) == "" and "origin_sha256" not in lineage(legacy, "cd" * 32)
+    assert ckpt.federation_origin(ORIGIN) == ORIGIN  # round 0: its own file's sha256
+    child = ckpt.next_round(ORIGIN)
+    assert child.round == 1 and child.parent_sha256 == ORIGIN and child.origin_sha256 == ORIGIN
+    grandchild = child.next_round("cd" * 32)
+    assert grandchild.parent_sha256 == "cd" * 32 and grandchild.federation_origin("ef" * 32) == ORIGIN
+    legacy = {k: v for k, v in child.to_dict().items() if k != "origin_sha256"}  # written before the field
+    old = GlobalCheckpoint.from_dict(legacy)
+    assert old.federation_origin("cd" * 32) == "" and "origin_sha256" not in old.next_round("cd" * 32).to_dict()
 
 
 def test_optimizer_state_problem_accepts_what_adamw_writes() -> None:

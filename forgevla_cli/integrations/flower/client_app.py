@@ -9,23 +9,22 @@ threads; default all cores).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
-from forgevla_cli.federated.checkpoint import load_checkpoint, resolve_global
+from forgevla_cli.federated.checkpoint import GlobalCheckpoint, load_checkpoint, resolve_global
 from forgevla_cli.integrations.flower.records import checkpoint_from_content, reply_content, static_sha256
 from forgevla_cli.integrations.flower.settings import NodeSettings
 from forgevla_cli.jobs.local_round import local_round
 from forgevla_cli.models.policy import policy_from_checkpoint
 from forgevla_cli.training.policy import site_data
 
-_LOCAL: dict[tuple[Path, int, int], tuple[dict[str, Any], str]] = {}
+_LOCAL: dict[tuple[Path, int, int], tuple[GlobalCheckpoint, str]] = {}
 
 
-def local_static(path: Path) -> tuple[dict[str, Any], str]:
+def local_static(path: Path) -> tuple[GlobalCheckpoint, str]:
     """The site's checkpoint and its static fingerprint, computed once per file version and process."""
     path = resolve_global(path)
     st = path.stat()

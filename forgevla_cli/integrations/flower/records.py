@@ -20,6 +20,7 @@ from typing import Any
 import torch
 from flwr.app import Array, ArrayRecord, ConfigRecord, MetricRecord, MetricRecordValues, RecordDict
 
+from forgevla_cli.federated.checkpoint import CheckpointError, GlobalCheckpoint
 from forgevla_cli.federated.update import FORMAT as UPDATE_FORMAT
 from forgevla_cli.federated.update import UpdateError
 from forgevla_cli.training.options import RoundOptions
@@ -28,18 +29,19 @@ ARRAYS, BANK, CONFIG = "arrays", "bank", "config"
 DELTA, LATENTS, METRICS, UPDATE = "delta", "latents", "metrics", "update"
 
 
-def static_sha256(checkpoint: dict[str, Any]) -> str:
+def static_sha256(checkpoint: GlobalCheckpoint) -> str:
     """sha256 of what a round's message does not carry: model config, instructions, normalisation, the
     trainable list and the tensors outside it. Equal on the server and a site iff they build one model."""
     h = hashlib.sha256()
-    trainable = list(checkpoint["trainable"])
-    head = {k: checkpoint[k] for k in ("config", "instructions", "norm")} | {"trainable": trainable}
+    trainable = list(checkpoint.trainable)
+    head = {"config": checkpoint.config, "instructions": list(checkpoint.instructions), "norm": checkpoint.norm}
+    head["trainable"] = trainable
     h.update(json.dumps(head, sort_keys=True, default=str).encode())
     skip = set(trainable)
-    for name in sorted(checkpoint["params"]):
+    for name in sorted(checkpoint.params):
         if name in skip:
             continue
-        t = checkpoint["params"][name].detach().contiguous()
+        t = checkpoint.params[name].detach().contiguous()
         h.update(f"\n{name} {t.dtype} {tuple(t.shape)}\n".encode())
         h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()
@@ -57,14 +59,13 @@ def _tensors(record: ArrayRecord) -> dict[str, torch.Tensor]:
 
 
 def round_content(
-    checkpoint: dict[str, Any], base_sha256: str, static: str, options: RoundOptions, server_round: int
+    checkpoint: GlobalCheckpoint, base_sha256: str, static: str, options: RoundOptions, server_round: int
 ) -> RecordDict:
     """The message a site trains from: the global trainable parameters, the bank and the round's metadata."""
-    params = checkpoint["params"]
     config = ConfigRecord(
         {
             "server-round": server_round,
-            "round": int(checkpoint["round"]),
+            "round": checkpoint.round,
             "base-sha256": base_sha256,
             "static-sha256": static,
             "options": json.dumps(asdict(options)),
@@ -72,8 +73,8 @@ def round_content(
     )
     return RecordDict(
         {
-            ARRAYS: _arrays({n: params[n] for n in checkpoint["trainable"]}),
-            BANK: _arrays({"bank": checkpoint["bank"]}),
+            ARRAYS: _arrays(checkpoint.trainable_params()),
+            BANK: _arrays({"bank": checkpoint.bank}),
             CONFIG: config,
         }
     )
@@ -87,10 +88,11 @@ def _need(content: RecordDict, key: str, kind: type, what: str) -> Any:
 
 
 def checkpoint_from_content(
-    content: RecordDict, local: dict[str, Any], local_static: str
-) -> tuple[dict[str, Any], str, RoundOptions]:
+    content: RecordDict, local: GlobalCheckpoint, local_static: str
+) -> tuple[GlobalCheckpoint, str, RoundOptions]:
     """A site's round checkpoint: its own copy of the static parts plus the message's parameters and
-    bank; with the base checkpoint's sha256 and the round's training options."""
+    bank, checked as a checkpoint file is (the bank's shape, the round, no NaN); with the base
+    checkpoint's sha256 and the round's training options."""
     config = _need(content, CONFIG, ConfigRecord, "round message")
     if config.get("static-sha256") != local_static:
         raise UpdateError(
@@ -98,11 +100,14 @@ def checkpoint_from_content(
             "instructions, normalisation or frozen tensors differ)"
         )
     arrays = _tensors(_need(content, ARRAYS, ArrayRecord, "round message"))
-    if set(arrays) != set(local["trainable"]):
+    if set(arrays) != set(local.trainable):
         raise UpdateError("round message: its parameters are not the checkpoint's trainable ones")
     bank = _tensors(_need(content, BANK, ArrayRecord, "round message"))["bank"]
-    ckpt = dict(local)
-    ckpt.update({"params": {**local["params"], **arrays}, "bank": bank, "round": int(config["round"])})
+    changed = {"params": {**local.params, **arrays}, "bank": bank, "round": config.get("round")}
+    try:
+        ckpt = GlobalCheckpoint.from_dict({**local.to_dict(), **changed}, "round message")
+    except CheckpointError as err:
+        raise UpdateError(str(err)) from err
     options = RoundOptions(**json.loads(str(config["options"])))
     return ckpt, str(config["base-sha256"]), options
 

@@ -72,26 +72,25 @@ class ForgevlaStrategy(FedAvg):
         self.checkpoint = load_checkpoint(self.path)
         self.sha256 = checkpoint_sha256(self.path, verify=True)
         self.static = static_sha256(self.checkpoint)
-        upcoming = next_checkpoint_path(self.path, int(self.checkpoint["round"]))
+        upcoming = next_checkpoint_path(self.path, self.checkpoint.round)
         if upcoming.exists():
             raise UsageError(f"{upcoming}: exists; start from the latest checkpoint (pass its folder as global)")
         self.updates_root = (settings.updates or self.path.parent / "flower-updates") / f"run-{run_id}"
-        self.round_options = round_options(asdict(settings), self.checkpoint)
+        self.round_options = round_options(asdict(settings), self.checkpoint.config)
         self.participation: dict[int, float | None] = {}
         self.written: list[Path] = []
 
     def summary(self) -> None:
         s = self.settings
         log(INFO, "\t├──> forgevla: %s (alpha_ag %g), from %s (round %d)", s.strategy, s.alpha_ag, self.path,
-            int(self.checkpoint["round"]))  # fmt: skip
+            self.checkpoint.round)  # fmt: skip
         log(INFO, "\t├──> local rounds: %s", self.round_options)
         log(INFO, "\t└──> sampling: fraction-train %.2f, at least %d site(s) of at least %d connected",
             s.fraction_train, s.min_train_nodes, s.min_nodes)  # fmt: skip
 
     def global_arrays(self) -> ArrayRecord:
         """The current trainable parameters (what a round sends)."""
-        params = self.checkpoint["params"]
-        return ArrayRecord({n: params[n] for n in self.checkpoint["trainable"]})
+        return ArrayRecord(self.checkpoint.trainable_params())
 
     def _connected(self, grid: Grid) -> list[int]:
         """The connected sites, once at least ``min-nodes`` are (or what there is after the round timeout)."""
@@ -167,7 +166,7 @@ class ForgevlaStrategy(FedAvg):
         refine = None
         if self.settings.seed_set is not None and self.settings.server_epochs:
             state = self.path.parent / REFINE_STATE
-            round_index = int(self.checkpoint["round"])
+            round_index = self.checkpoint.round
             refine = seed_set_refine(self.settings.seed_set, self.settings.server_epochs, state, round_index)
         try:
             done = server_step(
