@@ -86,7 +86,6 @@ def run_recipe(name: str, demo: Path, folder: Path, start: Path) -> dict[str, An
     from forgevla_cli.federated.checkpoint import (
         checkpoint_path,
         checkpoint_sha256,
-        federation_origin,
         load_checkpoint,
     )
     from forgevla_cli.federated.options import aggregate_options
@@ -111,7 +110,7 @@ def run_recipe(name: str, demo: Path, folder: Path, start: Path) -> dict[str, An
 
     def union_error(path: Path) -> float:
         ck = load_checkpoint(path)
-        return action_error(policy_from_checkpoint(ck), union, list(ck["instructions"]))
+        return action_error(policy_from_checkpoint(ck), union, list(ck.instructions))
 
     rounds = [{"round": 0, "union_action_error": union_error(checkpoint_path(glob, 0))}]
     for e in range(r["rounds"]):
@@ -123,7 +122,7 @@ def run_recipe(name: str, demo: Path, folder: Path, start: Path) -> dict[str, An
                 ro = round_options({"epochs": r["epochs"], "lr_encoder": r["lr"], "lr_decoder": r["lr"],
                                     "alpha_cp": r["alpha_cp"], "seed": 1000 * e + c})  # fmt: skip
                 state = folder / f"{site}.optimizer.pt"
-                carried = load_carried(state, e, site, federation_origin(ckpt, sha)) if r["carry"] else None
+                carried = load_carried(state, e, site, ckpt.federation_origin(sha)) if r["carry"] else None
                 update, _ = local_round(ckpt, sha, data[site], ro, site, None, None, carried)
                 if carried is not None:
                     save_carried(folder / f"{site}.optimizer.pt", carried, e)

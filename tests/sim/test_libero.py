@@ -316,7 +316,7 @@ def test_checkpoint_rollout_on_libero_goal(tmp_path: Path) -> None:
     assert code == 0, err
     from forgevla_cli.federated.checkpoint import load_checkpoint
 
-    assert load_checkpoint(ckpt)["config"]["cameras"] == ["agentview", "robot0_eye_in_hand"]
+    assert load_checkpoint(ckpt).config["cameras"] == ["agentview", "robot0_eye_in_hand"]
     code, out, err = run("evaluate", ckpt, "--suite", "libero-goal", "--tasks", str(STOVE), "--episodes-per-task",
                          "1", "--json", "--out", tmp_path / "eval.json")  # fmt: skip
     assert code == 0, err
